@@ -1,0 +1,34 @@
+"""cpg: the integrated programmable Central Pattern Generator with bounded output.
+
+Pure numerics (numpy, numba, pydantic): no server, web, viser or Pinocchio code. The equations
+are those of ../shared/notes/math.md (Pasandi, Sadeghian, Keshmiri, Pucci), errata applied.
+
+    >>> import numpy as np, cpg
+    >>> limits = cpg.JointLimits(lower=[-1.2], upper=[1.2], max_velocity=[2.0])
+    >>> loop = cpg.FourierMotion(offset=[0.1], cos=[[0.3]], sin=[[0.2]], period=4.0, name="loop")
+    >>> osc = cpg.BoundedOscillator(limits, cpg.Gains(B=15, K=10, D=25, gamma=10), loop,
+    ...                             position=[1.0], velocity=[0.0])
+    >>> status = osc.advance(5000)          # 5 s at dt = 1 ms
+    >>> bool(abs(osc.y[0]) < 1.2 and osc.lyapunov < 1e-6)
+    True
+"""
+
+from cpg.errors import CPGError, InfeasibleMotionError, PeriodTooShortError
+from cpg.motion import ConstantMotion, FourierMotion, Motion, motion_from_dict
+from cpg.oscillator import BoundedOscillator, StepStatus, UnboundedOscillator, prepare
+from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits
+
+__all__ = [
+    "BoundedOscillator", "CPGError", "ConstantMotion", "DEFAULT_SATURATION_P", "FourierMotion", "Gains",
+    "InfeasibleMotionError", "JointLimits", "Motion", "PeriodTooShortError", "StepStatus",
+    "UnboundedOscillator", "load_scenario", "motion_from_dict", "prepare", "simulate",
+]
+
+
+def __getattr__(name: str):
+    # the scenario layer pulls in pydantic; load it only when asked for
+    if name in ("load_scenario", "simulate", "Scenario", "SimulationResult"):
+        from cpg import scenario
+
+        return getattr(scenario, name)
+    raise AttributeError(f"module 'cpg' has no attribute {name!r}")

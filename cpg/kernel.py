@@ -1,0 +1,224 @@
+"""The compiled (numba) oscillator kernel: the same equations as `cpg.reference`, written as loops.
+
+Layout of the packed arguments (built once per motion switch by `pack_params`):
+    params: shape (6, n) rows = y_avg, d_y, d_v, B, K, D
+    coef:   shape (n, 1 + 2m) = [offset | cos (m) | sin (m)]
+    scal:   shape (4,) = omega (rad/s), gamma, p (0 = exact psi), kind (0 bounded, 1 unbounded)
+    trig:   shape (2, m) scratch for cos(k omega phi), sin(k omega phi)
+State x (2n+1,) and its derivative k (2n+1,) travel together: RK4's last evaluation at the new
+state is kept as the next step's first stage (first-same-as-last), and it gives the outputs
+(ddy) at no extra cost. aux (2,) holds V and max |u| at the current state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+OK, NONFINITE, PSI_DOMAIN = 0, 1, 2
+BOUNDED, UNBOUNDED = 0, 1
+
+
+def pack_params(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(params (6, n), coef (n, 1 + 2m), scal (4,)) from a `cpg.reference.Model`; kind set by caller."""
+    params = np.ascontiguousarray(np.vstack([model.y_avg, model.d_y, model.d_v, model.B, model.K, model.D]))
+    coef = np.ascontiguousarray(np.hstack([model.offset[:, None], model.cos, model.sin]))
+    scal = np.array([model.omega, model.gamma, model.p, 0.0])
+    return params, coef, scal
+
+
+@njit(cache=True, nogil=True)
+def _fill_trig(phi, omega, m, trig):
+    # cos(k w phi), sin(k w phi) by the angle-addition recurrence: two libm calls per evaluation
+    c1 = math.cos(omega * phi)
+    s1 = math.sin(omega * phi)
+    ck, sk = 1.0, 0.0
+    for k in range(m):
+        ck, sk = ck * c1 - sk * s1, sk * c1 + ck * s1
+        trig[0, k] = ck
+        trig[1, k] = sk
+
+
+@njit(cache=True, nogil=True)
+def _desired_joint(j, coef, trig, m, omega):
+    f = coef[j, 0]
+    f1 = 0.0
+    f2 = 0.0
+    for k in range(m):
+        w = omega * (k + 1)
+        ca = coef[j, 1 + k]
+        sa = coef[j, 1 + m + k]
+        c = trig[0, k]
+        s = trig[1, k]
+        f += ca * c + sa * s
+        f1 += w * (sa * c - ca * s)
+        f2 -= w * w * (ca * c + sa * s)
+    return f, f1, f2
+
+
+@njit(cache=True, nogil=True)
+def rhs(x, params, coef, scal, trig, out, aux):
+    """dx/dt into `out`, V into aux[0], max |u| into aux[1]; returns a status code."""
+    n = params.shape[1]
+    m = (coef.shape[1] - 1) // 2
+    omega, gamma, p, kind = scal[0], scal[1], scal[2], scal[3]
+    phi = x[2 * n]
+    _fill_trig(phi, omega, m, trig)
+    V = 0.0
+    W = 0.0
+    umax = 0.0
+    if kind == UNBOUNDED:
+        for j in range(n):
+            f, f1, f2 = _desired_joint(j, coef, trig, m, omega)
+            B = params[3, j]
+            K = params[4, j]
+            e_s = x[j] - f
+            e_ds = x[n + j] - f1
+            out[j] = x[n + j]
+            out[n + j] = f2 - B * e_ds - K * e_s
+            W += e_s * K * f1 + e_ds * f2
+            V += 0.5 * (K * e_s * e_s + e_ds * e_ds)
+    else:
+        for j in range(n):
+            f, f1, f2 = _desired_joint(j, coef, trig, m, omega)
+            y_avg = params[0, j]
+            d_y = params[1, j]
+            d_v = params[2, j]
+            B = params[3, j]
+            K = params[4, j]
+            D = params[5, j]
+            a = (f - y_avg) / d_y
+            b = f1 / d_v
+            g_p = math.atanh(a) if abs(a) < 1.0 else math.copysign(math.inf, a)
+            J_gp = d_y * (1.0 - a * a)
+            s1 = x[j]
+            s2 = x[n + j]
+            t1 = math.tanh(s1)
+            t2 = math.tanh(s2)
+            ch = math.cosh(s1)
+            J_s1 = d_y / (ch * ch)
+            u = J_s1 / J_gp * b
+            if abs(u) > umax:
+                umax = abs(u)
+            if p == 0.0:
+                sat_u = u
+                dsat = 1.0
+            else:
+                q = 1.0 + abs(u) ** p
+                sat_u = u * q ** (-1.0 / p)
+                dsat = q ** (-1.0 / p - 1.0)
+            if abs(sat_u) < 1.0:
+                psi = math.atanh(sat_u)
+            else:
+                psi = math.copysign(math.inf, sat_u)
+            J_psi = d_v * (1.0 - sat_u * sat_u)
+            e1 = s1 - g_p
+            e2 = s2 - psi
+            dg_p = f1 / J_gp
+            psi_phi = dsat * J_s1 / (J_psi * J_gp) * (f2 + 2.0 * d_v * d_v * a * b * b / J_gp)
+            psi_t = -2.0 * dsat * d_v * d_v * t1 * t2 * b / (J_psi * J_gp)
+            W += (D * e1 + B * e2) * dg_p + (B * e1 + K * e2) * psi_phi
+            out[j] = d_v * t2 / J_s1
+            out[n + j] = psi_phi + psi_t - B * e1 - K * e2 - D / B * d_v / J_s1 * (t2 - sat_u)
+            V += 0.5 * (D * e1 * e1 + 2.0 * B * e1 * e2 + K * e2 * e2)
+    out[2 * n] = 1.0 + gamma * W
+    aux[0] = V
+    aux[1] = umax
+    if kind == BOUNDED and p == 0.0 and umax >= 1.0:
+        return PSI_DOMAIN
+    for i in range(2 * n + 1):
+        if not math.isfinite(out[i]):
+            return NONFINITE
+    if not math.isfinite(V):
+        return NONFINITE
+    return OK
+
+
+@njit(cache=True, nogil=True)
+def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
+    """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
+    on return. work: shape (5, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged."""
+    N = x.shape[0]
+    xs = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    kn = work[4]
+    aux_new = np.empty(2)
+    for i in range(N):
+        xs[i] = x[i] + 0.5 * dt * k[i]
+    st = rhs(xs, params, coef, scal, trig, k2, aux_new)
+    if st != OK:
+        return st
+    for i in range(N):
+        xs[i] = x[i] + 0.5 * dt * k2[i]
+    st = rhs(xs, params, coef, scal, trig, k3, aux_new)
+    if st != OK:
+        return st
+    for i in range(N):
+        xs[i] = x[i] + dt * k3[i]
+    st = rhs(xs, params, coef, scal, trig, k4, aux_new)
+    if st != OK:
+        return st
+    for i in range(N):
+        xs[i] = x[i] + dt / 6.0 * (k[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        if not math.isfinite(xs[i]):
+            return NONFINITE
+    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
+    if st != OK:
+        return st
+    for i in range(N):
+        x[i] = xs[i]
+        k[i] = kn[i]
+    aux[0] = aux_new[0]
+    aux[1] = aux_new[1]
+    return OK
+
+
+@njit(cache=True, nogil=True)
+def outputs(x, k, aux, params, scal, out):
+    """Fill out (3n+1,) = [y (n), dy (n), ddy (n), V] from the state and its derivative."""
+    n = params.shape[1]
+    if scal[3] == UNBOUNDED:
+        for j in range(n):
+            out[j] = x[j]
+            out[n + j] = x[n + j]
+            out[2 * n + j] = k[n + j]
+    else:
+        for j in range(n):
+            t1 = math.tanh(x[j])
+            t2 = math.tanh(x[n + j])
+            out[j] = params[0, j] + params[1, j] * t1
+            out[n + j] = params[2, j] * t2
+            out[2 * n + j] = params[2, j] * (1.0 - t2 * t2) * k[n + j]
+    out[3 * n] = aux[0]
+
+
+@njit(cache=True, nogil=True)
+def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, first_step, samples, row0):
+    """Run up to `steps` RK4 steps. After a step whose global index (first_step + i + 1) is a
+    multiple of sample_every, write a row [phase, y, dy, ddy, V] into samples[row], row from row0.
+    Returns (steps done, rows written, status); stops at the first non-OK status."""
+    row = row0
+    out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
+    n = params.shape[1]
+    for i in range(steps):
+        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work)
+        if st != OK:
+            return i, row - row0, st
+        if sample_every > 0 and (first_step + i + 1) % sample_every == 0 and row < samples.shape[0]:
+            outputs(x, k, aux, params, scal, out)
+            samples[row, 0] = x[2 * n]
+            for c in range(out.shape[0]):
+                samples[row, 1 + c] = out[c]
+            row += 1
+    return steps, row - row0, OK
+
+
+@njit(cache=True, nogil=True)
+def step_batch(X, Kd, A, dt, params, coef, scal, trig, work, status):
+    """One RK4 step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, 2)."""
+    for i in range(X.shape[0]):
+        status[i] = rk4_step(X[i], Kd[i], A[i], dt, params, coef, scal, trig, work)

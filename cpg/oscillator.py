@@ -1,0 +1,360 @@
+"""Stateful oscillators: thin classes over the compiled kernel (`cpg.kernel`).
+
+`BoundedOscillator` is the integrated programmable CPG with bounded output (paper eq. BMDVO):
+its output y stays strictly inside (lower, upper) and |dy| < max_velocity for every finite state,
+whatever the motion, the switches or the step size. `UnboundedOscillator` is eq. MDVO.
+
+Both validate their inputs when built or switched, and never raise while stepping: `step()`
+returns a `StepStatus`; on anything but OK the last good state is kept, so no NaN escapes.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+from typing import Literal
+
+import numpy as np
+
+from cpg import kernel, reference
+from cpg.errors import CPGError
+from cpg.motion import ConstantMotion, FourierMotion
+from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits, as_vector
+
+PhaseOnSwitch = Literal["keep", "nearest"]
+
+#: Phase samples per period for the `nearest` re-anchoring search (then golden-section refined).
+_NEAREST_GRID = 512
+
+
+class StepStatus(IntEnum):
+    """Outcome of a step. Anything but OK means the state was left as it was before the step."""
+
+    OK = kernel.OK
+    NONFINITE = kernel.NONFINITE      # a stage produced NaN/inf (e.g. stiff start at a limit)
+    PSI_DOMAIN = kernel.PSI_DOMAIN    # exact psi asked for, but |u| >= 1 (use the saturation)
+
+
+class _Oscillator:
+    _kind: int
+
+    def __init__(self, gains: Gains, motion: FourierMotion, period: float | None, dt: float,
+                 phase: float, t: float):
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise CPGError(f"dt is {dt!r}; it must be a finite number > 0 s")
+        if not math.isfinite(phase):
+            raise CPGError(f"phase is {phase!r}; it must be finite")
+        self.dt = float(dt)
+        self._gains = gains
+        self._motion = motion
+        self._period = motion.play_period(period)
+        self._t0 = float(t)
+        self._steps = 0
+        self.status = StepStatus.OK
+        self.fault_count = 0
+        n = motion.n
+        self._x = np.zeros(2 * n + 1)
+        self._k = np.zeros(2 * n + 1)
+        self._aux = np.zeros(2)
+        self._work = np.zeros((5, 2 * n + 1))
+        self._out = np.zeros(3 * n + 1)
+        self._out_valid = False
+        self._x[2 * n] = phase
+        self._empty_samples = np.zeros((0, 3 * n + 2))
+
+    # -- model ---------------------------------------------------------------------------------
+    def _psi_p(self, motion: FourierMotion, period: float) -> float:
+        return 0.0
+
+    def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
+        raise NotImplementedError
+
+    def _install(self, motion: FourierMotion, period: float, gamma: float) -> None:
+        """Pack the kernel arguments for (motion, period, gamma) and refresh the derivative."""
+        model = self._model(motion, period, gamma)
+        self._reference_model = model
+        self._params, self._coef, self._scal = kernel.pack_params(model)
+        self._scal[3] = self._kind
+        self._trig = np.zeros((2, max(motion.harmonics, 1)))
+        self._motion, self._period = motion, period
+        self._refresh()
+
+    def _refresh(self) -> StepStatus:
+        st = kernel.rhs(self._x, self._params, self._coef, self._scal, self._trig, self._k, self._aux)
+        self._out_valid = False
+        self.status = StepStatus(st)
+        return self.status
+
+    # -- stepping ------------------------------------------------------------------------------
+    def step(self) -> StepStatus:
+        """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
+        st = kernel.rk4_step(self._x, self._k, self._aux, self.dt, self._params, self._coef,
+                             self._scal, self._trig, self._work)
+        if st == kernel.OK:
+            self._steps += 1
+            self._out_valid = False
+            self.status = StepStatus.OK
+        else:
+            self.fault_count += 1
+            self.status = StepStatus(st)
+        return self.status
+
+    def advance(self, steps: int) -> StepStatus:
+        """Up to `steps` RK4 steps in one compiled loop; stops at (and returns) the first bad status."""
+        done, _, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._params,
+                                     self._coef, self._scal, self._trig, self._work, 0, 0,
+                                     self._empty_samples, 0)
+        self._steps += done
+        self._out_valid = False
+        if st != kernel.OK:
+            self.fault_count += 1
+        self.status = StepStatus(st)
+        return self.status
+
+    def advance_sampled(self, steps: int, sample_every: int, samples: np.ndarray, row0: int):
+        """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
+        step whose global index is a multiple of sample_every. Returns (steps done, rows, status)."""
+        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._params,
+                                        self._coef, self._scal, self._trig, self._work,
+                                        int(sample_every), self._steps, samples, int(row0))
+        self._steps += done
+        self._out_valid = False
+        self.status = StepStatus(st)
+        return done, rows, self.status
+
+    # -- online changes ------------------------------------------------------------------------
+    def set_motion(self, motion: FourierMotion, period: float | None = None,
+                   phase_on_switch: PhaseOnSwitch = "keep") -> None:
+        """Switch the desired motion (and its period) now. The shape states are kept, so y and dy
+        are continuous; `keep` lets the phase run on (the paper), `nearest` re-anchors it at the
+        point of the new cycle closest to the current state in the Lyapunov metric."""
+        if motion.n != self.n:
+            raise CPGError(f"motion '{motion.name}' has {motion.n} joints; this oscillator has {self.n}")
+        if phase_on_switch not in ("keep", "nearest"):
+            raise CPGError(f"phase_on_switch is {phase_on_switch!r}; allowed: 'keep', 'nearest'")
+        period = motion.play_period(period)
+        self._validate_motion(motion, period)
+        if phase_on_switch == "nearest" and motion.is_periodic:
+            self._x[2 * self.n] = self._nearest_phase(motion, period)
+        self._install(motion, period, self.gamma)
+
+    def set_period(self, period: float, phase_on_switch: PhaseOnSwitch = "keep") -> None:
+        """Play the current motion at another period (s)."""
+        self.set_motion(self._motion, period, phase_on_switch)
+
+    def set_gamma(self, gamma: float) -> None:
+        """Change the phase coupling online: 0 = trajectory tracking (AS), >> 1 = limit cycle (AOS)."""
+        self._gains = self._gains.replace(gamma=gamma)
+        self._install(self._motion, self._period, self._gains.gamma)
+
+    def _validate_motion(self, motion: FourierMotion, period: float) -> None:
+        pass
+
+    def _nearest_phase(self, motion: FourierMotion, period: float) -> float:
+        model = self._model(motion, period, self.gamma)
+        x = self._x.copy()
+        n = self.n
+
+        def cost(phi: float) -> float:
+            x[2 * n] = phi
+            if self._kind == kernel.BOUNDED:
+                return reference.bounded_terms(x, model)["V"]
+            return reference.unbounded_rhs(x, model)[1]
+
+        grid = np.arange(_NEAREST_GRID) * (period / _NEAREST_GRID)
+        costs = np.array([cost(p) for p in grid])
+        costs[~np.isfinite(costs)] = np.inf
+        i = int(np.argmin(costs))
+        lo, hi = grid[i] - period / _NEAREST_GRID, grid[i] + period / _NEAREST_GRID
+        ratio = (math.sqrt(5.0) - 1.0) / 2.0
+        for _ in range(30):  # golden-section refinement inside the best grid cell
+            a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+            if cost(a) < cost(b):
+                hi = b
+            else:
+                lo = a
+        return float(((lo + hi) / 2.0) % period)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _outputs(self) -> np.ndarray:
+        if not self._out_valid:
+            kernel.outputs(self._x, self._k, self._aux, self._params, self._scal, self._out)
+            self._out_valid = True
+        return self._out
+
+    @property
+    def n(self) -> int:
+        return self._motion.n
+
+    @property
+    def t(self) -> float:
+        """Time (s) since the start, counted in whole steps so it does not drift."""
+        return self._t0 + self._steps * self.dt
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    @property
+    def phase(self) -> float:
+        """phi (s): runs at rate 1 once converged; phi - t is the phase offset."""
+        return float(self._x[2 * self.n])
+
+    @property
+    def y(self) -> np.ndarray:
+        """Position reference, shape (n,), rad."""
+        return self._outputs()[: self.n].copy()
+
+    @property
+    def dy(self) -> np.ndarray:
+        """Velocity reference, shape (n,), rad/s."""
+        return self._outputs()[self.n: 2 * self.n].copy()
+
+    @property
+    def ddy(self) -> np.ndarray:
+        """Acceleration reference (feed-forward), shape (n,), rad/s^2."""
+        return self._outputs()[2 * self.n: 3 * self.n].copy()
+
+    @property
+    def lyapunov(self) -> float:
+        """V3 (bounded) or V1 (unbounded) at the current state: 0 on the desired trajectory."""
+        return float(self._aux[0])
+
+    @property
+    def state(self) -> np.ndarray:
+        """The raw state [s1 (n), s2 (n), phi] (bounded) or [s, ds, phi] (unbounded), a copy."""
+        return self._x.copy()
+
+    @property
+    def motion(self) -> FourierMotion:
+        return self._motion
+
+    @property
+    def period(self) -> float | None:
+        """The period the motion is played at (s); None for a constant posture."""
+        return self._period if self._motion.is_periodic else None
+
+    @property
+    def gamma(self) -> float:
+        return self._gains.gamma
+
+    @property
+    def gains(self) -> Gains:
+        return self._gains
+
+    def desired(self) -> tuple[np.ndarray, np.ndarray]:
+        """(f, f') of the active motion at the current phase, each (n,)."""
+        f, f1, _, _ = self._motion.evaluate(self.phase, self._period)
+        return f, f1
+
+
+class BoundedOscillator(_Oscillator):
+    """The integrated programmable CPG with bounded output (2n+1 states).
+
+    Args:
+        limits: strict joint bounds (rad, rad/s).
+        gains: B, K, D (K_i D_i > B_i^2), gamma, p (see `Gains`).
+        motion: the desired motion; `period` plays it at another period (s), default its own.
+        dt: RK4 step (s).
+        position, velocity: initial output y(0) (n,) rad and dy(0) (n,) rad/s, strictly inside the
+            limits; default: on the desired trajectory at `phase`.
+        phase: initial phi (s).
+    """
+
+    _kind = kernel.BOUNDED
+
+    def __init__(self, limits: JointLimits, gains: Gains, motion: FourierMotion, period: float | None = None,
+                 dt: float = 0.001, position=None, velocity=None, phase: float = 0.0, t: float = 0.0):
+        if motion.n != limits.n:
+            raise CPGError(f"motion '{motion.name}' has {motion.n} joints but the limits have {limits.n}")
+        self.limits = limits
+        self._gain_arrays = gains.broadcast(limits.n, bounded=True)
+        super().__init__(gains, motion, period, dt, phase, t)
+        self._validate_motion(motion, self._period)
+        n = limits.n
+        f, f1, _, _ = motion.evaluate(phase, self._period)
+        pos = f if position is None else as_vector(position, n, "initial.position")
+        vel = (f1 if position is None else np.zeros(n)) if velocity is None else as_vector(velocity, n, "initial.velocity")
+        limits.check_state(pos, vel)
+        self._x[:n] = np.arctanh((pos - limits.center) / limits.half_range)
+        self._x[n: 2 * n] = np.arctanh(vel / limits.max_velocity)
+        self._install(motion, self._period, gains.gamma)
+
+    def _validate_motion(self, motion: FourierMotion, period: float) -> None:
+        _checked(motion, self.limits, period)
+
+    def _psi_p(self, motion: FourierMotion, period: float) -> float:
+        p = self._gains.p
+        if p is None:
+            return 0.0
+        if p == "auto":
+            return 0.0 if _theorem2(motion, self.limits, period) else DEFAULT_SATURATION_P
+        return float(p)
+
+    @property
+    def psi_mode(self) -> Literal["exact", "saturated"]:
+        """Which psi is in use for the active motion: the exact atanh(u) or the smooth saturation."""
+        return "exact" if self._scal[2] == 0.0 else "saturated"
+
+    @property
+    def saturation_p(self) -> float | None:
+        return None if self._scal[2] == 0.0 else float(self._scal[2])
+
+    def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
+        B, K, D = self._gain_arrays
+        offset, cos, sin = motion.coefficients()
+        return reference.Model(offset, cos, sin, 2.0 * math.pi / period, self.limits.center,
+                               self.limits.half_range, self.limits.max_velocity, B, K, D, float(gamma),
+                               self._psi_p(motion, period))
+
+    def terms(self) -> dict[str, np.ndarray]:
+        """All intermediate quantities of math.md section 2 at the current state (reference code)."""
+        return reference.bounded_terms(self._x, self._reference_model)
+
+    def error_s1(self) -> np.ndarray:
+        """e1 = s1 - g_p(phi), shape (n,): the shape-state position error."""
+        return self.terms()["e1"]
+
+
+class UnboundedOscillator(_Oscillator):
+    """The programmable oscillator of paper eq. MDVO (no output bounds). Same API as the bounded one;
+    `limits` is not used and D is ignored."""
+
+    _kind = kernel.UNBOUNDED
+
+    def __init__(self, gains: Gains, motion: FourierMotion, period: float | None = None, dt: float = 0.001,
+                 position=None, velocity=None, phase: float = 0.0, t: float = 0.0):
+        self._gain_arrays = gains.broadcast(motion.n, bounded=False)
+        super().__init__(gains, motion, period, dt, phase, t)
+        n = motion.n
+        f, f1, _, _ = motion.evaluate(phase, self._period)
+        self._x[:n] = f if position is None else as_vector(position, n, "initial.position")
+        self._x[n: 2 * n] = (f1 if position is None else np.zeros(n)) if velocity is None else as_vector(
+            velocity, n, "initial.velocity")
+        self._install(motion, self._period, gains.gamma)
+
+    psi_mode = None
+
+    def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
+        B, K, D = self._gain_arrays
+        offset, cos, sin = motion.coefficients()
+        zeros = np.zeros(motion.n)
+        return reference.Model(offset, cos, sin, 2.0 * math.pi / period, zeros, zeros + 1.0, zeros + 1.0,
+                               B, K, D, float(gamma), 0.0)
+
+
+def _checked(motion: FourierMotion, limits: JointLimits, period: float) -> None:
+    motion.check(limits, period)  # memoised on the motion: free after the first call
+
+
+def _theorem2(motion: FourierMotion, limits: JointLimits, period: float) -> bool:
+    return motion.theorem2_holds(limits, period)
+
+
+def prepare(motion: FourierMotion, limits: JointLimits, period: float | None = None) -> float:
+    """Validate (raising a clear error) and cache everything a switch to (motion, period) needs, so
+    `set_motion` in a real-time loop is cheap. Returns the period that will be played (s)."""
+    period = motion.play_period(period)
+    _checked(motion, limits, period)
+    _theorem2(motion, limits, period)
+    return period
