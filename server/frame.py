@@ -1,0 +1,42 @@
+"""The loop's output sample, as published to the websocket stream and the console."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One loop sample. Arrays have shape (n,) per joint unless stated.
+
+    seq: loop tick counter (increases by the number of loop periods per tick).
+    t: CPG time, s.  phase: CPG phase phi, s.  motion: name of the desired motion.
+    period: period the motion is played at, s (None for a constant posture).
+    q, dq, ddq: reference position (rad), velocity (rad/s), acceleration (rad/s^2).
+    ee: end-effector position of the reference posture, shape (3,), m.
+    mq, mdq: measured position (rad) and velocity (rad/s) of the (simulated) robot.
+    """
+
+    seq: int
+    t: float
+    phase: float
+    motion: str
+    period: float | None
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    ee: np.ndarray
+    mq: np.ndarray
+    mdq: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {"seq": self.seq, "t": self.t, "phase": self.phase, "motion": self.motion,
+                "period": self.period, "q": self.q.tolist(), "dq": self.dq.tolist(),
+                "ddq": self.ddq.tolist(), "ee": self.ee.tolist(), "mq": self.mq.tolist(),
+                "mdq": self.mdq.tolist()}
+
+    def to_json(self) -> str:
+        return json.dumps(self.as_dict(), separators=(",", ":"), allow_nan=False)
