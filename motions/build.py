@@ -18,8 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from cpg.errors import InfeasibleMotionError, PeriodTooShortError
-from cpg.motion import ConstantMotion, FourierMotion
+from cpg import ConstantMotion, FourierMotion, InfeasibleMotionError, PeriodTooShortError
 from motions.fitting import fit_loop
 from motions.library import LIBRARY_FORMAT, default_directory, entry_from_record
 from motions.ik import IKError, check_within_limits, solve_loop, solve_pose

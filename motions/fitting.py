@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from cpg.motion import FourierMotion
+from cpg import FourierMotion
 from motions.robots import Robot
 
 #: The fit error is checked on a grid this many times finer than the IK samples.

@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
-from cpg.motion import ConstantMotion, FourierMotion
+from cpg import ConstantMotion, FourierMotion
 from motions.paths import PointPath, TaskPath
 
 LIBRARY_FORMAT = 1

@@ -18,10 +18,7 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-try:  # TEMP until cpg/__init__.py lands
-    from cpg import Gains, JointLimits
-except ImportError:
-    from cpg.params import Gains, JointLimits
+from cpg import Gains, JointLimits
 
 
 def _pybullet_data_file(relative: str) -> str:

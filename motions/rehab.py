@@ -1,0 +1,325 @@
+"""The paper's passive-rehabilitation experiment on the KUKA iiwa, end to end.
+
+The CPG (bounded oscillator, B = 15, K = 10, D = 25, gamma = 10) starts at the centre posture and
+follows the therapist's timeline of library motions; the simulated arm (`motions.sim`) follows the
+CPG's reference. `run_rehab` returns the sampled run, `check_rehab` the paper's acceptance checks:
+
+- in each settled window the reference end effector stays within 1 mm of its desired circle;
+- at the end it is within 1 mm of the centre;
+- every reference sample is strictly inside the position limits and under the speed limit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cpg import BoundedOscillator, Gains, StepStatus
+from motions.library import Library, MotionEntry, load_library
+from motions.robots import Robot, load_robot
+from motions.sim import SimulatedRobot
+
+
+@dataclass(frozen=True)
+class Event:
+    """At time t (s) switch to `motion` played at `period` (s; None for a posture)."""
+
+    t: float
+    motion: str
+    period: float | None = None
+
+
+@dataclass(frozen=True)
+class CheckWindow:
+    """In [start, end) s the end effector must be within `tolerance` (m) of `motion`'s path."""
+
+    start: float
+    end: float
+    motion: str
+    tolerance: float = 1e-3
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """A scenario: events, duration (s), settled windows to check, 3-D figure windows (s)."""
+
+    events: tuple[Event, ...]
+    duration: float
+    checks: tuple[CheckWindow, ...]
+    figure_windows: tuple[tuple[float, float], ...]
+    start_posture: str = "centre"
+    end_tolerance: float = 1e-3
+
+
+#: The paper's timeline (scenarios.md, A) with the issue's settled windows.
+PAPER_TIMELINE = Timeline(
+    events=(
+        Event(0.0, "horizontal_circle", 10.0),
+        Event(26.0, "horizontal_circle", 7.0),
+        Event(48.0, "vertical_circle", 7.0),
+        Event(72.0, "horizontal_circle", 15.0),
+        Event(100.0, "centre"),
+    ),
+    duration=120.0,
+    checks=(
+        CheckWindow(20.0, 26.0, "horizontal_circle"),
+        CheckWindow(40.0, 48.0, "horizontal_circle"),
+        CheckWindow(60.0, 72.0, "vertical_circle"),
+        CheckWindow(90.0, 100.0, "horizontal_circle"),
+    ),
+    figure_windows=((0.0, 20.0), (20.0, 40.0), (40.0, 65.0), (65.0, 85.0), (85.0, 120.0)),
+)
+
+#: The paper's gains for the arm.
+PAPER_GAINS = Gains(B=15.0, K=10.0, D=25.0, gamma=10.0)
+
+#: Patient's forearm and hand resting on the handle, unknown to the controller (ours).
+DEFAULT_PAYLOAD_KG = 2.0
+
+
+@dataclass
+class RehabRun:
+    """A sampled run. Arrays have one row per sample (every `sample_every` control steps).
+
+    Attributes:
+        t (N,) s; phase (N,) s; motion (N,) int index into `motion_names`; period (N,) s (nan: posture);
+        q, dq, ddq (N, n) reference rad, rad/s, rad/s^2; ee (N, 3) reference end effector m;
+        mq, mdq (N, n) measured rad, rad/s; mee (N, 3) measured end effector m;
+        faults: CPG steps that did not return OK; wall_s: seconds the simulation took.
+    """
+
+    robot: Robot
+    library: Library
+    timeline: Timeline
+    motion_names: list[str]
+    t: np.ndarray
+    phase: np.ndarray
+    motion: np.ndarray
+    period: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    ee: np.ndarray
+    mq: np.ndarray
+    mdq: np.ndarray
+    mee: np.ndarray
+    faults: int
+    wall_s: float
+    dt: float
+    payload_mass: float
+
+    def motion_at(self, t: float) -> str:
+        """Name of the motion commanded at time t (s)."""
+        active = [e for e in self.timeline.events if e.t <= t]
+        return active[-1].motion if active else self.timeline.start_posture
+
+
+def run_rehab(
+    timeline: Timeline = PAPER_TIMELINE,
+    *,
+    robot: Robot | None = None,
+    library: Library | None = None,
+    gains: Gains = PAPER_GAINS,
+    dt: float = 0.001,
+    sample_every: int = 10,
+    payload_mass: float = DEFAULT_PAYLOAD_KG,
+    progress: bool = False,
+) -> RehabRun:
+    """Run `timeline` with the CPG and the simulated iiwa; sample every `sample_every` steps of dt (s)."""
+    robot = load_robot("iiwa") if robot is None else robot
+    library = load_library(robot.name) if library is None else library
+    start = library.get(timeline.start_posture)
+    if start.periodic:
+        raise ValueError(f"start posture {timeline.start_posture!r} is a periodic motion, not a posture")
+    for ev in timeline.events:
+        entry = library.get(ev.motion)
+        if entry.periodic:
+            entry.check_period(ev.period if ev.period is not None else entry.nominal_period)
+    events = sorted(timeline.events, key=lambda e: e.t)
+    motion_names = sorted({timeline.start_posture, *(e.motion for e in events)})
+    code = {name: i for i, name in enumerate(motion_names)}
+
+    q0 = start.motion.position
+    osc = BoundedOscillator(robot.limits, gains, start.motion, dt=dt, position=q0, velocity=np.zeros(robot.n))
+    sim = SimulatedRobot(robot, dt=dt, q0=q0, payload_mass=payload_mass)
+    sim.settle(q0)  # the arm holds the start posture, payload carried, before t = 0
+
+    total_steps = int(round(timeline.duration / dt))
+    rows = total_steps // sample_every + 1
+    n = robot.n
+    out = {k: np.empty((rows, n)) for k in ("q", "dq", "ddq", "mq", "mdq")}
+    t_arr, phase, motion_idx, period = (np.empty(rows), np.empty(rows), np.empty(rows, dtype=np.int64), np.empty(rows))
+    event_steps = [(int(round(ev.t / dt)), ev) for ev in events]
+    current = start.name
+    current_period = math.nan
+    faults = 0
+
+    def record(row: int, step: int, mq, mdq) -> None:
+        t_arr[row] = step * dt
+        phase[row] = osc.phase
+        motion_idx[row] = code[current]
+        period[row] = current_period
+        out["q"][row], out["dq"][row], out["ddq"][row] = osc.y, osc.dy, osc.ddy
+        out["mq"][row], out["mdq"][row] = mq, mdq
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(timeline.duration), desc="rehab scenario", unit="sim s", disable=None,
+                   bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}]")
+    wall0 = time.perf_counter()
+    next_event = 0
+    mq, mdq = sim.q, sim.dq
+    row = 0
+    for step in range(total_steps + 1):
+        while next_event < len(event_steps) and event_steps[next_event][0] == step:
+            ev = event_steps[next_event][1]
+            entry = library.get(ev.motion)
+            period_now = None if not entry.periodic else (ev.period or entry.nominal_period)
+            if ev.motion == current and entry.periodic:
+                osc.set_period(period_now)
+            else:
+                osc.set_motion(entry.motion, period_now)
+            current, current_period = ev.motion, (math.nan if period_now is None else period_now)
+            next_event += 1
+        if step % sample_every == 0:
+            record(row, step, mq, mdq)
+            row += 1
+            if bar is not None and step % 1000 == 0 and step:
+                bar.update(1)
+        if step == total_steps:
+            break
+        if osc.step() != StepStatus.OK:
+            faults += 1
+        mq, mdq = sim.step(osc.y, osc.dy, osc.ddy)
+    if bar is not None:
+        bar.update(bar.total - bar.n)
+        bar.close()
+    wall = time.perf_counter() - wall0
+    rows = row
+    ee = robot.forward_kinematics_many(out["q"][:rows])
+    mee = robot.forward_kinematics_many(out["mq"][:rows])
+    return RehabRun(
+        robot=robot, library=library, timeline=timeline, motion_names=motion_names,
+        t=t_arr[:rows], phase=phase[:rows], motion=motion_idx[:rows], period=period[:rows],
+        q=out["q"][:rows], dq=out["dq"][:rows], ddq=out["ddq"][:rows], ee=ee,
+        mq=out["mq"][:rows], mdq=out["mdq"][:rows], mee=mee, faults=faults, wall_s=wall, dt=dt,
+        payload_mass=payload_mass,
+    )
+
+
+def distance_to_path(points: np.ndarray, entry: MotionEntry, count: int = 4096) -> np.ndarray:
+    """Distance (m) from each of points (N, 3) to `entry`'s closed task path (a polyline of `count` points).
+
+    Exact point-to-segment distance on the two segments next to the nearest vertex; for a 10 cm
+    circle the polyline is within r (1 - cos(pi / count)) = 3e-8 m of the curve.
+    """
+    from scipy.spatial import cKDTree
+
+    path = entry.task_path(count=count)
+    if not entry.periodic:
+        return np.linalg.norm(points - path[0], axis=1)
+    _, idx = cKDTree(path).query(points)
+    best = np.full(points.shape[0], np.inf)
+    for a_idx, b_idx in ((idx - 1) % count, idx), (idx, (idx + 1) % count):
+        a, b = path[a_idx], path[b_idx]
+        ab = b - a
+        s = np.clip(np.einsum("ij,ij->i", points - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+        d = np.linalg.norm(points - (a + s[:, None] * ab), axis=1)
+        best = np.minimum(best, d)
+    return best
+
+
+@dataclass
+class CheckResult:
+    """One acceptance check: what, the measured value, the bound, passed."""
+
+    name: str
+    value: float
+    bound: float
+    unit: str
+    passed: bool
+
+    def line(self) -> str:
+        mark = "PASS" if self.passed else "FAIL"
+        return f"[{mark}] {self.name}: {self.value:.4g} {self.unit} (bound {self.bound:.4g} {self.unit})"
+
+
+@dataclass
+class RehabReport:
+    """All checks plus tracking figures (reported, not bounded)."""
+
+    checks: list[CheckResult]
+    tracking: dict = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def lines(self) -> list[str]:
+        out = [c.line() for c in self.checks]
+        out += [f"[info] {k}: {v:.4g}" for k, v in self.tracking.items()]
+        return out
+
+
+def check_rehab(run: RehabRun) -> RehabReport:
+    """The issue's acceptance checks on a run, plus the measured-vs-reference tracking figures."""
+    checks: list[CheckResult] = []
+    tl = run.timeline
+    for w in tl.checks:
+        sel = (run.t >= w.start) & (run.t < w.end)
+        if not sel.any():
+            raise ValueError(f"check window [{w.start}, {w.end}) s has no samples (run lasts {run.t[-1]:.1f} s)")
+        d = distance_to_path(run.ee[sel], run.library.get(w.motion))
+        checks.append(CheckResult(f"ee distance to {w.motion} in [{w.start:g}, {w.end:g}) s", float(d.max()) * 1e3,
+                                  w.tolerance * 1e3, "mm", bool(d.max() <= w.tolerance)))
+    end_motion = run.motion_at(run.t[-1])
+    end = run.library.get(end_motion)
+    d_end = float(distance_to_path(run.ee[-1:], end)[0])
+    checks.append(CheckResult(f"ee distance to {end_motion} at t = {run.t[-1]:g} s", d_end * 1e3,
+                              tl.end_tolerance * 1e3, "mm", d_end <= tl.end_tolerance))
+    lim = run.robot.limits
+    margin = np.minimum(run.q - lim.lower, lim.upper - run.q).min()
+    checks.append(CheckResult("smallest reference distance to a position limit", math.degrees(margin), 0.0, "deg",
+                              bool(margin > 0)))
+    speed = float(np.max(np.abs(run.dq) / lim.max_velocity))
+    vmax = float(np.degrees(lim.max_velocity.min()))
+    checks.append(CheckResult("largest reference joint speed", speed * vmax, vmax, "deg/s",
+                              bool(np.all(np.abs(run.dq) < lim.max_velocity))))
+    checks.append(CheckResult("CPG steps not OK", float(run.faults), 0.0, "steps", run.faults == 0))
+    ee_err = np.linalg.norm(run.mee - run.ee, axis=1)
+    q_err = np.abs(run.mq - run.q)
+    tracking = {
+        "measured vs reference: max |mq - q| (deg)": float(np.degrees(q_err.max())),
+        "measured vs reference: RMS |mq - q| (deg)": float(np.degrees(np.sqrt(np.mean(q_err**2)))),
+        "measured vs reference: max |mdq - dq| (deg/s)": float(np.degrees(np.abs(run.mdq - run.dq).max())),
+        "measured vs reference: max end-effector distance (mm)": float(ee_err.max() * 1e3),
+        "measured vs reference: RMS end-effector distance (mm)": float(np.sqrt(np.mean(ee_err**2)) * 1e3),
+        "measured: max |mdq| (deg/s)": float(np.degrees(np.abs(run.mdq).max())),
+        "simulated payload (kg)": run.payload_mass,
+        "simulation wall time (s)": run.wall_s,
+    }
+    return RehabReport(checks, tracking)
+
+
+def csv_columns(n: int) -> list[str]:
+    """CSV header: t, phase, motion, q1..qn, dq1..dqn, ee_x, ee_y, ee_z, mq1..mqn, mdq1..mdqn."""
+    return (["t", "phase", "motion"] + [f"q{i}" for i in range(1, n + 1)] + [f"dq{i}" for i in range(1, n + 1)]
+            + ["ee_x", "ee_y", "ee_z"] + [f"mq{i}" for i in range(1, n + 1)] + [f"mdq{i}" for i in range(1, n + 1)])
+
+
+def write_csv(run: RehabRun, path: str) -> None:
+    """Write the run as CSV (units: s, s, name, rad, rad/s, m, rad, rad/s)."""
+    numeric = np.hstack([run.q, run.dq, run.ee, run.mq, run.mdq])
+    names = np.asarray(run.motion_names)[run.motion]
+    with open(path, "w") as fh:
+        fh.write(",".join(csv_columns(run.robot.n)) + "\n")
+        fmt = ",".join(["%.10g"] * numeric.shape[1])
+        for k in range(numeric.shape[0]):
+            fh.write(f"{run.t[k]:.3f},{run.phase[k]:.9g},{names[k]},")
+            fh.write(fmt % tuple(numeric[k]))
+            fh.write("\n")
