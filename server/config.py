@@ -36,7 +36,9 @@ class Settings(BaseSettings):
     loop_rate: float = Field(1000.0, ge=10, le=10000, description="CPG loop rate, Hz (dt = 1/rate)")
     simulate: bool = Field(True, description="run the simulated robot (motions.sim) every loop tick")
     phase_on_switch: Literal["keep", "nearest"] = Field(
-        "nearest", description="phase after a motion switch: keep it, or jump to the nearest point")
+        "keep", description="phase after a motion switch or resume: keep it running (the paper), "
+                            "or re-anchor at the nearest point of the new cycle (costs ~25 ms of "
+                            "loop time per switch)")
     converged_threshold: float = Field(
         1e-4, gt=0, description="`converged` is true when the Lyapunov value is below this")
     token: str | None = Field(
@@ -54,6 +56,8 @@ class Settings(BaseSettings):
     switch_interval_s: float = Field(
         0.0002, gt=0, le=0.005,
         description="Python GIL switch interval; short so the loop thread wakes on time")
+    max_stream_clients: int = Field(
+        256, ge=1, description="most websocket stream clients at once (more are refused, code 1013)")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info")
 
     @field_validator("period", "gamma")

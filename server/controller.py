@@ -384,14 +384,16 @@ class Controller:
         request: dict[str, Any] = {}
         with self._command_lock:
             self._cancel_program_locked(client, reason="hold")
-            cpg = self._cpg
+            # the posture to hold: the newest output (at most one loop period old), validated
+            # and prepared here so the switch inside the loop is cheap
+            posture = self._cpg.ConstantMotion(self._latest.q, name=HOLD_MOTION)
+            self._cpg.prepare(posture, self.limits, None)
 
             def apply() -> dict[str, Any]:
                 previous = self._setpoint
                 if previous.held:
                     return self._accepted("hold", client, request, previous, previous,
                                           "already holding")
-                posture = cpg.ConstantMotion(self._osc.y, name=HOLD_MOTION)
                 self._osc.set_motion(posture, None, phase_on_switch="keep")
                 self._resume_to = previous
                 self._setpoint = Setpoint(motion=HOLD_MOTION, period=None, gamma=previous.gamma,
@@ -578,7 +580,9 @@ class Controller:
             raise CommandError(422, f"period must be in (0, {self.settings.max_period:g}] s, "
                                     f"got {target:g}", {"key": "period"})
         try:
-            info.motion.check(self.limits, period=target)
+            # the CPG's own validation; also caches what set_motion needs, so the switch is
+            # cheap inside the loop (under 1 ms)
+            cpg.prepare(info.motion, self.limits, target)
         except cpg.PeriodTooShortError as exc:
             raise CommandError(
                 422, f"period {target:g} s is too short for motion {info.name!r}: T_min = "

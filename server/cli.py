@@ -1,0 +1,123 @@
+"""`icpg serve`: the REST/websocket API (uvicorn, main thread), the CPG loop (background thread)
+and the therapist console (web.console, when installed).
+
+Every Settings field is a flag (`--loop-rate 500`, `--no-simulate`, ...) and an environment
+variable (`ICPG_LOOP_RATE=500`); a flag beats the variable, which beats the default. SIGINT and
+SIGTERM stop the server gracefully: uvicorn closes the port, then the console and the loop
+stop and the history is flushed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import typing
+from typing import Any
+
+from pydantic import ValidationError
+
+from server.config import Settings
+
+log = logging.getLogger("icpg.serve")
+
+# flags with a shorter spelling than the field name
+_SHORT = {"loop_rate": "--rate", "history_path": "--history", "cors_origins": "--cors-origin"}
+
+
+def _flag(name: str) -> str:
+    return _SHORT.get(name, "--" + name.replace("_", "-"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="icpg serve",
+        description="Serve safe CPG joint references over REST and websocket, with the "
+                    "therapist console. Each flag also has an ICPG_<NAME> environment variable.")
+    for name, field in Settings.model_fields.items():
+        help_text = f"{field.description or ''} (env ICPG_{name.upper()}; default {field.default!r})"
+        annotation = field.annotation
+        if annotation is bool:
+            parser.add_argument(_flag(name), dest=name, action=argparse.BooleanOptionalAction,
+                                default=None, help=help_text)
+        elif typing.get_origin(annotation) is list:
+            parser.add_argument(_flag(name), dest=name, action="append", default=None,
+                                metavar="ORIGIN", help=help_text + "; repeat for several")
+        else:
+            parser.add_argument(_flag(name), dest=name, default=None, metavar=name.split("_")[-1].upper(),
+                                help=help_text)
+    return parser
+
+
+def settings_from_args(argv: list[str]) -> Settings:
+    """Settings from the environment, overridden by the flags in argv (raises SystemExit 2)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    overrides: dict[str, Any] = {k: v for k, v in vars(args).items() if v is not None}
+    try:
+        return Settings(**overrides)
+    except ValidationError as exc:
+        problems = "; ".join(f"{_flag(str(e['loc'][0])) if e['loc'] else '?'}: {e['msg']}"
+                             for e in exc.errors())
+        parser.error(problems)
+        raise  # unreachable
+
+
+def _start_console(controller: Any, settings: Settings) -> Any:
+    if not settings.console:
+        return None
+    try:
+        from web.console import Console
+    except ImportError as exc:
+        log.warning("console not started: web.console is not importable (%s); serving the API only", exc)
+        return None
+    try:
+        console = Console(controller, settings.host, settings.console_port)
+        console.start()
+    except Exception:  # noqa: BLE001 - the API keeps serving without the console
+        log.exception("console could not start on %s:%d; serving the API only",
+                      settings.host, settings.console_port)
+        return None
+    log.info("console on http://%s:%d", settings.host, settings.console_port)
+    return console
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the service until SIGINT/SIGTERM; returns the exit status."""
+    settings = settings_from_args(list(sys.argv[1:] if argv is None else argv))
+    logging.basicConfig(level=settings.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import uvicorn
+
+    from server.app import create_app
+    from server.controller import Controller
+
+    sys.setswitchinterval(settings.switch_interval_s)
+    try:
+        controller = Controller(settings)
+    except Exception as exc:  # noqa: BLE001 - one clear line, not a traceback
+        print(f"icpg serve: {exc}", file=sys.stderr)
+        return 2
+    app = create_app(controller)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port,
+                            log_level=settings.log_level, ws_ping_interval=20.0,
+                            ws_ping_timeout=20.0, lifespan="on", timeout_graceful_shutdown=3)
+    server = uvicorn.Server(config)
+    # uvicorn re-raises the signal it caught once it has shut down; these handlers make that
+    # re-raise harmless so the cleanup below runs (loop stopped, history flushed)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: log.info("signal %d: shutting down", signum))
+    controller.start()
+    console = _start_console(controller, settings)
+    try:
+        server.run()
+    finally:
+        if console is not None:
+            try:
+                console.stop()
+            except Exception:  # noqa: BLE001
+                log.exception("console did not stop cleanly")
+        controller.stop()
+        log.info("stopped; history flushed to %s", settings.history_path)
+    return 0 if server.started else 1

@@ -1,0 +1,1 @@
+"""REST routes: `status` (read-only views) and `commands` (state-changing calls)."""

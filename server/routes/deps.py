@@ -1,0 +1,47 @@
+"""FastAPI dependencies: the controller, the caller's identity, and the bearer-token check."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from server.controller import CommandError, Controller
+
+
+def get_controller(request: Request) -> Controller:
+    return request.app.state.controller
+
+
+def client_id(request: Request) -> str:
+    """`http <host>:<port>`, plus the caller's self-chosen name from `X-ICPG-Client`."""
+    peer = request.client
+    where = f"{peer.host}:{peer.port}" if peer else "unknown"
+    name = request.headers.get("x-icpg-client", "")[:80]
+    name = "".join(ch for ch in name if ch.isprintable())
+    return f"http {where}" + (f" ({name})" if name else "")
+
+
+ControllerDep = Annotated[Controller, Depends(get_controller)]
+ClientDep = Annotated[str, Depends(client_id)]
+
+
+def require_token(request: Request, controller: ControllerDep, client: ClientDep) -> None:
+    """When ICPG_TOKEN is set, refuse (401) a state-changing call without the right
+    `Authorization: Bearer <token>`; the refusal is recorded in the history."""
+    token = controller.settings.token
+    if not token:
+        return
+    header = request.headers.get("authorization", "")
+    scheme, _, given = header.partition(" ")
+    if scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode(), token.encode()):
+        return
+    message = ("missing bearer token: send `Authorization: Bearer <token>`" if not header
+               else "wrong bearer token")
+    controller.refuse("auth", client=client, status_code=401, message=message,
+                      request={"method": request.method, "path": request.url.path})
+    raise CommandError(401, message, {})
+
+
+AuthDep = Depends(require_token)

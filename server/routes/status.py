@@ -1,0 +1,63 @@
+"""Read-only views: health, robot, motions, state, recording, history."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import PlainTextResponse
+
+from server.routes import schemas
+from server.routes.deps import ControllerDep
+
+router = APIRouter(prefix="/api", tags=["status"])
+
+
+@router.get("/health", response_model=schemas.Health)
+def health(controller: ControllerDep) -> dict:
+    """`ok`, or `degraded` with the reasons (loop fault in the last ICPG_FAULT_HOLD_S s, loop
+    thread not running, history write errors)."""
+    return controller.health()
+
+
+@router.get("/robot", response_model=schemas.Robot)
+def robot(controller: ControllerDep) -> dict:
+    """Joint names, limits (rad, rad/s), gains, loop rate."""
+    return controller.robot_info()
+
+
+@router.get("/motions", response_model=list[schemas.MotionInfo])
+def motions(controller: ControllerDep) -> list[dict]:
+    """The motion library: name, kind, nominal period (s), T_min (s, computed by the server from
+    the robot's velocity limit), description."""
+    return controller.motion_list()
+
+
+@router.get("/state", response_model=schemas.State)
+def state(controller: ControllerDep) -> dict:
+    """The newest loop sample plus mode, Lyapunov value, `converged`, program and loop timing."""
+    return controller.state()
+
+
+@router.get("/recording.csv", response_class=PlainTextResponse,
+            responses={200: {"content": {"text/csv": {}}}})
+def recording(controller: ControllerDep,
+              seconds: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
+                                                     description="only the last this many s")] = None
+              ) -> PlainTextResponse:
+    """The last ICPG_RECORD_SECONDS s of reference (q, dq, ddq, ee) and measured (mq, mdq)
+    trajectory at ICPG_RECORD_RATE Hz, one row per sample."""
+    text = controller.recording.to_csv(seconds)
+    return PlainTextResponse(text, media_type="text/csv",
+                             headers={"Content-Disposition": 'attachment; filename="recording.csv"'})
+
+
+@router.get("/history", response_model=schemas.HistoryPage)
+def history(controller: ControllerDep,
+            limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+            offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
+            kind: Annotated[str | None, Query(max_length=40)] = None,
+            accepted: Annotated[Literal["true", "false"] | None, Query()] = None) -> dict:
+    """The session record, newest first: every accepted command and every refusal."""
+    flag = None if accepted is None else accepted == "true"
+    return controller.history_page(limit=limit, offset=offset, kind=kind, accepted=flag)
