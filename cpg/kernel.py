@@ -5,9 +5,10 @@ Layout of the packed arguments (built once per motion switch by `pack_params`):
     coef:   shape (n, 1 + 2m) = [offset | cos (m) | sin (m)]
     scal:   shape (4,) = omega (rad/s), gamma, p (0 = exact psi), kind (0 bounded, 1 unbounded)
     trig:   shape (2, m) scratch for cos(k omega phi), sin(k omega phi)
+Kernels use error_model="numpy": a division by zero gives inf (caught as NONFINITE), never raises.
 State x (2n+1,) and its derivative k (2n+1,) travel together: RK4's last evaluation at the new
 state is kept as the next step's first stage (first-same-as-last), and it gives the outputs
-(ddy) at no extra cost. aux (2,) holds V and max |u| at the current state.
+(ddy) at no extra cost. aux (3,) holds V, max |u| and the fast (stiff) rate at the current state.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def pack_params(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return params, coef, scal
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fill_trig(phi, omega, m, trig):
     # cos(k w phi), sin(k w phi) by the angle-addition recurrence: two libm calls per evaluation
     c1 = math.cos(omega * phi)
@@ -41,7 +42,7 @@ def _fill_trig(phi, omega, m, trig):
         trig[1, k] = sk
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _desired_joint(j, coef, trig, m, omega):
     f = coef[j, 0]
     f1 = 0.0
@@ -58,9 +59,13 @@ def _desired_joint(j, coef, trig, m, omega):
     return f, f1, f2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def rhs(x, params, coef, scal, trig, out, aux):
-    """dx/dt into `out`, V into aux[0], max |u| into aux[1]; returns a status code."""
+    """dx/dt into `out`, V into aux[0], max |u| into aux[1], the fast rate into aux[2]; returns a status.
+
+    The fast rate (1/s) is max_j (D_j / B_j) d_v,j / J_s1,j: the damping of s2 near a position limit,
+    the stiff mode that explicit RK4 can only follow while dt times it stays below ~2.8.
+    """
     n = params.shape[1]
     m = (coef.shape[1] - 1) // 2
     omega, gamma, p, kind = scal[0], scal[1], scal[2], scal[3]
@@ -69,6 +74,7 @@ def rhs(x, params, coef, scal, trig, out, aux):
     V = 0.0
     W = 0.0
     umax = 0.0
+    fast = 0.0
     if kind == UNBOUNDED:
         for j in range(n):
             f, f1, f2 = _desired_joint(j, coef, trig, m, omega)
@@ -120,12 +126,15 @@ def rhs(x, params, coef, scal, trig, out, aux):
             psi_phi = dsat * J_s1 / (J_psi * J_gp) * (f2 + 2.0 * d_v * d_v * a * b * b / J_gp)
             psi_t = -2.0 * dsat * d_v * d_v * t1 * t2 * b / (J_psi * J_gp)
             W += (D * e1 + B * e2) * dg_p + (B * e1 + K * e2) * psi_phi
+            if D / B * d_v / J_s1 > fast:
+                fast = D / B * d_v / J_s1
             out[j] = d_v * t2 / J_s1
             out[n + j] = psi_phi + psi_t - B * e1 - K * e2 - D / B * d_v / J_s1 * (t2 - sat_u)
             V += 0.5 * (D * e1 * e1 + 2.0 * B * e1 * e2 + K * e2 * e2)
     out[2 * n] = 1.0 + gamma * W
     aux[0] = V
     aux[1] = umax
+    aux[2] = fast
     if kind == BOUNDED and p == 0.0 and umax >= 1.0:
         return PSI_DOMAIN
     for i in range(2 * n + 1):
@@ -136,7 +145,7 @@ def rhs(x, params, coef, scal, trig, out, aux):
     return OK
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
     on return. work: shape (5, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged."""
@@ -146,7 +155,16 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
     k3 = work[2]
     k4 = work[3]
     kn = work[4]
-    aux_new = np.empty(2)
+    aux_new = np.empty(3)
+    for i in range(N):
+        if not math.isfinite(k[i]):
+            # the cached derivative is bad (the state is stuck): re-evaluate to report why
+            st = rhs(x, params, coef, scal, trig, kn, aux_new)
+            if st != OK:
+                return st
+            for q in range(N):
+                k[q] = kn[q]
+            break
     for i in range(N):
         xs[i] = x[i] + 0.5 * dt * k[i]
     st = rhs(xs, params, coef, scal, trig, k2, aux_new)
@@ -174,10 +192,115 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
         k[i] = kn[i]
     aux[0] = aux_new[0]
     aux[1] = aux_new[1]
+    aux[2] = aux_new[2]
     return OK
 
 
-@njit(cache=True, nogil=True)
+#: Stiff fallback: no state component may change by more than this per sub-step.
+MAX_SUBSTEP_CHANGE = 0.05
+#: Explicit RK4 is used while dt * (fast rate) stays below this (its real-axis stability bound is 2.78).
+RK4_STABLE = 2.0
+#: Give up (and keep the state) after this many sub-steps within one step.
+MAX_SUBSTEPS = 4000
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
+    """One linearly implicit (Rosenbrock) Euler step: solve (I - h J) dx = h f(x), J by differences.
+
+    L-stable, so the fast mode of a near-limit state (eigenvalue ~ -(D/B) d_v / J_s1, up to 1e10/s)
+    does not limit h. On success x, k (= f(x_new)) and aux are updated; otherwise left unchanged.
+    """
+    N = x.shape[0]
+    xs = work[0]
+    fc = work[1]
+    kn = work[4]
+    aux_new = np.empty(3)
+    for c in range(N):
+        for i in range(N):
+            xs[i] = x[i]
+        delta = 1e-7 * max(1.0, abs(x[c]))
+        xs[c] = x[c] + delta
+        st = rhs(xs, params, coef, scal, trig, fc, aux_new)
+        if st == PSI_DOMAIN:
+            return st
+        for i in range(N):
+            jac[i, c] = -h * (fc[i] - k[i]) / delta
+        jac[c, c] += 1.0
+    for i in range(N * N):
+        if not math.isfinite(jac.ravel()[i]):
+            return NONFINITE
+    dx = np.linalg.solve(jac, h * k)
+    for i in range(N):
+        xs[i] = x[i] + dx[i]
+        if not math.isfinite(xs[i]):
+            return NONFINITE
+    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
+    if st != OK:
+        return st
+    for i in range(N):
+        x[i] = xs[i]
+        k[i] = kn[i]
+    aux[0] = aux_new[0]
+    aux[1] = aux_new[1]
+    aux[2] = aux_new[2]
+    return OK
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
+    """One step of dt that survives stiff moments.
+
+    Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (math.md section 5): from 1e-9 rad
+    off a limit, moving towards it, s2 has a mode with a time constant below a nanosecond while the
+    motion itself stays O(1). When the plain RK4 step fails, dt is covered by implicit Euler sub-steps
+    sized so that no state component moves by more than MAX_SUBSTEP_CHANGE. The same happens, without
+    trying RK4 first, whenever dt times the fast rate (aux[2]) is beyond RK4's stability region. backup: (3, 2n+1) and
+    jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
+    """
+    if aux[2] * dt < RK4_STABLE:
+        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work)
+        if st != NONFINITE:
+            return st
+    N = x.shape[0]
+    for i in range(N):
+        backup[0, i] = x[i]
+        backup[1, i] = k[i]
+    backup[2, 0] = aux[0]
+    backup[2, 1] = aux[1]
+    backup[2, 2] = aux[2]
+    remaining = dt
+    count = 0
+    shrink = 1.0
+    while remaining > 1e-12 * dt and count < MAX_SUBSTEPS:
+        kmax = 0.0
+        for i in range(N):
+            if abs(k[i]) > kmax:
+                kmax = abs(k[i])
+        h = remaining
+        if kmax * h > MAX_SUBSTEP_CHANGE * shrink:
+            h = MAX_SUBSTEP_CHANGE * shrink / kmax
+        st = implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac)
+        count += 1
+        if st == OK:
+            remaining -= h
+            shrink = min(1.0, shrink * 4.0)
+        elif st == NONFINITE and shrink > 1e-6:
+            shrink *= 0.125
+        else:
+            break
+    if remaining > 1e-12 * dt:
+        for i in range(N):
+            x[i] = backup[0, i]
+            k[i] = backup[1, i]
+        aux[0] = backup[2, 0]
+        aux[1] = backup[2, 1]
+        aux[2] = backup[2, 2]
+        return st if st != OK else NONFINITE
+    return OK
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def outputs(x, k, aux, params, scal, out):
     """Fill out (3n+1,) = [y (n), dy (n), ddy (n), V] from the state and its derivative."""
     n = params.shape[1]
@@ -196,7 +319,7 @@ def outputs(x, k, aux, params, scal, out):
     out[3 * n] = aux[0]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, first_step, samples, row0):
     """Run up to `steps` RK4 steps. After a step whose global index (first_step + i + 1) is a
     multiple of sample_every, write a row [phase, y, dy, ddy, V] into samples[row], row from row0.
@@ -204,8 +327,10 @@ def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, 
     row = row0
     out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
     n = params.shape[1]
+    backup = np.empty((3, x.shape[0]))
+    jac = np.empty((x.shape[0], x.shape[0]))
     for i in range(steps):
-        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work)
+        st = robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac)
         if st != OK:
             return i, row - row0, st
         if sample_every > 0 and (first_step + i + 1) % sample_every == 0 and row < samples.shape[0]:
@@ -217,8 +342,10 @@ def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, 
     return steps, row - row0, OK
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def step_batch(X, Kd, A, dt, params, coef, scal, trig, work, status):
     """One RK4 step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, 2)."""
+    backup = np.empty((3, X.shape[1]))
+    jac = np.empty((X.shape[1], X.shape[1]))
     for i in range(X.shape[0]):
-        status[i] = rk4_step(X[i], Kd[i], A[i], dt, params, coef, scal, trig, work)
+        status[i] = robust_step(X[i], Kd[i], A[i], dt, params, coef, scal, trig, work, backup, jac)

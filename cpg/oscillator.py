@@ -55,8 +55,10 @@ class _Oscillator:
         n = motion.n
         self._x = np.zeros(2 * n + 1)
         self._k = np.zeros(2 * n + 1)
-        self._aux = np.zeros(2)
+        self._aux = np.zeros(3)
         self._work = np.zeros((5, 2 * n + 1))
+        self._backup = np.zeros((3, 2 * n + 1))
+        self._jac = np.zeros((2 * n + 1, 2 * n + 1))
         self._out = np.zeros(3 * n + 1)
         self._out_valid = False
         self._x[2 * n] = phase
@@ -88,8 +90,8 @@ class _Oscillator:
     # -- stepping ------------------------------------------------------------------------------
     def step(self) -> StepStatus:
         """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
-        st = kernel.rk4_step(self._x, self._k, self._aux, self.dt, self._params, self._coef,
-                             self._scal, self._trig, self._work)
+        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, self._params, self._coef,
+                                self._scal, self._trig, self._work, self._backup, self._jac)
         if st == kernel.OK:
             self._steps += 1
             self._out_valid = False
