@@ -57,7 +57,10 @@ class FourierMotion:
 
     @staticmethod
     def _matrix(value, n: int, key: str) -> np.ndarray:
-        arr = np.array(value, dtype=np.float64)
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CPGError(f"{key}: expected {n} rows of equal length (joints x harmonics) of numbers") from None
         if arr.ndim == 1 and arr.size == 0:
             arr = arr.reshape(n, 0)
         if arr.ndim != 2 or arr.shape[0] != n:

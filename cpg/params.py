@@ -21,7 +21,10 @@ def as_vector(value, n: int | None, key: str) -> np.ndarray:
 
     Raises CPGError naming `key`, the joint and the value when it is not finite or the length is wrong.
     """
-    arr = np.array(value, dtype=np.float64)
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CPGError(f"{key}: expected a list of numbers, got {value!r}") from None
     if arr.ndim == 0:
         if n is None:
             raise CPGError(f"{key}: expected a list of numbers, got the scalar {float(arr)!r}")
@@ -129,7 +132,7 @@ class Gains:
             for j, v in enumerate(arr):
                 if not np.isfinite(v) or v <= 0:
                     where = f"gains.{key}" if arr.size == 1 else f"gains.{key}[{j}] (joint {j + 1})"
-                    raise CPGError(f"{where} is {v!r}; gains must be finite and > 0")
+                    raise CPGError(f"{where} is {float(v):g}; gains must be finite and > 0")
             object.__setattr__(self, key, float(arr[0]) if arr.size == 1 else tuple(float(v) for v in arr))
         if not (np.isfinite(self.gamma) and self.gamma >= 0):
             raise CPGError(f"gains.gamma is {self.gamma!r}; it must be a finite number >= 0")
