@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
-from cpg import ConstantMotion, FourierMotion
+from cpg import ConstantMotion, CPGError, FourierMotion
 from motions.paths import PointPath, TaskPath
 
 LIBRARY_FORMAT = 1
@@ -124,6 +124,19 @@ def entry_from_record(record: dict, source: str = "record") -> MotionEntry:
         first = exc.errors()[0]
         loc = ".".join(str(p) for p in first["loc"])
         raise ValueError(f"{source}: {loc}: {first['msg']}") from None
+    try:
+        motion = _motion(rec, task, source)
+    except CPGError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+    return MotionEntry(
+        name=rec.name, robot=rec.robot, description=rec.description, kind=rec.kind,
+        nominal_period=rec.nominal_period, t_min=rec.t_min, motion=motion, joint_names=list(rec.joint_names),
+        harmonics=rec.harmonics, fit_error_mm=rec.fit_error_mm,
+        max_speed_deg_s=np.asarray(rec.max_speed_deg_s), task=task, record=dict(record),
+    )
+
+
+def _motion(rec: LibraryRecord, task, source: str) -> FourierMotion:
     n = len(rec.joint_names)
     if len(rec.offset) != n:
         raise ValueError(f"{source}: offset has {len(rec.offset)} values for {n} joints")
@@ -137,12 +150,7 @@ def entry_from_record(record: dict, source: str = "record") -> MotionEntry:
         motion = FourierMotion(rec.offset, rec.cos, rec.sin, period=rec.nominal_period, name=rec.name)
         if motion.harmonics != rec.harmonics:
             raise ValueError(f"{source}: harmonics is {rec.harmonics} but the coefficients have {motion.harmonics}")
-    return MotionEntry(
-        name=rec.name, robot=rec.robot, description=rec.description, kind=rec.kind,
-        nominal_period=rec.nominal_period, t_min=rec.t_min, motion=motion, joint_names=list(rec.joint_names),
-        harmonics=rec.harmonics, fit_error_mm=rec.fit_error_mm,
-        max_speed_deg_s=np.asarray(rec.max_speed_deg_s), task=task, record=dict(record),
-    )
+    return motion
 
 
 class Library:

@@ -73,6 +73,27 @@ PAPER_TIMELINE = Timeline(
     figure_windows=((0.0, 20.0), (20.0, 40.0), (40.0, 65.0), (65.0, 85.0), (85.0, 120.0)),
 )
 
+#: A shortened timeline with the same kinds of change (start from the centre, period change, motion
+#: change, back to the centre) for tests and quick demos: 80 s instead of 120 s, with windows
+#: 17-20 s after each change (with the paper's gains the CPG needs 12-18 s to come within 1 mm).
+SHORT_TIMELINE = Timeline(
+    events=(
+        Event(0.0, "horizontal_circle", 10.0),
+        Event(20.0, "horizontal_circle", 7.0),
+        Event(40.0, "vertical_circle", 7.0),
+        Event(60.0, "centre"),
+    ),
+    duration=80.0,
+    checks=(
+        CheckWindow(17.0, 20.0, "horizontal_circle"),
+        CheckWindow(37.0, 40.0, "horizontal_circle"),
+        CheckWindow(57.0, 60.0, "vertical_circle"),
+    ),
+    figure_windows=((0.0, 20.0), (20.0, 40.0), (40.0, 60.0), (60.0, 80.0)),
+)
+
+TIMELINES = {"paper": PAPER_TIMELINE, "short": SHORT_TIMELINE}
+
 #: The paper's gains for the arm.
 PAPER_GAINS = Gains(B=15.0, K=10.0, D=25.0, gamma=10.0)
 

@@ -4,7 +4,8 @@ Each robot is one declarative `RobotProfile` in the `ROBOTS` registry; `load_rob
 into a `Robot` with a Pinocchio model. Adding an arm means adding one profile (see the panda entry:
 a URDF resolver, joint names, an end-effector frame, limits, a rest posture, a tool orientation).
 
-Limits are the CPG's (the paper's for the iiwa), not the URDF's: the URDF ones are wider.
+Limits are the CPG's (the paper's for the iiwa), not the URDF's: pybullet's iiwa URDF allows
++-175 deg on q7 and 10 rad/s on every joint, the paper +-170 deg and 40 deg/s.
 """
 
 from __future__ import annotations

@@ -34,17 +34,19 @@ def rehab_main(argv: list[str]) -> int:
     parser.add_argument("-o", "--out", required=True, help="output folder (created if missing)")
     parser.add_argument("--payload", type=float, default=DEFAULT_PAYLOAD_KG,
                         help=f"unmodelled payload at the end effector in kg (default {DEFAULT_PAYLOAD_KG})")
+    parser.add_argument("--timeline", choices=["paper", "short"], default="paper",
+                        help="paper: the paper's 120 s timeline (default); short: an 80 s version for quick checks")
     parser.add_argument("--no-figures", action="store_true", help="write the CSV only")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.payload < 0:
         parser.error(f"--payload is {args.payload}; it must be >= 0 kg")
 
-    from motions.rehab import check_rehab, run_rehab, write_csv
+    from motions.rehab import TIMELINES, check_rehab, run_rehab, write_csv
 
     start = time.perf_counter()
     os.makedirs(args.out, exist_ok=True)
-    run = run_rehab(payload_mass=args.payload, progress=not args.quiet)
+    run = run_rehab(TIMELINES[args.timeline], payload_mass=args.payload, progress=not args.quiet)
     report = check_rehab(run)
     csv_path = os.path.join(args.out, "rehab.csv")
     write_csv(run, csv_path)
