@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -11,7 +12,7 @@ from fastapi.responses import JSONResponse
 
 from server.controller import CommandError, Controller, _jsonable
 from server.routes import commands, status
-from server.routes.deps import client_id
+from server.routes.deps import client_id, require_token
 from server.ws import FrameEncoder
 from server.ws import router as ws_router
 
@@ -62,6 +63,12 @@ def create_app(controller: Controller) -> FastAPI:
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = _clean_errors(exc.errors())
         if request.method in _STATE_CHANGING:
+            # the body is parsed before the route's dependencies run: check the token first,
+            # so a caller without it learns nothing about the body
+            try:
+                require_token(request, controller, client_id(request))
+            except CommandError as auth_error:
+                return await _command_error(request, auth_error)
             first = errors[0] if errors else {}
             where = ".".join(str(p) for p in first.get("loc", []))
             controller.refuse(
@@ -75,3 +82,36 @@ def create_app(controller: Controller) -> FastAPI:
     app.include_router(commands.read_router)
     app.include_router(ws_router)
     return app
+
+
+def bind_socket(host: str, port: int, send_buffer_bytes: int) -> socket.socket:
+    """A listening TCP socket whose accepted connections inherit a fixed SO_SNDBUF.
+
+    A fixed (not auto-tuned) send buffer keeps the backlog a slow websocket reader can build
+    small, so when it catches up it gets the newest frame, not seconds-old ones.
+    """
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, send_buffer_bytes)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.listen(2048)
+    sock.setblocking(False)
+    return sock
+
+
+def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any, socket.socket]:
+    """The uvicorn.Server for `create_app(controller)` and its bound listening socket
+    (bound now, so a busy port fails here with a clear error and port 0 gets a real one)."""
+    import uvicorn
+
+    settings = controller.settings
+    sock = bind_socket(settings.host, settings.port, settings.send_buffer_bytes)
+    config = uvicorn.Config(create_app(controller), log_level=log_level, lifespan="on",
+                            ws_ping_interval=20.0, ws_ping_timeout=20.0,
+                            timeout_graceful_shutdown=3)
+    return uvicorn.Server(config), sock

@@ -88,9 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = settings_from_args(list(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=settings.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    import uvicorn
-
-    from server.app import create_app
+    from server.app import make_server
     from server.controller import Controller
 
     sys.setswitchinterval(settings.switch_interval_s)
@@ -99,11 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - one clear line, not a traceback
         print(f"icpg serve: {exc}", file=sys.stderr)
         return 2
-    app = create_app(controller)
-    config = uvicorn.Config(app, host=settings.host, port=settings.port,
-                            log_level=settings.log_level, ws_ping_interval=20.0,
-                            ws_ping_timeout=20.0, lifespan="on", timeout_graceful_shutdown=3)
-    server = uvicorn.Server(config)
+    try:
+        server, sock = make_server(controller, log_level=settings.log_level)
+    except OSError as exc:
+        print(f"icpg serve: cannot listen on {settings.host}:{settings.port}: {exc}", file=sys.stderr)
+        controller.stop()
+        return 2
     # uvicorn re-raises the signal it caught once it has shut down; these handlers make that
     # re-raise harmless so the cleanup below runs (loop stopped, history flushed)
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -111,8 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     controller.start()
     console = _start_console(controller, settings)
     try:
-        server.run()
+        server.run(sockets=[sock])
     finally:
+        sock.close()
         if console is not None:
             try:
                 console.stop()

@@ -56,6 +56,10 @@ class Settings(BaseSettings):
     switch_interval_s: float = Field(
         0.0002, gt=0, le=0.005,
         description="Python GIL switch interval; short so the loop thread wakes on time")
+    send_buffer_bytes: int = Field(
+        32768, ge=4096, le=16 * 2**20,
+        description="kernel send buffer of each connection (SO_SNDBUF, fixed): bounds how many "
+                    "stale frames can queue for a slow stream client")
     max_stream_clients: int = Field(
         256, ge=1, description="most websocket stream clients at once (more are refused, code 1013)")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info")

@@ -101,11 +101,10 @@ class _Program:
 
 def _finite(name: str, value: Any, *, low: float | None = None, high: float | None = None,
             strict_low: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise CommandError(422, f"{name} must be a number, got {value!r}", {"key": name}) from None
-    if isinstance(value, bool) or not math.isfinite(number):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise CommandError(422, f"{name} must be a number, got {value!r}", {"key": name})
+    number = float(value)
+    if not math.isfinite(number):
         raise CommandError(422, f"{name} must be a finite number, got {value!r}", {"key": name})
     if low is not None and (number <= low if strict_low else number < low):
         op = ">" if strict_low else ">="
@@ -162,6 +161,12 @@ class Controller:
         q0 = np.asarray(self.robot.rest_posture, dtype=np.float64)
         self._osc = cpg.BoundedOscillator(self.limits, gains, info.motion, period=start_period,
                                           dt=self.dt, position=q0, velocity=np.zeros_like(q0))
+        # compile (or load from numba's cache) every kernel the loop may call, here rather than
+        # inside the first late tick: a throwaway copy takes the steps
+        import copy
+        warm = copy.deepcopy(self._osc)
+        warm.step()
+        warm.advance(2)
         self._setpoint = Setpoint(motion=info.name, period=start_period, gamma=gamma)
         self._resume_to: Setpoint | None = None
         self._program: _Program | None = None

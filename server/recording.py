@@ -86,5 +86,5 @@ class Recording:
         for row, motion in zip(data, motions):
             period = "" if math.isnan(row[2]) else repr(float(row[2]))
             rest = ",".join(repr(float(v)) for v in row[3:])
-            out.write(f"{row[0]!r},{row[1]!r},{motion},{period},{rest}\n")
+            out.write(f"{float(row[0])!r},{float(row[1])!r},{motion},{period},{rest}\n")
         return out.getvalue()

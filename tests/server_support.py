@@ -56,19 +56,15 @@ class ServerThread:
         self._switch = sys.getswitchinterval()
 
     def start(self) -> "ServerThread":
-        import uvicorn
-
-        from server.app import create_app
+        from server.app import make_server
         from server.controller import Controller
 
         sys.setswitchinterval(self.settings.switch_interval_s)
         self.controller = Controller(self.settings)
         self.controller.start()
-        app = create_app(self.controller)
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.settings.port, log_level="warning",
-                                lifespan="on")
-        self._server = uvicorn.Server(config)
-        self._thread = threading.Thread(target=self._server.run, name="uvicorn", daemon=True)
+        self._server, self._sock = make_server(self.controller, log_level="warning")
+        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._sock]},
+                                        name="uvicorn", daemon=True)
         self._thread.start()
         wait_healthy(self.base_url, 30.0)
         return self
@@ -78,6 +74,7 @@ class ServerThread:
             self._server.should_exit = True
         if self._thread is not None:
             self._thread.join(10.0)
+            self._sock.close()
         if self.controller is not None:
             self.controller.stop()
         sys.setswitchinterval(self._switch)

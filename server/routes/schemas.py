@@ -107,6 +107,7 @@ class Health(BaseModel):
     faults: int
     last_fault: dict[str, Any] | None
     time: float
+    stream_clients: int
 
 
 class Limits(BaseModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse
 
 from server.routes import schemas
@@ -14,10 +14,10 @@ router = APIRouter(prefix="/api", tags=["status"])
 
 
 @router.get("/health", response_model=schemas.Health)
-def health(controller: ControllerDep) -> dict:
+def health(controller: ControllerDep, request: Request) -> dict:
     """`ok`, or `degraded` with the reasons (loop fault in the last ICPG_FAULT_HOLD_S s, loop
-    thread not running, history write errors)."""
-    return controller.health()
+    thread not running, history write errors); also the number of stream clients."""
+    return controller.health() | {"stream_clients": len(request.app.state.stream_clients)}
 
 
 @router.get("/robot", response_model=schemas.Robot)

@@ -1,0 +1,83 @@
+"""ICPG_TOKEN: every state-changing call needs `Authorization: Bearer <token>`; reads do not."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from tests.server_support import ServerThread
+
+TOKEN = "s3cret-token-for-tests"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("auth") / "h.sqlite3", token=TOKEN).start()
+    yield srv
+    srv.stop()
+
+
+def periodic_motion(base: str) -> str:
+    return next(m["name"] for m in httpx.get(f"{base}/api/motions").json() if m["kind"] == "periodic")
+
+
+def calls(base: str) -> list[tuple[str, str, dict | None]]:
+    name = periodic_motion(base)
+    return [("POST", "/api/command", {"motion": name}), ("PUT", "/api/mode", {"gamma": 5}),
+            ("POST", "/api/hold", None), ("POST", "/api/resume", None),
+            ("POST", "/api/program", {"entries": [{"t": 0, "motion": name}]}),
+            ("DELETE", "/api/program", None)]
+
+
+@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong"},
+                                     {"Authorization": TOKEN}, {"Authorization": f"Basic {TOKEN}"}])
+def test_state_changing_calls_without_the_token_are_401(server, headers):
+    before = httpx.get(f"{server.base_url}/api/state").json()
+    for method, path, body in calls(server.base_url):
+        r = httpx.request(method, server.base_url + path, json=body, headers=headers)
+        assert r.status_code == 401, (method, path, r.text)
+        assert r.headers["www-authenticate"] == "Bearer"
+        assert "token" in r.json()["detail"]
+    after = httpx.get(f"{server.base_url}/api/state").json()
+    assert (after["motion"], after["period"], after["gamma"]) == \
+        (before["motion"], before["period"], before["gamma"])
+
+
+def test_a_malformed_body_without_the_token_is_401_not_422(server):
+    r = httpx.post(f"{server.base_url}/api/command", content="{nonsense",
+                   headers={"content-type": "application/json"})
+    assert r.status_code == 401
+
+
+def test_with_the_token_calls_go_through(server):
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    expected = {"/api/command": 200, "/api/mode": 200, "/api/hold": 200, "/api/resume": 200,
+                "/api/program": 200}
+    for method, path, body in calls(server.base_url):
+        r = httpx.request(method, server.base_url + path, json=body, headers=headers)
+        if path == "/api/program" and method == "DELETE":
+            assert r.status_code in (200, 409)      # the one-entry program may be done already
+        else:
+            assert r.status_code == expected[path], (method, path, r.text)
+
+
+def test_reads_need_no_token_and_refusals_are_recorded(server):
+    for path in ("/api/health", "/api/robot", "/api/motions", "/api/state", "/api/program",
+                 "/api/history", "/api/recording.csv", "/openapi.json"):
+        assert httpx.get(server.base_url + path).status_code == 200, path
+    httpx.post(f"{server.base_url}/api/hold", headers={"Authorization": "Bearer nope"})
+    item = httpx.get(f"{server.base_url}/api/history", params={"limit": 1}).json()["items"][0]
+    assert item["kind"] == "auth" and not item["accepted"] and item["status_code"] == 401
+    assert item["request"] == {"method": "POST", "path": "/api/hold"}
+    assert TOKEN not in str(item)
+
+
+def test_the_python_client_sends_the_token(server):
+    from icpg.client import ICPGClient, ICPGError
+
+    with ICPGClient(server.base_url, token=TOKEN) as good, ICPGClient(server.base_url) as anon:
+        assert good.set_mode(3.0)["new"]["gamma"] == 3.0
+        with pytest.raises(ICPGError) as err:
+            anon.set_mode(4.0)
+        assert err.value.status_code == 401
+        assert anon.state()["gamma"] == 3.0

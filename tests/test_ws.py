@@ -1,0 +1,229 @@
+"""WS /ws/reference against a real uvicorn server with real websocket clients."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import socket
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from tests.server_support import ServerThread
+
+FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq"}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("ws") / "h.sqlite3").start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def http(server):
+    with httpx.Client(base_url=server.base_url, timeout=10.0) as client:
+        client.get("/api/health")                   # open the keep-alive connection now
+        yield client
+
+
+@pytest.fixture(scope="module")
+def robot(server):
+    return httpx.get(f"{server.base_url}/api/robot").json()
+
+
+@pytest.fixture(scope="module")
+def periodic(server):
+    return [m for m in httpx.get(f"{server.base_url}/api/motions").json() if m["kind"] == "periodic"]
+
+
+def collect(url: str, seconds: float) -> list[dict]:
+    frames = []
+    with connect(url) as ws:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            frames.append(json.loads(ws.recv(timeout=2.0)))
+    return frames
+
+
+def test_frames_carry_every_field_at_the_requested_rate(server, robot):
+    frames = collect(f"{server.ws_url}/ws/reference?rate=50", 1.0)
+    assert 35 <= len(frames) <= 55
+    first = frames[0]
+    assert set(first) == FIELDS
+    assert len(first["q"]) == robot["n"] and len(first["ee"]) == 3 and len(first["mq"]) == robot["n"]
+    seqs = [f["seq"] for f in frames]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))
+    gaps = np.diff(seqs)
+    assert np.median(gaps) == pytest.approx(20, abs=2)     # 1 kHz loop / 50 Hz stream
+    q = np.array([f["q"] for f in frames])
+    assert np.all(q > robot["limits"]["lower"]) and np.all(q < robot["limits"]["upper"])
+
+
+@pytest.mark.parametrize("rate", ["0", "0.5", "1001", "abc", "nan", "inf", "-5"])
+def test_a_bad_rate_is_refused_with_close_code_1008(server, rate):
+    with connect(f"{server.ws_url}/ws/reference?rate={rate}") as ws:
+        with pytest.raises(ConnectionClosed) as err:
+            ws.recv(timeout=2.0)
+    assert err.value.rcvd.code == 1008
+    assert "rate" in err.value.rcvd.reason
+
+
+def test_a_motion_change_is_in_the_stream_within_50_ms(server, periodic, http):
+    a, b = periodic[0]["name"], periodic[1]["name"]
+    http.post("/api/command", json={"motion": a})
+    with connect(f"{server.ws_url}/ws/reference?rate=1000") as ws:
+        assert json.loads(ws.recv(timeout=2.0))["motion"] == a
+        sent = time.monotonic()
+        reply = http.post("/api/command", json={"motion": b}).json()
+        while True:
+            frame = json.loads(ws.recv(timeout=2.0))
+            if frame["motion"] == b:
+                seen = time.monotonic()
+                break
+    # in loop time the switch is in the very next frames; on the wall clock within 50 ms
+    assert frame["t"] - reply["t"] <= 0.05
+    assert seen - sent < 0.05, f"motion change took {1e3 * (seen - sent):.1f} ms to reach the stream"
+
+
+def test_position_and_velocity_are_continuous_across_a_switch(server, periodic, robot):
+    base = server.base_url
+    vmax = np.array(robot["limits"]["max_velocity"])
+    dt = 1.0 / robot["loop_rate"]
+    httpx.post(f"{base}/api/command", json={"motion": periodic[0]["name"], "period": 9.0})
+    frames = []
+    with connect(f"{server.ws_url}/ws/reference?rate=1000") as ws:
+        for _ in range(100):
+            frames.append(json.loads(ws.recv(timeout=2.0)))
+        target = periodic[-1]
+        httpx.post(f"{base}/api/command",
+                   json={"motion": target["name"], "period": target["t_min"] * 1.05})
+        for _ in range(300):
+            frames.append(json.loads(ws.recv(timeout=2.0)))
+    names = [f["motion"] for f in frames]
+    switch = names.index(target["name"])
+    assert 0 < switch < len(frames) - 100
+    seq = np.array([f["seq"] for f in frames])
+    q, dq, ddq = (np.array([f[k] for f in frames]) for k in ("q", "dq", "ddq"))
+    span = np.diff(seq)[:, None] * dt                        # s between consecutive frames
+    # |dq| < vmax bounds every position step; the largest acceleration in the window bounds
+    # every velocity step (factor 2: at dt = 1 ms the sampled ddq does not resolve the fast
+    # part of a saturated-psi transient); a jump to the new motion's velocity would be
+    # ~0.1-0.7 rad/s, two orders of magnitude more
+    dq_step = np.abs(np.diff(dq, axis=0))
+    assert np.all(np.abs(np.diff(q, axis=0)) <= vmax * span * (1 + 1e-9))
+    assert np.all(dq_step <= 2.0 * np.abs(ddq).max(axis=0) * span + 1e-6)
+    assert dq_step[switch - 1].max() < 0.02                  # the step across the switch itself
+    assert np.all(np.abs(dq) < vmax)
+
+
+def test_clients_can_disconnect_and_reconnect(server):
+    url = f"{server.ws_url}/ws/reference?rate=200"
+    for _ in range(5):
+        with connect(url) as ws:
+            ws.recv(timeout=2.0)
+    for _ in range(5):                                       # abrupt: no closing handshake
+        ws = connect(url)
+        ws.recv(timeout=2.0)
+        ws.socket.shutdown(socket.SHUT_RDWR)
+        ws.socket.close()
+    frames = collect(url, 0.3)
+    assert len(frames) >= 30
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        health = httpx.get(f"{server.base_url}/api/health").json()
+        if health["stream_clients"] == 0:
+            break
+        time.sleep(0.05)
+    assert health["stream_clients"] == 0 and health["status"] == "ok"
+
+
+def _silent_client(host: str, port: int, rate: int) -> socket.socket:
+    """A websocket client that completes the handshake and then never reads a byte."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect((host, port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall((f"GET /ws/reference?rate={rate} HTTP/1.1\r\nHost: {host}:{port}\r\n"
+                  "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    return sock
+
+
+def test_a_client_that_never_reads_stalls_neither_the_loop_nor_the_others(server):
+    port = server.settings.port
+    silent = [_silent_client("127.0.0.1", port, 1000) for _ in range(3)]
+    try:
+        time.sleep(1.0)          # long enough to fill their socket buffers many times over
+        before = httpx.get(f"{server.base_url}/api/state").json()
+        t0 = time.monotonic()
+        got: list[int] = []
+        worst_gap: list[int] = []
+
+        def reader():
+            seqs = [f["seq"] for f in collect(f"{server.ws_url}/ws/reference?rate=100", 2.0)]
+            got.extend(seqs)
+            worst_gap.append(int(np.diff(seqs).max()))
+
+        threads = [threading.Thread(target=reader) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        elapsed = time.monotonic() - t0
+        after = httpx.get(f"{server.base_url}/api/state").json()
+        # 2 readers, 100 Hz, 2 s: a stalled reader would get (almost) nothing. The margin is for
+        # a loaded 2-core machine where this test process shares the GIL with the server.
+        assert len(got) >= 0.7 * 2 * 100 * 2.0
+        assert max(worst_gap) < 250                           # never a 0.25 s hole
+        assert after["time"] - before["time"] == pytest.approx(elapsed, rel=0.1, abs=0.1)
+        assert httpx.get(f"{server.base_url}/api/health").json()["stream_clients"] >= 3
+    finally:
+        for sock in silent:
+            sock.close()
+
+
+def _read_ws_text(sock: socket.socket) -> str:
+    """One unmasked server-to-client text frame from a raw socket."""
+    def exactly(n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            chunk = sock.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError("closed")
+            data += chunk
+        return data
+
+    head = exactly(2)
+    length = head[1] & 0x7F
+    if length == 126:
+        length = int.from_bytes(exactly(2), "big")
+    elif length == 127:
+        length = int.from_bytes(exactly(8), "big")
+    return exactly(length).decode()
+
+
+def test_a_slow_reader_loses_frames_and_seq_shows_the_gap(server):
+    sock = _silent_client("127.0.0.1", server.settings.port, 1000)
+    try:
+        response = b""
+        while b"\r\n\r\n" not in response:
+            response += sock.recv(1)
+        assert b" 101 " in response.split(b"\r\n")[0]
+        first = json.loads(_read_ws_text(sock))
+        time.sleep(1.0)                       # 1000 frames are produced meanwhile
+        frames = [json.loads(_read_ws_text(sock)) for _ in range(400)]
+    finally:
+        sock.close()
+    seqs = np.array([first["seq"]] + [f["seq"] for f in frames])
+    assert np.all(np.diff(seqs) > 0)
+    # only what the transport buffers held was queued; then a gap, then the newest frames
+    assert np.diff(seqs).max() > 300
+    assert frames[-1]["seq"] - first["seq"] > 1000 + 300
