@@ -153,25 +153,19 @@ class _Oscillator:
         pass
 
     def _nearest_phase(self, motion: FourierMotion, period: float) -> float:
+        """The phase (s, in [0, T)) at which the current state is closest to the new cycle in the
+        Lyapunov metric (V3 bounded, V1 unbounded): a grid search, then golden-section refinement."""
         model = self._model(motion, period, self.gamma)
-        x = self._x.copy()
-        n = self.n
-
-        def cost(phi: float) -> float:
-            x[2 * n] = phi
-            if self._kind == kernel.BOUNDED:
-                return reference.bounded_terms(x, model)["V"]
-            return reference.unbounded_rhs(x, model)[1]
-
-        grid = np.arange(_NEAREST_GRID) * (period / _NEAREST_GRID)
-        costs = np.array([cost(p) for p in grid])
-        costs[~np.isfinite(costs)] = np.inf
-        i = int(np.argmin(costs))
-        lo, hi = grid[i] - period / _NEAREST_GRID, grid[i] + period / _NEAREST_GRID
+        bounded = self._kind == kernel.BOUNDED
+        cell = period / _NEAREST_GRID
+        grid = np.arange(_NEAREST_GRID) * cell
+        best = grid[int(np.argmin(reference.lyapunov_at_phases(self._x, model, grid, bounded)))]
+        lo, hi = best - cell, best + cell
         ratio = (math.sqrt(5.0) - 1.0) / 2.0
-        for _ in range(30):  # golden-section refinement inside the best grid cell
+        for _ in range(30):
             a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-            if cost(a) < cost(b):
+            va, vb = reference.lyapunov_at_phases(self._x, model, np.array([a, b]), bounded)
+            if va < vb:
                 hi = b
             else:
                 lo = a

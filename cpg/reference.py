@@ -92,6 +92,34 @@ def bounded_terms(x: np.ndarray, model: Model) -> dict[str, np.ndarray]:
                 ds1=ds1, ds2=ds2, dphi=dphi, V=V)
 
 
+def lyapunov_at_phases(x: np.ndarray, model: Model, phis: np.ndarray, bounded: bool = True) -> np.ndarray:
+    """V3 (bounded) or V1 (unbounded) of the state x if its phase were each of phis, shape (N,).
+
+    Vectorised over phases: used to re-anchor the phase on a switch (`phase_on_switch="nearest"`).
+    """
+    n = model.offset.shape[0]
+    k = np.arange(1, model.cos.shape[1] + 1)
+    w = model.omega * k
+    theta = np.outer(phis, w)
+    c, s = np.cos(theta), np.sin(theta)
+    f = model.offset + c @ model.cos.T + s @ model.sin.T            # (N, n)
+    f1 = (c * w) @ model.sin.T - (s * w) @ model.cos.T
+    s1, s2 = x[:n], x[n:2 * n]
+    if not bounded:
+        e_s, e_ds = s1 - f, s2 - f1
+        return 0.5 * np.sum(model.K * e_s**2 + e_ds**2, axis=1)
+    a = (f - model.y_avg) / model.d_y
+    b = f1 / model.d_v
+    J_gp = model.d_y * (1.0 - a**2)
+    J_s1 = model.d_y / np.cosh(s1) ** 2
+    sat_u, _ = saturate(J_s1 / J_gp * b, model.p)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e1 = s1 - np.arctanh(a)
+        e2 = s2 - np.arctanh(sat_u)
+    V = 0.5 * np.sum(model.D * e1**2 + 2.0 * model.B * e1 * e2 + model.K * e2**2, axis=1)
+    return np.where(np.isfinite(V), V, np.inf)
+
+
 def bounded_rhs(x: np.ndarray, model: Model) -> tuple[np.ndarray, float, int]:
     """(dx/dt (2n+1,), V3, status) of the bounded-output oscillator (paper eq. BMDVO)."""
     t = bounded_terms(x, model)

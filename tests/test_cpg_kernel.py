@@ -133,3 +133,13 @@ def test_batch_step_equals_single_steps():
             o.step()
     assert not status.any()
     assert np.array_equal(X, np.array([o._x for o in oscs]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(bounded_case(), st.floats(0, 20))
+def test_vectorised_lyapunov_over_phases_equals_reference(osc, phi):
+    x = osc.state
+    x[2 * osc.n] = phi
+    V = reference.lyapunov_at_phases(osc.state, osc._reference_model, np.array([phi]))[0]
+    V_ref = reference.bounded_terms(x, osc._reference_model)["V"]
+    assert (not np.isfinite(V_ref) and V == np.inf) or V == pytest.approx(V_ref, rel=1e-9, abs=1e-12)
