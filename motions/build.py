@@ -4,7 +4,8 @@ For each spec: sample the task path over one nominal period, solve a closed join
 with the tool orientation held, fit it with the fewest Fourier harmonics that keep the end
 effector within the spec's tolerance, check the fitted motion strictly inside the position
 limits and under the speed limit at its nominal period, and write `NAME.json`. The output is
-deterministic (same inputs, same bytes): numbers are rounded to 12 significant digits.
+deterministic (same inputs, same bytes): numbers are rounded to 12 significant digits and 12
+decimals.
 """
 
 from __future__ import annotations
@@ -46,7 +47,9 @@ def library_dir(robot: str) -> str:
 
 
 def _round(x: float) -> float:
-    return float(f"{x:.12g}") + 0.0  # + 0.0 turns -0.0 into 0.0
+    # 12 significant digits, and nothing below 1e-12 (numerical noise, e.g. joints that are 0 by
+    # symmetry); + 0.0 turns -0.0 into 0.0
+    return round(float(f"{x:.12g}"), 12) + 0.0
 
 
 def _rounded(value):

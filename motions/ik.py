@@ -26,7 +26,7 @@ NULLSPACE_TOL = 1e-9
 #: Newton iterations per target before giving up.
 MAX_ITERATIONS = 300
 #: Fraction of the null-space offset removed per iteration.
-NULLSPACE_GAIN = 0.7
+NULLSPACE_GAIN = 1.0
 #: Damping of the least-squares step (keeps steps finite near singular postures).
 DAMPING = 1e-10
 #: Largest joint step per iteration (rad).
@@ -82,8 +82,12 @@ def solve_pose(robot: Robot, position, rotation: np.ndarray | None = None, q_sta
         pos_err = float(np.linalg.norm(target.translation - data.oMf[fid].translation))
         rot_err = float(np.linalg.norm(err[3:]))
         J = pin.Jlog6(current_to_target) @ pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
-        J_damped = np.linalg.solve(J @ J.T + DAMPING * np.eye(6), J).T   # J^T (J J^T + lambda I)^-1
-        null = eye - np.linalg.pinv(J) @ J                                # exact null-space projector
+        JJt = J @ J.T
+        J_damped = np.linalg.solve(JJt + DAMPING * np.eye(6), J).T       # J^T (J J^T + lambda I)^-1
+        try:
+            null = eye - np.linalg.solve(JJt, J).T @ J                   # exact null-space projector
+        except np.linalg.LinAlgError:                                    # singular posture
+            null = eye - np.linalg.pinv(J) @ J
         pull = null @ (q - rest)
         if pos_err < POSITION_TOL and rot_err < ORIENTATION_TOL and np.linalg.norm(pull) < NULLSPACE_TOL:
             return PoseSolution(q, it, pos_err, rot_err)

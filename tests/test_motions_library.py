@@ -73,14 +73,32 @@ def test_task_path_at_another_period_is_the_same_curve_retimed():
         e.task_path(period=-1.0)
 
 
-def test_committed_library_is_what_the_builder_generates(tmp_path):
-    """Deterministic: rebuilding from the specs reproduces the committed files byte for byte."""
-    report = build_library("iiwa", out=str(tmp_path))
+def _same_record(a, b, path=""):
+    if isinstance(a, float) or isinstance(b, float):
+        assert abs(a - b) <= 1e-9 * max(1.0, abs(a)), path
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same_record(x, y, f"{path}[{i}]")
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        for k in a:
+            _same_record(a[k], b[k], f"{path}.{k}")
+    else:
+        assert a == b, path
+
+
+def test_builder_is_deterministic_and_committed_library_is_up_to_date(tmp_path):
+    """Rebuilding twice gives the same bytes; the committed files are what the specs give (to 1e-9,
+    so another machine's last-digit floating-point differences do not matter)."""
+    first = build_library("iiwa", out=str(tmp_path / "a"))
+    build_library("iiwa", out=str(tmp_path / "b"))
     committed = sorted(f for f in os.listdir(default_directory("iiwa")) if f.endswith(".json"))
-    assert sorted(os.path.basename(p) for p in report.paths) == committed
+    assert sorted(os.path.basename(p) for p in first.paths) == committed
     for fname in committed:
-        with open(os.path.join(default_directory("iiwa"), fname)) as a, open(tmp_path / fname) as b:
-            assert a.read() == b.read(), fname
+        assert (tmp_path / "a" / fname).read_bytes() == (tmp_path / "b" / fname).read_bytes(), fname
+        with open(os.path.join(default_directory("iiwa"), fname)) as fh:
+            _same_record(json.load(fh), json.loads((tmp_path / "a" / fname).read_text()), fname)
 
 
 def test_malformed_library_file_is_named(tmp_path):
