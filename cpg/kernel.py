@@ -146,6 +146,20 @@ def rhs(x, params, coef, scal, trig, out, aux):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
+    """Evaluate rhs at the candidate xs; if it is OK, make xs the state (and its derivative k)."""
+    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
+    if st != OK:
+        return st
+    for i in range(x.shape[0]):
+        x[i] = xs[i]
+        k[i] = kn[i]
+    for i in range(3):
+        aux[i] = aux_new[i]
+    return OK
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
     on return. work: shape (5, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged."""
@@ -184,16 +198,7 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
         xs[i] = x[i] + dt / 6.0 * (k[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if not math.isfinite(xs[i]):
             return NONFINITE
-    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
-    if st != OK:
-        return st
-    for i in range(N):
-        x[i] = xs[i]
-        k[i] = kn[i]
-    aux[0] = aux_new[0]
-    aux[1] = aux_new[1]
-    aux[2] = aux_new[2]
-    return OK
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
 #: Stiff fallback: no state component may change by more than this per sub-step.
@@ -235,16 +240,7 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
         xs[i] = x[i] + dx[i]
         if not math.isfinite(xs[i]):
             return NONFINITE
-    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
-    if st != OK:
-        return st
-    for i in range(N):
-        x[i] = xs[i]
-        k[i] = kn[i]
-    aux[0] = aux_new[0]
-    aux[1] = aux_new[1]
-    aux[2] = aux_new[2]
-    return OK
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
