@@ -70,6 +70,7 @@ class SimulatedRobot:
         self.payload_mass = float(payload_mass)
         self.effort_limit = np.asarray(robot.model.effortLimit, dtype=np.float64).copy()
         self.effort_limit[~(self.effort_limit > 0)] = np.inf
+        self._neg_effort_limit = -self.effort_limit
         self.reset(q0, dq0)
 
     def reset(self, q0=None, dq0=None) -> None:
@@ -120,9 +121,14 @@ class SimulatedRobot:
         q, dq = self._q, self._dq
         e = q_ref - q
         self._integral += e * self.dt
-        a_cmd = ddq_ref + self.kp * e + self.ki * self._integral + self.kd * (dq_ref - dq)
+        a_cmd = dq_ref - dq
+        a_cmd *= self.kd
+        a_cmd += ddq_ref
+        a_cmd += self.kp * e
+        a_cmd += self.ki * self._integral
         tau = pin.rnea(self._ctrl_model, self._ctrl_data, q, dq, a_cmd)
-        np.clip(tau, -self.effort_limit, self.effort_limit, out=tau)
+        np.minimum(tau, self.effort_limit, out=tau)     # np.clip costs 3x more per call
+        np.maximum(tau, self._neg_effort_limit, out=tau)
         ddq = pin.aba(self._plant, self._plant_data, q, dq, tau)
         self._dq = dq + ddq * self.dt
         self._q = q + self._dq * self.dt
