@@ -1,0 +1,162 @@
+"""Figures of the biped runs (matplotlib, Agg). Every function writes one PNG and returns its path."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from motions.biped import model as M  # noqa: E402
+
+DPI = 100
+SNAPSHOT_TIMES = ((0.0, 0.9), (12.0, 12.9), (23.0, 23.9), (68.0, 68.5))
+
+
+def _switch_lines(ax, result):
+    for t in result.switch_times[1:]:
+        ax.axvline(t, color="tab:blue", lw=0.6, alpha=0.6)
+
+
+def joints(result, path: str) -> str:
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True)
+    for j, ax in enumerate(axes.T.ravel()):
+        ax.plot(result.t, np.degrees(result.y[:, j]), lw=0.7, color="k")
+        ax.axhline(M.LOWER_DEG[j], color="tab:red", ls="--", lw=0.8)
+        ax.axhline(M.UPPER_DEG[j], color="tab:red", ls="--", lw=0.8)
+        _switch_lines(ax, result)
+        ax.set_ylabel(f"{M.JOINT_NAMES[j]} (deg)")
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle("Biped joint references from the CPG (dashed: the paper's bounds; blue: motion switches)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def phase_portraits(result, path: str) -> str:
+    lib = result.library
+    k_count = len(result.names)
+    fig, axes = plt.subplots(k_count, 2, figsize=(8.5, 2.3 * k_count))
+    axes = np.atleast_2d(axes)
+    for k, name in enumerate(result.names):
+        m = result.window(k)
+        old = lib[result.names[k - 1]].motion if k > 0 else lib["standing"].motion
+        new = lib[name].motion
+        for col, j in enumerate((0, 5)):
+            ax = axes[k, col]
+            for motion, style, label in ((old, "--", "previous desired"), (new, ":", "new desired")):
+                if motion.is_periodic:
+                    _, f, f1 = motion.sample(count=400)
+                    ax.plot(np.degrees(f[:, j]), np.degrees(f1[:, j]), style, lw=1.2, label=label)
+                else:
+                    ax.plot(np.degrees(motion.offset[j]), 0.0, "o", ms=5, label=label)
+            ax.plot(np.degrees(result.y[m, j]), np.degrees(result.dy[m, j]), color="k", lw=0.5, label="CPG output")
+            lo, hi = result.switch_times[k], (result.switch_times[k + 1] if k + 1 < k_count else result.t[-1])
+            ax.set_title(f"{M.JOINT_NAMES[j]}, t in ({lo:g}, {hi:g}) s: {name}", fontsize=8)
+            ax.set_xlabel("deg", fontsize=7)
+            ax.set_ylabel("deg/s", fontsize=7)
+            ax.tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def phase_offset(result, offsets, path: str) -> str:
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(result.t, result.phase - result.t, lw=0.8, color="k")
+    _switch_lines(ax, result)
+    for o in offsets:
+        ax.annotate(f"{o['offset']:+.2f} s", (o["start"] + 1, o["offset"]), fontsize=8, color="tab:green")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("phi - t (s)")
+    ax.set_title("Phase minus time (settled offset per gait, wrapped into its stride)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def zmp(result, path: str) -> str:
+    rep = result.replay
+    ref = rep.root_x
+    fig, ax = plt.subplots(figsize=(10, 4))
+    ax.fill_between(result.t, rep.support_min - ref, rep.support_max - ref, color="tab:green", alpha=0.25,
+                    label="support polygon")
+    ax.plot(result.t, rep.support_min - ref, color="tab:green", lw=0.6)
+    ax.plot(result.t, rep.support_max - ref, color="tab:green", lw=0.6)
+    ax.plot(result.t, rep.zmp_x - ref, color="k", lw=0.6, label="zmp_x")
+    _switch_lines(ax, result)
+    ax.set_ylim(-1.2, 1.4)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("x - support ankle x (m)")
+    ax.set_title("ZMP along the walking direction against the support polygon (blue: motion switches)")
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _stick(ax, points, color):
+    P = {n: points[i] for i, n in enumerate(M.POINT_NAMES)}
+    a_heel = P["ankle_a"] + np.array([-M.HEEL_LENGTH, 0.0])
+    a_toe = P["ankle_a"] + np.array([M.TOE_LENGTH, 0.0])
+    chains = [[a_heel, a_toe], [P["ankle_a"], P["knee_a"], P["hip"]], [P["hip"], P["knee_b"], P["ankle_b"]],
+              [P["heel_b"], P["toe_b"]], [P["hip"], P["head"]]]
+    for c in chains:
+        c = np.array(c)
+        ax.plot(c[:, 0], c[:, 1], color=color, lw=1.2)
+
+
+def snapshots(result, path: str, windows=SNAPSHOT_TIMES) -> str:
+    rep = result.replay
+    windows = [w for w in windows if w[0] <= result.t[-1]]
+    fig, axes = plt.subplots(len(windows), 1, figsize=(11, 2.6 * len(windows)))
+    axes = np.atleast_1d(axes)
+    h = result.t[1] - result.t[0]
+    for ax, (lo, hi) in zip(axes, windows):
+        times = np.arange(lo, hi + 1e-9, 0.1)
+        base = rep.root_x[int(round(lo / h))]
+        for n, tt in enumerate(times):
+            i = min(int(round(tt / h)), result.t.size - 1)
+            pts = rep.points[i].copy()
+            pts[:, 0] += -base + 0.9 * n           # spread the frames along x, like a film strip
+            _stick(ax, pts, plt.cm.viridis(n / max(len(times) - 1, 1)))
+            ax.text(pts[M.POINT_NAMES.index("head"), 0], 1.75, f"{tt:.1f}", fontsize=7, ha="center")
+            zx = rep.zmp_x[i] - base + 0.9 * n
+            ax.plot([zx], [0.0], "r^", ms=4)
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_aspect("equal")
+        ax.set_ylim(-0.1, 1.85)
+        ax.set_title(f"t = {lo:g} .. {hi:g} s (frames 0.1 s apart, shifted 0.9 m each; red: ZMP)", fontsize=9)
+        ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def modes(runs: dict, path: str) -> str:
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for label, r in runs.items():
+        axes[0].plot(r["t"], r["e1_norm"], lw=0.9, label=f"{label} (converged at {r['t_conv']:.2f} s)")
+        axes[1].plot(r["t_tau"], r["tau_norm"], lw=0.6, label=f"{label}, effort {r['effort']:.3g} N^2 m^2 s")
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("|e1| = |s1 - g_p|")
+    axes[0].axhline(runs[next(iter(runs))]["threshold"], color="0.5", ls="--", lw=0.8)
+    axes[1].set_ylabel("|tau| (N m)")
+    axes[1].set_xlabel("t (s)")
+    axes[0].legend(fontsize=8)
+    axes[1].legend(fontsize=8)
+    axes[0].set_title("Standing -> 50 cm / 2 s: trajectory tracking (AS) vs limit-cycle tracking (AOS)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path

@@ -1,0 +1,188 @@
+"""`icpg scenario biped` and `icpg scenario biped-modes`.
+
+    icpg scenario biped -o DIR [--until T] [--phase-on-switch nearest|keep] [--no-figures]
+        the paper's timeline from standing (B=40, K=30, D=60, gamma=10); writes DIR/biped.csv
+        (100 rows/s: t, phase, motion, q1..q6, dq1..dq6, zmp_x, support_min, support_max; joint
+        order theta1..theta5, theta0, rad) and the figures, and prints the checks.
+    icpg scenario biped-modes -o DIR [--until T]
+        standing -> 50 cm / 2 s with gamma = 0 (AS) and gamma = 10 (AOS) at equal control
+        effort; writes DIR/biped_modes.csv and DIR/biped_modes.png, prints convergence times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from motions.biped import contact, figures, run
+from motions.biped import model as M
+
+CSV_RATE = 100.0          # rows per second
+CONVERGED = 0.01          # |e1| below this counts as converged
+MODES_GAIT = "walk_L50_T2"
+MODES_T_END = 12.0        # three strides of the 50 cm / 2 s gait
+
+
+def write_csv(result, path: str, rate: float = CSV_RATE) -> int:
+    """Write the run at `rate` rows/s; returns the number of rows."""
+    h = result.t[1] - result.t[0]
+    every = max(1, int(round(1.0 / (rate * h))))
+    idx = np.arange(0, result.t.size, every)
+    rep = result.replay
+    names = ["standing" if k < 0 else result.names[k] for k in result.motion]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "phase", "motion", *[f"q{i}" for i in range(1, 7)], *[f"dq{i}" for i in range(1, 7)],
+                    "zmp_x", "support_min", "support_max"])
+        for i in idx:
+            w.writerow([f"{result.t[i]:.4f}", f"{result.phase[i]:.6f}", names[i],
+                        *[f"{v:.6f}" for v in result.y[i]], *[f"{v:.6f}" for v in result.dy[i]],
+                        f"{rep.zmp_x[i]:.5f}", f"{rep.support_min[i]:.5f}", f"{rep.support_max[i]:.5f}"])
+    return idx.size
+
+
+def checks(result) -> dict:
+    """The numbers the issue asks for, per window and overall."""
+    rep = result.replay
+    h = result.t[1] - result.t[0]
+    margin = rep.zmp_margin
+    windows = []
+    for k, name in enumerate(result.names):
+        m = result.window(k)
+        if not m.any():
+            continue
+        out = m & (margin <= 0)
+        windows.append({"motion": name, "start": result.switch_times[k], "zmp_margin_min": float(margin[m].min()),
+                        "zmp_outside_s": float(out.sum() * h),
+                        "foot_below_ground_max": float(max(0.0, -rep.other_height[m].min()))})
+    lim = run.limit_margins(result)
+    return {"windows": windows, "zmp_margin_min": float(margin.min()),
+            "zmp_outside_s": float((margin <= 0).sum() * h),
+            "position_margin_deg": lim["position_margin_deg"], "max_speed_deg_s": lim["max_speed_deg_s"],
+            "phase_offsets": result.phase_offsets(), "support_changes": len(rep.switches),
+            "distance_walked": float(rep.root_x[-1])}
+
+
+def _timeline_until(t_end: float):
+    return tuple((t, n) for t, n in run.PAPER_TIMELINE if t < t_end)
+
+
+def biped_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="icpg scenario biped", description=__doc__.split("\n\n")[1])
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--until", type=float, default=run.PAPER_T_END, help="stop at this time (s), default 70")
+    p.add_argument("--phase-on-switch", choices=["nearest", "keep"], default="nearest")
+    p.add_argument("--no-figures", action="store_true")
+    args = p.parse_args(argv)
+    if not (0 < args.until <= 200):
+        print(f"icpg scenario biped: --until is {args.until}; allowed: 0 < T <= 200 s", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    result = run.run_timeline(_timeline_until(args.until), t_end=args.until, phase_on_switch=args.phase_on_switch)
+    rows = write_csv(result, os.path.join(args.out, "biped.csv"))
+    c = checks(result)
+    print(f"biped: {args.until:g} s simulated in {time.perf_counter() - t0:.1f} s (RK4 dt {run.DT * 1e6:g} us, "
+          f"phase on switch: {args.phase_on_switch}); {rows} CSV rows -> {os.path.join(args.out, 'biped.csv')}")
+    for w in c["windows"]:
+        print(f"  from {w['start']:5.1f} s {w['motion']:<14} ZMP margin min {w['zmp_margin_min'] * 100:8.1f} cm, "
+              f"outside {w['zmp_outside_s'] * 1000:7.1f} ms, swing foot below ground up to {w['foot_below_ground_max'] * 1000:5.1f} mm")
+    print("  phi - t settled per gait window: " + ", ".join(
+        f"{o['motion']}@{o['start']:g}s {o['offset']:+.3f} s (spread {o['spread'] * 1000:.1f} ms)" for o in c["phase_offsets"]))
+    print("  bound margin (deg): " + " ".join(f"{n} {v:.1f}" for n, v in zip(M.JOINT_NAMES, c["position_margin_deg"])))
+    print("  peak speed (deg/s): " + " ".join(f"{n} {v:.1f}" for n, v in zip(M.JOINT_NAMES, c["max_speed_deg_s"])))
+    ok = c["zmp_outside_s"] == 0.0
+    print(f"  ZMP inside the support polygon at every sample: {'yes' if ok else 'NO'} "
+          f"(outside {c['zmp_outside_s'] * 1000:.1f} ms in all; {c['support_changes']} support changes, "
+          f"{c['distance_walked']:.2f} m walked)")
+    if not args.no_figures:
+        out = args.out
+        paths = [figures.joints(result, os.path.join(out, "biped_joints.png")),
+                 figures.phase_portraits(result, os.path.join(out, "biped_phase_portraits.png")),
+                 figures.phase_offset(result, c["phase_offsets"], os.path.join(out, "biped_phase_offset.png")),
+                 figures.zmp(result, os.path.join(out, "biped_zmp.png")),
+                 figures.snapshots(result, os.path.join(out, "biped_snapshots.png"))]
+        print("  figures: " + ", ".join(paths))
+    return 0
+
+
+def mode_run(gamma: float, scale: float, t_end: float = MODES_T_END, library=None) -> dict:
+    """Standing -> MODES_GAIT with gains (40, 30, 60) * scale and this gamma: |e1|, |tau|, effort."""
+    gains = {"B": 40.0 * scale, "K": 30.0 * scale, "D": 60.0 * scale, "gamma": gamma}
+    r = run.run_timeline(((0.0, MODES_GAIT),), t_end=t_end, gains=gains, library=library)
+    e1n = np.linalg.norm(r.e1, axis=1)
+    sel = slice(None, None, 2)
+    tau = contact.torques(r.y[sel], r.dy[sel], r.ddy[sel], r.replay.root[sel])
+    tn = np.linalg.norm(tau, axis=1)
+    t_tau = r.t[sel]
+    effort = float(np.trapezoid(tn ** 2, t_tau))
+    return {"gamma": gamma, "scale": scale, "t": r.t, "e1_norm": e1n, "t_tau": t_tau, "tau_norm": tn,
+            "effort": effort, "t_conv": run.convergence_time(r.t, e1n, CONVERGED), "threshold": CONVERGED,
+            "result": r}
+
+
+def match_effort(target: float, lo: float = 0.3, hi: float = 3.0, iterations: int = 10, t_end: float = MODES_T_END,
+                 library=None) -> dict:
+    """Scale the AS (gamma = 0) gains so its effort equals `target` (bisection on the scale);
+    returns the closest run found."""
+    runs = {s: mode_run(0.0, s, t_end, library) for s in (lo, hi)}
+    increasing = runs[hi]["effort"] > runs[lo]["effort"]
+    best = min(runs.values(), key=lambda r: abs(r["effort"] - target))
+    for _ in range(iterations):
+        mid = math.sqrt(lo * hi)
+        r = mode_run(0.0, mid, t_end, library)
+        if abs(r["effort"] - target) < abs(best["effort"] - target):
+            best = r
+        if (r["effort"] < target) == increasing:
+            lo = mid
+        else:
+            hi = mid
+    return best
+
+
+def modes_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="icpg scenario biped-modes", description="AS vs AOS from standing")
+    p.add_argument("-o", "--out", required=True)
+    p.add_argument("--until", type=float, default=MODES_T_END, help="run length (s), default 12 (3 strides)")
+    args = p.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    aos = mode_run(10.0, 1.0, args.until)
+    as_ = match_effort(aos["effort"], t_end=args.until)
+    runs = {f"AOS gamma=10, gains x1": aos, f"AS gamma=0, gains x{as_['scale']:.3f}": as_}
+    with open(os.path.join(args.out, "biped_modes.csv"), "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "e1_aos", "e1_as", "tau_aos", "tau_as"])
+        for i in range(0, aos["t_tau"].size, 5):
+            j = 2 * i
+            w.writerow([f"{aos['t_tau'][i]:.4f}", f"{aos['e1_norm'][j]:.6g}", f"{as_['e1_norm'][j]:.6g}",
+                        f"{aos['tau_norm'][i]:.4f}", f"{as_['tau_norm'][i]:.4f}"])
+    path = figures.modes(runs, os.path.join(args.out, "biped_modes.png"))
+    print(f"biped-modes: standing -> {MODES_GAIT}, {args.until:g} s each, {time.perf_counter() - t0:.1f} s")
+    print(f"  effort = integral of |tau|^2 dt over the run (RNEA, support foot welded); AS gains scaled by "
+          f"{as_['scale']:.3f} to match: AOS {aos['effort']:.4g}, AS {as_['effort']:.4g} "
+          f"({100 * (as_['effort'] / aos['effort'] - 1):+.2f} %)")
+    for label, r in runs.items():
+        print(f"  {label:<28} |e1| < {CONVERGED} from t = {r['t_conv']:.3f} s")
+    faster = aos["t_conv"] < as_["t_conv"]
+    print(f"  AOS converges {'faster' if faster else 'NOT faster'} than AS at equal effort; figure: {path}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    """argv[0] is 'biped' or 'biped-modes'; returns the exit status."""
+    argv = list(argv)
+    if not argv or argv[0] not in ("biped", "biped-modes"):
+        print(f"motions.biped.scenario: first argument is {argv[:1]}; allowed: 'biped', 'biped-modes'", file=sys.stderr)
+        return 2
+    return biped_main(argv[1:]) if argv[0] == "biped" else modes_main(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
