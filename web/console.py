@@ -1,0 +1,256 @@
+"""The therapist console: a viser page that shows the robot live and steers the CPG service.
+
+    console = Console(controller, host="127.0.0.1", port=8080)
+    console.start()          # serves http://host:port/ from viser's own thread
+    ...
+    console.stop()
+
+The console calls only `server.controller.Controller` methods (`command`, `set_mode`, `hold`,
+`resume`, `start_program`, `cancel_program`, `program_status`, `state`, `latest`, `add_listener`,
+`remove_listener`, `robot`, `library`), so a command from the page goes through the same
+validation as the same command over REST, and a refusal shows its message on the page.
+
+One console thread (`icpg-console`) moves the robot from `controller.latest()` at `rate_hz`
+(default 40 Hz), draws the end-effector trace, and refreshes the charts and the inputs from
+`controller.state()` (on every controller event, and at least `state_poll_hz` times a second so
+the program's progress and REST changes appear without an event). Scene and GUI elements live on
+the viser server, not per client, so every tab sees the same robot and the same inputs.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import viser
+
+from web.controls import ControlPanel, MotionInfo, paper_rehabilitation_program
+from web.panels import LivePanels
+from web.scene import RobotScene
+from web.state_view import StateView
+
+log = logging.getLogger(__name__)
+
+#: The previous desired path stays on screen after a switch for at least one cycle of the new
+#: motion, longer while the controller does not report convergence, at most 3 cycles.
+PREVIOUS_PATH_MIN_CYCLES = 1.0
+PREVIOUS_PATH_MAX_CYCLES = 3.0
+#: Length of a "cycle" for a posture, s (how long the previous path stays after going to rest).
+POSTURE_CYCLE_S = 10.0
+
+
+class Console:
+    """Serve the therapist console for `controller` on http://host:port/.
+
+    Args:
+        controller: the service's `server.controller.Controller`.
+        host: address to bind (loopback by default).
+        port: TCP port; 0 picks a free one (see `port` after `start()`).
+        rate_hz: robot and trace updates per second (>= 30).
+        plot_rate_hz: chart updates per second.
+        state_poll_hz: state refreshes per second when no controller event arrives.
+    """
+
+    def __init__(self, controller: Any, host: str = "127.0.0.1", port: int = 8080, *,
+                 rate_hz: float = 40.0, plot_rate_hz: float = 5.0,
+                 state_poll_hz: float = 4.0) -> None:
+        if rate_hz < 30.0:
+            raise ValueError(f"rate_hz must be >= 30 updates per second, got {rate_hz!r}")
+        if plot_rate_hz <= 0 or state_poll_hz <= 0:
+            raise ValueError(
+                f"plot_rate_hz ({plot_rate_hz!r}) and state_poll_hz ({state_poll_hz!r}) must be > 0")
+        self._controller = controller
+        self._host = host
+        self._requested_port = int(port)
+        self.rate_hz = float(rate_hz)
+        self.plot_rate_hz = float(plot_rate_hz)
+        self.state_poll_hz = float(state_poll_hz)
+        self._server: viser.ViserServer | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._state_dirty = threading.Event()
+        self.measured_rate_hz = 0.0
+        self._entries: dict[str, Any] = {}
+        self._paths: dict[tuple[str, float | None], np.ndarray] = {}
+        self._shown_motion: str | None = None
+        self._previous_motion: str | None = None
+        self._previous_period: float | None = None
+        self._switched_at = 0.0
+        self.scene: RobotScene | None = None
+        self.controls: ControlPanel | None = None
+        self.panels: LivePanels | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        """The port the page is served on (the bound one after `start()`)."""
+        return self._server.get_port() if self._server is not None else self._requested_port
+
+    @property
+    def url(self) -> str:
+        """http://host:port/ of the page."""
+        return f"http://{self._host}:{self.port}/"
+
+    def start(self) -> None:
+        """Build the page and start serving it; returns once the console thread runs."""
+        if self._server is not None:
+            raise RuntimeError("console already started")
+        controller = self._controller
+        robot, library = controller.robot, controller.library
+        self._entries = {name: library.get(name) for name in library.names}
+        server = viser.ViserServer(host=self._host, port=self._requested_port, verbose=False,
+                                   label="icpg therapist console")
+        if self._requested_port and server.get_port() != self._requested_port:
+            log.warning("console port %d was taken; serving on %d", self._requested_port,
+                        server.get_port())
+        self._server = server
+        server.gui.configure_theme(control_layout="fixed", control_width="large",
+                                   show_share_button=False, show_logo=False)
+        # In front of the robot and to its right, a little above the hand: the desired paths
+        # sit between the camera and the arm, so the arm rarely hides them.
+        server.initial_camera.position = (1.3, -0.78, 0.78)
+        server.initial_camera.look_at = (0.3, 0.0, 0.42)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
+
+        self.scene = RobotScene(server, robot.urdf_path, robot.joint_names,
+                                centre=self._centre_position())
+        self.controls = ControlPanel(
+            server.gui, controller,
+            [self._motion_info(e, robot.limits) for e in self._entries.values()],
+            aos_gamma=float(robot.gains.gamma) or 10.0,
+            command_error=self._command_error_class(),
+            program=self._program_entries(),
+            on_accepted=self._state_dirty.set)
+        self.panels = LivePanels(server.gui, robot.limits, robot.joint_names)
+        self._refresh_state()
+        controller.add_listener(self._on_controller_event)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
+        self._thread.start()
+        log.info("therapist console on %s", self.url)
+
+    def stop(self) -> None:
+        """Stop the console thread and the viser server (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._server is not None:
+            try:
+                self._controller.remove_listener(self._on_controller_event)
+            except (AttributeError, ValueError, KeyError):
+                pass
+            self._server.stop()
+            self._server = None
+
+    # -- what the console needs from the library ----------------------------------------------
+    @staticmethod
+    def _command_error_class() -> type[Exception]:
+        from server.controller import CommandError
+
+        return CommandError
+
+    @staticmethod
+    def _motion_info(entry: Any, limits: Any) -> MotionInfo:
+        """T_min comes from the motion and the robot's limits, as the controller checks it."""
+        periodic = entry.kind == "periodic"
+        return MotionInfo(name=entry.name, periodic=periodic,
+                          t_min=float(entry.motion.t_min(limits)) if periodic else 0.0,
+                          nominal_period=float(entry.nominal_period) if periodic else None)
+
+    def _centre_position(self) -> np.ndarray | None:
+        """End-effector position (3,) m of the library's first constant posture, if any."""
+        for entry in self._entries.values():
+            if entry.kind == "posture":
+                return np.asarray(entry.task_path(count=1), dtype=np.float64).reshape(-1, 3)[0]
+        return None
+
+    def _program_entries(self) -> list[dict]:
+        """The paper's rehabilitation timeline with this library's motion names."""
+        names = list(self._entries)
+        periodic = [n for n in names if self._entries[n].kind == "periodic"]
+        postures = [n for n in names if self._entries[n].kind == "posture"]
+        horizontal = next((n for n in periodic if "horizontal" in n), periodic[0] if periodic else names[0])
+        vertical = next((n for n in periodic if "vertical" in n), horizontal)
+        centre = postures[0] if postures else horizontal
+        return paper_rehabilitation_program(horizontal, vertical, centre)
+
+    def _task_path(self, motion: str, period: float | None) -> np.ndarray | None:
+        entry = self._entries.get(motion)
+        if entry is None or entry.kind != "periodic":
+            return None
+        key = (motion, None)  # the geometric path does not depend on the period
+        if key not in self._paths:
+            self._paths[key] = np.asarray(entry.task_path(period=period, count=200), dtype=np.float64)
+        return self._paths[key]
+
+    # -- events --------------------------------------------------------------------------------
+    def _on_controller_event(self, *args: Any, **kwargs: Any) -> None:
+        """Controller listener (called from a controller thread): refresh the page soon."""
+        self._state_dirty.set()
+
+    def _refresh_state(self) -> None:
+        """Read the controller's state and write it into the inputs, indicators and paths."""
+        controller = self._controller
+        view = StateView.from_state(controller.state(), controller.program_status())
+        assert self.controls is not None and self.panels is not None and self.scene is not None
+        self.controls.sync(view)
+        self.panels.show_status(view, self.measured_rate_hz)
+        now = time.monotonic()
+        if view.motion != self._shown_motion:
+            self._previous_motion, self._shown_motion = self._shown_motion, view.motion
+            self._switched_at = now
+        previous = None
+        if self._previous_motion is not None and self._previous_motion != view.motion:
+            cycle = view.period or POSTURE_CYCLE_S
+            age = now - self._switched_at
+            settled = bool(view.converged) and age > PREVIOUS_PATH_MIN_CYCLES * cycle
+            if age < PREVIOUS_PATH_MAX_CYCLES * cycle and not settled:
+                previous = self._task_path(self._previous_motion, None)
+            else:
+                self._previous_motion = None
+        self.scene.set_desired_paths(self._task_path(view.motion, view.period), previous)
+
+    # -- the console thread ----------------------------------------------------------------
+    def _run(self) -> None:
+        assert self._server is not None and self.scene is not None and self.panels is not None
+        server, scene, panels = self._server, self.scene, self.panels
+        tick = 1.0 / self.rate_hz
+        next_plot = next_state = time.monotonic()
+        last_seq = None
+        deadline = time.monotonic()
+        rate_window: list[float] = []
+        while not self._stop.is_set():
+            deadline += tick
+            now = time.monotonic()
+            try:
+                frame = self._controller.latest()
+                if frame is not None and frame.seq != last_seq:
+                    last_seq = frame.seq
+                    with server.atomic():
+                        scene.set_joints(frame.q)
+                        scene.trace.append(frame.t, frame.ee)
+                        scene.trace.draw(frame.period)
+                    panels.append(frame.t, frame.phase, frame.period, frame.q, frame.dq)
+                rate_window.append(now)
+                if len(rate_window) > 2 * self.rate_hz:
+                    rate_window.pop(0)
+                if len(rate_window) > 1:
+                    self.measured_rate_hz = (len(rate_window) - 1) / (rate_window[-1] - rate_window[0])
+                if now >= next_plot:
+                    next_plot = now + 1.0 / self.plot_rate_hz
+                    panels.draw()
+                if self._state_dirty.is_set() or now >= next_state:
+                    self._state_dirty.clear()
+                    next_state = now + 1.0 / self.state_poll_hz
+                    self._refresh_state()
+            except Exception:  # noqa: BLE001 - the page must keep updating after one bad tick
+                log.exception("console update failed; continuing")
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                deadline = time.monotonic()  # fell behind: do not try to catch up in a burst

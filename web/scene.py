@@ -1,0 +1,207 @@
+"""The console's 3D scene: the robot from its URDF, the end-effector trace, desired paths, markers.
+
+Everything is drawn on the viser server (not per client), so every open tab sees the same robot.
+Positions are in the robot base frame, in m; joint positions in rad.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+#: RGB colours (0-255). The trace fades from TRACE_RGB (now) to TRACE_OLD_RGB (one cycle ago).
+TRACE_RGB = np.array([31, 119, 180], dtype=np.float64)  # blue: where the hand went
+TRACE_OLD_RGB = np.array([205, 222, 240], dtype=np.float64)  # pale blue, still seen on white
+CURRENT_PATH_RGB = (44, 160, 44)  # green: the desired path of the motion now commanded
+PREVIOUS_PATH_RGB = (255, 127, 14)  # orange: the motion before the last switch
+CENTRE_RGB = (214, 39, 40)  # red: the centre posture
+ROBOT_RGB = (0.86, 0.86, 0.88)  # light grey links (0-1, as ViserUrdf takes it)
+
+#: Line widths in screen pixels: the desired paths are wider than the trace, so where the hand
+#: runs on a path (converged) the trace shows as a line inside it and the path as its border.
+TRACE_THICKNESS_PX = 3.5
+PATH_THICKNESS_PX = 6.0
+
+#: How long the trace lasts when there is no cycle to measure it by (a constant posture), s.
+POSTURE_TRACE_S = 5.0
+#: Most points kept in the trace; beyond that older points are dropped (bounds the message size).
+MAX_TRACE_POINTS = 900
+
+
+def closed_path_segments(points: np.ndarray) -> np.ndarray:
+    """Turn a closed path of shape (N, 3) into line segments of shape (N, 2, 3), m.
+
+    The last point joins the first. Returns an empty (0, 2, 3) array for fewer than 2 points.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"path points must have shape (N, 3); got {points.shape}")
+    if points.shape[0] < 2:
+        return np.zeros((0, 2, 3))
+    return np.stack([points, np.roll(points, -1, axis=0)], axis=1)
+
+
+def open_path_segments(points: np.ndarray) -> np.ndarray:
+    """Turn a polyline of shape (N, 3) into N-1 segments of shape (N-1, 2, 3), m."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape[0] < 2:
+        return np.zeros((0, 2, 3))
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def fading_colors(ages: np.ndarray, window: float) -> np.ndarray:
+    """Per-segment colours, shape (N, 2, 3) uint8, for segments whose end points have `ages` (N, 2) s.
+
+    Age 0 gets TRACE_RGB; age >= window gets TRACE_OLD_RGB (linear blend in between).
+    """
+    fade = np.clip(np.asarray(ages, dtype=np.float64) / max(window, 1e-9), 0.0, 1.0)[..., None]
+    rgb = TRACE_RGB * (1.0 - fade) + TRACE_OLD_RGB * fade
+    return np.round(rgb).astype(np.uint8)
+
+
+class EndEffectorTrace:
+    """The end-effector positions of the last cycle, as a fading line.
+
+    Points are appended with their time (s); `window(period)` is the trace length: one period,
+    or POSTURE_TRACE_S for a posture (period None).
+    """
+
+    def __init__(self, server: viser.ViserServer, name: str = "/trace") -> None:
+        self._server = server
+        self._name = name
+        self._times: deque[float] = deque(maxlen=MAX_TRACE_POINTS)
+        self._points: deque[np.ndarray] = deque(maxlen=MAX_TRACE_POINTS)
+        self._handle: Any = None
+
+    @staticmethod
+    def window(period: float | None) -> float:
+        """Length of the trace in s for a motion played at `period` (None: a posture)."""
+        return float(period) if period else POSTURE_TRACE_S
+
+    def append(self, t: float, ee: np.ndarray) -> None:
+        """Add the end-effector position `ee` (3,) m at loop time `t` s; a time going back clears."""
+        if self._times and t < self._times[-1]:
+            self.clear()
+        self._times.append(float(t))
+        self._points.append(np.asarray(ee, dtype=np.float64).reshape(3))
+
+    def clear(self) -> None:
+        """Forget every point."""
+        self._times.clear()
+        self._points.clear()
+
+    def segments(self, period: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """The trace as (segments (N, 2, 3) m, colours (N, 2, 3) uint8), oldest first.
+
+        Drops points older than one window before the newest point.
+        """
+        window = self.window(period)
+        if self._times:
+            newest = self._times[-1]
+            while self._times and self._times[0] < newest - window:
+                self._times.popleft()
+                self._points.popleft()
+        if len(self._points) < 2:
+            return np.zeros((0, 2, 3)), np.zeros((0, 2, 3), dtype=np.uint8)
+        times = np.fromiter(self._times, dtype=np.float64)
+        points = np.stack(list(self._points))
+        ages = times[-1] - np.stack([times[:-1], times[1:]], axis=1)
+        return open_path_segments(points), fading_colors(ages, window)
+
+    def draw(self, period: float | None) -> None:
+        """Send the trace to the page (replaces the previous one)."""
+        segments, colors = self.segments(period)
+        if segments.shape[0] == 0:
+            if self._handle is not None:
+                self._handle.visible = False
+            return
+        if self._handle is None:
+            self._handle = self._server.scene.add_line_segments(
+                self._name, segments, colors, thickness=TRACE_THICKNESS_PX,
+                thickness_units="screen")
+        else:
+            # Arrays of a new length: viser sends the new props in one update.
+            self._handle.points = segments.astype(np.float32)
+            self._handle.colors = colors
+            self._handle.visible = True
+
+
+class RobotScene:
+    """The iiwa (or any URDF robot), a floor grid, desired paths, the centre marker and the trace.
+
+    Args:
+        server: the viser server to draw on.
+        urdf_path: the robot's URDF file (meshes resolved relative to it).
+        joint_names: the controller's joint order, length n; the URDF may list them in another
+            order and may have more joints (held at 0).
+        centre: the centre posture's end-effector position (3,) m, or None for no marker.
+    """
+
+    def __init__(self, server: viser.ViserServer, urdf_path: str | Path, joint_names: Sequence[str],
+                 centre: np.ndarray | None) -> None:
+        self._server = server
+        server.scene.set_up_direction("+z")
+        # No shadows: without a GPU (software WebGL) they cost most of the frame time.
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # No environment map either (it is the other large cost); a sky/ground light instead.
+        server.scene.configure_environment_map(None)
+        server.scene.add_light_hemisphere("/light/sky", sky_color=(255, 255, 255),
+                                          ground_color=(120, 120, 130), intensity=1.6)
+        server.scene.add_grid("/floor", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
+                              plane="xy", position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
+        # One light grey for every link: the URDF's own materials render almost black without
+        # the environment map, which is off for speed (see above).
+        self._urdf = ViserUrdf(server, Path(urdf_path), root_node_name="/robot",
+                               mesh_color_override=ROBOT_RGB)
+        urdf_order = list(self._urdf.get_actuated_joint_names())
+        unknown = [name for name in joint_names if name not in urdf_order]
+        if unknown:
+            raise ValueError(f"URDF {urdf_path} has no actuated joint(s) {unknown}; it has {urdf_order}")
+        # The URDF's joints the controller does not drive (e.g. gripper fingers) stay at 0, as in
+        # the robot's kinematic model; urdf_q[self._urdf_index] = q fills in the driven ones.
+        self._urdf_q = np.zeros(len(urdf_order))
+        self._urdf_index = np.array([urdf_order.index(name) for name in joint_names], dtype=int)
+        self.trace = EndEffectorTrace(server)
+        self._current_path: tuple[Any, np.ndarray] | None = None
+        self._previous_path: tuple[Any, np.ndarray] | None = None
+        if centre is not None:
+            server.scene.add_icosphere("/centre", radius=0.02, color=CENTRE_RGB, cast_shadow=False,
+                                       receive_shadow=False,
+                                       position=tuple(np.asarray(centre, dtype=float)))
+            server.scene.add_label("/centre/label", "centre posture", position=(0.0, 0.0, 0.13))
+
+    def set_joints(self, q: np.ndarray) -> None:
+        """Move the robot to joint positions `q` (n,) rad, in the controller's joint order."""
+        self._urdf_q[self._urdf_index] = np.asarray(q, dtype=np.float64)
+        self._urdf.update_cfg(self._urdf_q)
+
+    def set_desired_paths(self, current: np.ndarray | None, previous: np.ndarray | None) -> None:
+        """Show the current desired end-effector path (N, 3) m and, during a transition, the previous.
+
+        None hides a path. Paths are drawn closed (a cycle); a path identical to the one shown is
+        not sent again.
+        """
+        self._current_path = self._draw_path("/desired/current", self._current_path, current,
+                                             CURRENT_PATH_RGB)
+        self._previous_path = self._draw_path("/desired/previous", self._previous_path, previous,
+                                              PREVIOUS_PATH_RGB)
+
+    def _draw_path(self, name: str, shown: tuple[Any, np.ndarray] | None,
+                   points: np.ndarray | None, rgb: tuple[int, int, int]) -> tuple[Any, np.ndarray] | None:
+        """(handle, points) now on screen under `name`, after replacing `shown` by `points`."""
+        if shown is not None and points is not None and shown[1] is points:
+            return shown
+        if shown is not None:
+            shown[0].remove()
+        segments = None if points is None else closed_path_segments(points)
+        if segments is None or segments.shape[0] == 0:
+            return None
+        handle = self._server.scene.add_line_segments(name, segments, rgb,
+                                                      thickness=PATH_THICKNESS_PX,
+                                                      thickness_units="screen")
+        return handle, points
