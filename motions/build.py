@@ -90,6 +90,7 @@ def build_motion(spec: MotionSpec, robot: Robot, base_dir: str | None = None) ->
         "robot": robot.name,
         "description": spec.description,
         "kind": spec.kind,
+        "order": spec.order,
         "joint_names": list(robot.joint_names),
     }
     try:

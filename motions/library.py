@@ -1,7 +1,7 @@
 """The motion library: the generated JSON files under motions/library/<robot>/, loaded by name.
 
     lib = load_library("iiwa")
-    lib.names                      # ['centre', 'forward_line', 'horizontal_circle', ...]
+    lib.names                      # ['horizontal_circle', 'vertical_circle', 'centre', ...]
     entry = lib.get("horizontal_circle")
     entry.motion                   # cpg.FourierMotion (a posture: cpg.ConstantMotion)
     entry.t_min                    # shortest feasible period (s) under the robot's limits
@@ -38,6 +38,7 @@ class LibraryRecord(BaseModel):
     robot: str
     description: str
     kind: Literal["periodic", "posture"]
+    order: int
     joint_names: list[str]
     nominal_period: float | None
     harmonics: int
@@ -60,7 +61,7 @@ class MotionEntry:
 
     Attributes:
         name, robot, description: labels.
-        kind: "periodic" or "posture".
+        kind: "periodic" or "posture". order: listing order (lower first).
         nominal_period: P (s) of the fitted series; None for a posture.
         t_min: shortest feasible period (s): any period strictly above it keeps |dq| < v_max.
         motion: cpg.FourierMotion (periodic) or cpg.ConstantMotion (posture), n joints, rad.
@@ -75,6 +76,7 @@ class MotionEntry:
     robot: str
     description: str
     kind: str
+    order: int
     nominal_period: float | None
     t_min: float
     motion: FourierMotion
@@ -129,7 +131,7 @@ def entry_from_record(record: dict, source: str = "record") -> MotionEntry:
     except CPGError as exc:
         raise ValueError(f"{source}: {exc}") from None
     return MotionEntry(
-        name=rec.name, robot=rec.robot, description=rec.description, kind=rec.kind,
+        name=rec.name, robot=rec.robot, description=rec.description, kind=rec.kind, order=rec.order,
         nominal_period=rec.nominal_period, t_min=rec.t_min, motion=motion, joint_names=list(rec.joint_names),
         harmonics=rec.harmonics, fit_error_mm=rec.fit_error_mm,
         max_speed_deg_s=np.asarray(rec.max_speed_deg_s), task=task, record=dict(record),
@@ -157,13 +159,15 @@ class Library:
     """The motions of one robot, by name.
 
     Attributes:
-        robot: robot name. directory: where the files were read. names: sorted motion names.
+        robot: robot name. directory: where the files were read.
+        names: motion names in listing order (each spec's `order`, then by name): for the iiwa the
+            paper's horizontal_circle, vertical_circle and centre come first.
     """
 
     def __init__(self, robot: str, entries: list[MotionEntry], directory: str | None = None):
         self.robot = robot
         self.directory = directory
-        self._entries = {e.name: e for e in sorted(entries, key=lambda e: e.name)}
+        self._entries = {e.name: e for e in sorted(entries, key=lambda e: (e.order, e.name))}
 
     @property
     def names(self) -> list[str]:

@@ -11,7 +11,8 @@ A spec is a JSON file under `motions/specs/<robot>/NAME.json`:
       "tool_rpy_deg": [180, 0, 180],       # optional; default: the robot's tool orientation
       "samples": 256,                      # optional: IK samples per period
       "tolerance_mm": 0.05,                # optional: end-effector fit tolerance
-      "max_harmonics": 40                  # optional
+      "max_harmonics": 40,                 # optional
+      "order": 1                           # optional: listing order (then by name); default 100
     }
 
 Path types: circle, line, waypoints (inline or CSV), point; see `motions.paths`.
@@ -41,6 +42,7 @@ class MotionSpec(BaseModel):
     samples: int = Field(default=256, ge=32, le=4096)
     tolerance_mm: float = Field(default=0.05, gt=0)
     max_harmonics: int = Field(default=40, ge=1, le=500)
+    order: int = Field(default=100, ge=0, le=10_000)
 
     @model_validator(mode="after")
     def _period_matches_kind(self) -> "MotionSpec":

@@ -21,7 +21,7 @@ CENTRE = np.array([0.6, 0.0, 0.5])
 
 
 def test_paper_motions_are_there():
-    assert {"horizontal_circle", "vertical_circle", "centre"} <= set(LIB.names)
+    assert LIB.names[:3] == ["horizontal_circle", "vertical_circle", "centre"]  # the paper's, first
     for name in ("horizontal_circle", "vertical_circle"):
         e = LIB.get(name)
         assert e.kind == "periodic" and e.nominal_period == 10.0 and isinstance(e.motion, FourierMotion)
@@ -31,7 +31,7 @@ def test_paper_motions_are_there():
 
 
 def test_unknown_motion_lists_names():
-    with pytest.raises(KeyError, match="valid motions: centre, "):
+    with pytest.raises(KeyError, match="valid motions: horizontal_circle, vertical_circle, centre, "):
         LIB.get("spiral")
 
 
