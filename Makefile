@@ -1,17 +1,19 @@
-# Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing.
+# Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing
+# (or when pyproject.toml / requirements-nodeps.txt changed since the last install).
+#   make serve ARGS='--port 9000'                  flags for `icpg serve`
+#   make test PYTEST_ARGS='-m "not container and not slow"'   the fast loop (no podman, no clone)
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: serve test venv bench clean
+.PHONY: serve test venv bench container-smoke wheelhouse clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements-nodeps.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,bench]'
-	# yourdfpy's default extras pull ~250 MB of trimesh extras that viser does not need
-	$(PY) -m pip install --quiet --no-deps 'yourdfpy>=0.0.56'
+	$(PY) -m pip install --quiet --no-deps -r requirements-nodeps.txt
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -24,6 +26,15 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# Build the image with podman (local stand-in base, wheelhouse, no network), run it, check it,
+# remove it; needs root and `apt-get install podman runc debootstrap`. See README "Docker".
+container-smoke: $(STAMP)
+	$(PY) scripts/container_smoke.py
+
+# The wheels (and libgomp1 .deb) for an air-gapped `docker build --build-arg WHEELHOUSE=wheelhouse`
+wheelhouse: $(STAMP)
+	$(PY) scripts/build_wheelhouse.py --debs wheelhouse
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -1,0 +1,296 @@
+#!/usr/bin/env python3
+"""Build the icpg image with podman, run it, and check it from the host; then remove it all.
+
+    .venv/bin/python scripts/container_smoke.py            # what tests/test_container.py runs
+
+Steps (each timed in the output):
+1. a private podman store in a temp dir (podman_sandbox.py, settings from shared/notes/docker.md);
+2. the base image: a LOCAL STAND-IN for python:3.11-slim made with debootstrap
+   (container_images.py; cached between runs as an archive);
+3. a wheelhouse of the image's dependencies (build_wheelhouse.py; cached, re-checked by pip);
+4. `podman build --pull=never --build-arg WHEELHOUSE=wheelhouse` of the project's Dockerfile,
+   from a build context holding the repo's files (tracked and untracked-not-ignored) and the
+   wheelhouse, as an air-gapped build would;
+5. the image's metadata: non-root user, ports 8000 and 8080 exposed, HEALTHCHECK on /api/health,
+   CMD `icpg serve --host 0.0.0.0`;
+6. `podman run` of the image's own CMD (host network, as the notes require, so the API and
+   console ports are set with ICPG_PORT / ICPG_CONSOLE_PORT to free ones), then from the host:
+   GET /api/health, one websocket frame from /ws/reference, the console page; the container's
+   own HEALTHCHECK (`podman healthcheck run`), and the uid the service runs as;
+7. every container and image removed by id, the temp dir deleted, checked.
+
+Exit status 0 when every check passed; the last line says so and names the base as a stand-in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import build_wheelhouse  # noqa: E402
+from container_images import (STANDIN_TAG, default_cache_dir,  # noqa: E402
+                              ensure_python_standin)
+from podman_sandbox import PodmanSandbox, podman_missing  # noqa: E402
+
+REPO = HERE.parent
+IMAGE_TAG = "localhost/icpg:smoke"
+STARTUP_TIMEOUT_S = 180.0   # numba compiles the kernel on first use; pinocchio loads the URDF
+
+
+@dataclass
+class SmokeReport:
+    """What the smoke run saw; `lines` is the human-readable log, in order."""
+
+    lines: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    health: dict | None = None
+    frame: dict | None = None
+    console_bytes: int = 0
+    base_is_standin: bool = False
+    cleanup_problems: list[str] = field(default_factory=list)
+    sandbox_root: Path | None = None
+
+    def log(self, text: str) -> None:
+        self.lines.append(text)
+        print(text, flush=True)
+
+
+def missing_tools() -> str | None:
+    """Why the smoke test cannot run here (one line), or None."""
+    reason = podman_missing()
+    if reason:
+        return reason
+    if shutil.which("debootstrap") is None:
+        return "debootstrap is not installed (apt-get install podman runc debootstrap)"
+    return None
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wheelhouse_dir(cache_dir: Path) -> Path:
+    """The cached wheelhouse for the current requirement lists (one folder per distinct list)."""
+    with_deps, no_deps = build_wheelhouse.requirements(REPO)
+    key = hashlib.sha256("\n".join(with_deps + ["--no-deps"] + no_deps).encode()).hexdigest()[:16]
+    for stale in cache_dir.glob("wheelhouse-*"):
+        if stale.name != f"wheelhouse-{key}":
+            shutil.rmtree(stale, ignore_errors=True)
+    return cache_dir / f"wheelhouse-{key}"
+
+
+def assemble_context(dest: Path, wheelhouse: Path) -> int:
+    """Copy the repo's files (git: tracked + untracked-not-ignored) into DEST and hard-link the
+    wheelhouse to DEST/wheelhouse; returns the number of source files."""
+    listed = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z", "--cached", "--others",
+                             "--exclude-standard"], check=True, stdout=subprocess.PIPE).stdout
+    count = 0
+    for rel in sorted(set(filter(None, listed.decode().split("\0")))):
+        src = REPO / rel
+        if not src.is_file():   # deleted in the work tree but still in the index
+            continue
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, target)
+        count += 1
+    def link_or_copy(src: str, dst: str) -> None:
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+
+    shutil.copytree(wheelhouse, dest / "wheelhouse", copy_function=link_or_copy)
+    return count
+
+
+def http_get(url: str, timeout: float = 5.0) -> tuple[int, bytes]:
+    with urllib.request.urlopen(url, timeout=timeout) as response:
+        return response.status, response.read()
+
+
+def wait_for_health(url: str, deadline: float, container_alive) -> dict:
+    """Poll URL until it answers 200 with JSON; raise with the last error after DEADLINE."""
+    last = "no answer yet"
+    while time.monotonic() < deadline:
+        if not container_alive():
+            raise RuntimeError(f"the container exited before {url} answered")
+        try:
+            status, body = http_get(url, timeout=3)
+            if status == 200:
+                return json.loads(body)
+            last = f"HTTP {status}"
+        except (urllib.error.URLError, ConnectionError, TimeoutError, OSError) as exc:
+            last = repr(exc)
+        time.sleep(1.0)
+    raise RuntimeError(f"{url} did not answer within {STARTUP_TIMEOUT_S:.0f} s: {last}")
+
+
+def one_websocket_frame(url: str, timeout: float = 15.0) -> dict:
+    from websockets.sync.client import connect
+
+    with connect(url, open_timeout=timeout, close_timeout=2) as ws:
+        return json.loads(ws.recv(timeout=timeout))
+
+
+def check_image_config(pm: PodmanSandbox, report: SmokeReport) -> None:
+    inspected = json.loads(pm.out("image", "inspect", IMAGE_TAG))[0]
+    config = inspected.get("Config") or {}
+    user = config.get("User") or "root"
+    ports = sorted((config.get("ExposedPorts") or {}).keys())
+    # podman reports the docker-format HEALTHCHECK beside Config, docker inside it
+    health = (inspected.get("Healthcheck") or config.get("Healthcheck") or {}).get("Test") or []
+    cmd = config.get("Cmd") or []
+    report.log(f"image: user={user} exposed={ports} cmd={cmd}")
+    report.log(f"image: healthcheck={health}")
+    problems = []
+    if user in ("root", "0") or user.startswith("0:"):
+        problems.append(f"runs as root (User={user!r})")
+    if ports != ["8000/tcp", "8080/tcp"]:
+        problems.append(f"exposes {ports}, want 8000/tcp and 8080/tcp")
+    if not any("/api/health" in part for part in health):
+        problems.append(f"HEALTHCHECK does not call /api/health: {health}")
+    if cmd != ["icpg", "serve", "--host", "0.0.0.0"]:
+        problems.append(f"CMD is {cmd}, want icpg serve --host 0.0.0.0")
+    if problems:
+        raise AssertionError("image metadata: " + "; ".join(problems))
+
+
+def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> SmokeReport:
+    """The whole smoke run; raises on the first failed check (after cleaning up)."""
+    report = report or SmokeReport()
+    cache_dir = cache_dir if cache_dir is not None else default_cache_dir()
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    total_start = time.monotonic()
+
+    def step(name: str, start: float) -> None:
+        report.timings[name] = time.monotonic() - start
+        report.log(f"[{report.timings[name]:6.1f} s] {name}")
+
+    pm = PodmanSandbox(log=report.log)
+    report.sandbox_root = pm.root
+    container = None
+    try:
+        report.log(f"podman sandbox: {pm.root} (overlay, runc, netns=host, private config)")
+        start = time.monotonic()
+        ensure_python_standin(pm, cache_dir, log=report.log)
+        report.base_is_standin = pm.out(
+            "image", "inspect", "--format",
+            '{{index .Config.Labels "org.icpg.base-standin"}}', STANDIN_TAG) == "true"
+        step("base image (local stand-in for python:3.11-slim)", start)
+
+        start = time.monotonic()
+        wheels = wheelhouse_dir(cache_dir)
+        build_wheelhouse.download(wheels, log=report.log)
+        debs = build_wheelhouse.download_debs(wheels, log=report.log)
+        size = sum(p.stat().st_size for p in wheels.glob("*.whl"))
+        report.log(f"wheelhouse: {len(list(wheels.glob('*.whl')))} wheels, {size / 2**20:.0f} MiB, "
+                   f"debs {debs}, in {wheels}")
+        step("wheelhouse", start)
+
+        start = time.monotonic()
+        context = pm.root / "context"
+        files = assemble_context(context, wheels)
+        report.log(f"build context: {files} repo files + the wheelhouse")
+        # --network none: the build must not need any network, as on an air-gapped clinic LAN
+        pm.build(context, tag=IMAGE_TAG, build_args={"WHEELHOUSE": "wheelhouse"}, network="none",
+                 timeout=1200)
+        shutil.rmtree(context, ignore_errors=True)
+        size = int(pm.out("image", "inspect", "--format", "{{.Size}}", IMAGE_TAG))
+        report.log(f"image: {IMAGE_TAG} built, {size / 2**20:.0f} MiB")
+        step("podman build --pull=never --network none --build-arg WHEELHOUSE=wheelhouse", start)
+        check_image_config(pm, report)
+
+        start = time.monotonic()
+        api_port, console_port = free_port(), free_port()
+        while console_port == api_port:
+            console_port = free_port()
+        container = pm.run_detached(IMAGE_TAG, options=[
+            "-e", f"ICPG_PORT={api_port}", "-e", f"ICPG_CONSOLE_PORT={console_port}"])
+        report.log(f"container {container[:12]}: image CMD, API on :{api_port}, console on :{console_port}")
+
+        def alive() -> bool:
+            state = pm.podman("inspect", "--format", "{{.State.Running}}", container, check=False)
+            return state.stdout.decode().strip() == "true"
+
+        base = f"http://127.0.0.1:{api_port}"
+        report.health = wait_for_health(base + "/api/health", time.monotonic() + STARTUP_TIMEOUT_S, alive)
+        report.log(f"GET /api/health -> {json.dumps(report.health)}")
+        step("container start until /api/health answers", start)
+        if report.health.get("status") != "ok" or not report.health.get("loop_alive"):
+            raise AssertionError(f"/api/health is not ok: {report.health}")
+
+        start = time.monotonic()
+        report.frame = one_websocket_frame(f"ws://127.0.0.1:{api_port}/ws/reference")
+        joints = len(report.frame.get("q", []))
+        report.log(f"WS /ws/reference -> seq={report.frame.get('seq')} t={report.frame.get('t')} "
+                   f"motion={report.frame.get('motion')!r} joints={joints}")
+        missing = {"seq", "t", "phase", "motion", "q", "dq", "ddq"} - set(report.frame)
+        if missing or joints == 0:
+            raise AssertionError(f"websocket frame lacks {sorted(missing)} or joints: {report.frame}")
+
+        status, body = http_get(f"http://127.0.0.1:{console_port}/", timeout=10)
+        report.console_bytes = len(body)
+        report.log(f"GET console :{console_port}/ -> HTTP {status}, {len(body)} bytes")
+        if status != 200 or b"<html" not in body.lower():
+            raise AssertionError(f"console page: HTTP {status}, body starts {body[:200]!r}")
+
+        healthcheck = pm.podman("healthcheck", "run", container, check=False, timeout=60)
+        verdict = (healthcheck.stdout + healthcheck.stderr).decode().strip() or "healthy"
+        report.log(f"podman healthcheck run -> exit {healthcheck.returncode} ({verdict})")
+        if healthcheck.returncode != 0:
+            raise AssertionError(f"the image's HEALTHCHECK failed: {verdict}")
+        uid = pm.out("exec", container, "id", "-u")
+        report.log(f"service runs as uid {uid}")
+        if uid == "0":
+            raise AssertionError("the service runs as root inside the container")
+        step("checks from the host (health, websocket, console, healthcheck)", start)
+    except BaseException:
+        if container is not None:
+            logs = pm.podman("logs", "--tail", "60", container, check=False)
+            report.log("container log (last 60 lines):\n" + (logs.stdout + logs.stderr).decode(errors="replace"))
+        raise
+    finally:
+        start = time.monotonic()
+        if container is not None:
+            pm.podman("stop", "-t", "10", container, check=False, timeout=60)
+        report.cleanup_problems = pm.close()
+        for problem in report.cleanup_problems:
+            report.log(f"cleanup problem: {problem}")
+        report.log(f"cleanup: containers and images removed by id; {pm.root} "
+                   f"{'still exists' if pm.root.exists() else 'removed'}")
+        step("cleanup", start)
+        report.timings["total"] = time.monotonic() - total_start
+    if report.cleanup_problems:
+        raise AssertionError(f"cleanup incomplete: {report.cleanup_problems}")
+    report.log(f"container smoke test passed in {report.timings['total']:.0f} s. NOTE: the base "
+               f"image was a LOCAL STAND-IN for python:3.11-slim (debootstrap bookworm + Debian "
+               f"python3 3.11), not the registry image.")
+    return report
+
+
+def main() -> int:
+    reason = missing_tools()
+    if reason:
+        print(f"container smoke test cannot run: {reason}", file=sys.stderr)
+        return 2
+    smoke()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
