@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, note, settings, strategies as st
 
 import cpg
 from cpg import reference
@@ -41,8 +41,11 @@ def test_V3_never_rises_with_exact_psi(case):
                                 position=pos, velocity=vel, phase=phase)
     assert osc.psi_mode == "exact"
     V0 = osc.lyapunov
+    note(f"n={lim.n} gamma={gamma} period={period} y0/range={(pos - lim.center) / lim.half_range} "
+         f"dy0/vmax={vel / lim.max_velocity} fast*dt={osc._aux[2] * osc.dt}")
     V = np.concatenate([[V0], trace(osc, 30000)[:, -1]])
     rise = np.diff(V)
+    note(f"max rise {rise.max()} at t={np.argmax(rise) * osc.dt}")
     assert rise.max() <= 1e-9 * max(V0, 1e-3), (rise.max(), V0)
     assert V[-1] < 0.5 * V0 + 1e-9
 
