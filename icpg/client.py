@@ -105,7 +105,11 @@ class ICPGClient:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+    def _request(self, method: str, path: str, *, json_body: Any = None, **kwargs: Any) -> httpx.Response:
+        if json_body is not None:
+            # plain json.dumps (NaN allowed): the server, not the client, judges the values
+            kwargs["content"] = json.dumps(json_body)
+            kwargs["headers"] = {"content-type": "application/json"}
         try:
             response = self._http.request(method, path, **kwargs)
         except httpx.HTTPError as exc:
@@ -156,11 +160,11 @@ class ICPGClient:
     def command(self, motion: str | None = None, period: float | None = None) -> dict[str, Any]:
         """Switch motion and/or period (s)."""
         body = {k: v for k, v in (("motion", motion), ("period", period)) if v is not None}
-        return self._json("POST", "/api/command", json=body)
+        return self._json("POST", "/api/command", json_body=body)
 
     def set_mode(self, gamma: float) -> dict[str, Any]:
         """gamma = 0: AS (trajectory tracking); gamma > 0: AOS (limit-cycle tracking)."""
-        return self._json("PUT", "/api/mode", json={"gamma": gamma})
+        return self._json("PUT", "/api/mode", json_body={"gamma": gamma})
 
     def hold(self) -> dict[str, Any]:
         return self._json("POST", "/api/hold")
@@ -170,7 +174,7 @@ class ICPGClient:
 
     def start_program(self, entries: list[dict[str, Any]]) -> dict[str, Any]:
         """entries: [{"t": s from now, "motion": name (optional), "period": s (optional)}, ...]."""
-        return self._json("POST", "/api/program", json={"entries": entries})
+        return self._json("POST", "/api/program", json_body={"entries": entries})
 
     def cancel_program(self) -> dict[str, Any]:
         return self._json("DELETE", "/api/program")

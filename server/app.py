@@ -9,6 +9,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.controller import CommandError, Controller, _jsonable
 from server.routes import commands, status
@@ -76,6 +77,16 @@ def create_app(controller: Controller) -> FastAPI:
                 status_code=422, message=f"{where}: {first.get('msg', 'invalid request')}",
                 request={"errors": errors[:5]})
         return JSONResponse({"detail": errors}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code != 400:
+            return JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
+                                headers=getattr(exc, "headers", None))
+        # FastAPI answers 400 for a body it cannot decode (not UTF-8): that is malformed input
+        # like any other, so it is a 422 and a recorded refusal
+        errors = [{"type": "body_decode", "loc": ["body"], "msg": str(exc.detail)}]
+        return await _validation_error(request, RequestValidationError(errors))
 
     app.include_router(status.router)
     app.include_router(commands.router)

@@ -584,10 +584,16 @@ class Controller:
         if not math.isfinite(target) or target <= 0 or target > self.settings.max_period:
             raise CommandError(422, f"period must be in (0, {self.settings.max_period:g}] s, "
                                     f"got {target:g}", {"key": "period"})
+        if target <= info.t_min:      # T_min is the CPG's (motion.t_min); refuse tiny periods early
+            raise CommandError(
+                422, f"period {target:g} s is too short for motion {info.name!r}: T_min = "
+                     f"{info.t_min:.4g} s; choose a period above T_min",
+                {"key": "period", "t_min": info.t_min, "motion": info.name})
         try:
             # the CPG's own validation; also caches what set_motion needs, so the switch is
             # cheap inside the loop (under 1 ms)
-            cpg.prepare(info.motion, self.limits, target)
+            with np.errstate(all="ignore"):
+                cpg.prepare(info.motion, self.limits, target)
         except cpg.PeriodTooShortError as exc:
             raise CommandError(
                 422, f"period {target:g} s is too short for motion {info.name!r}: T_min = "
