@@ -112,9 +112,9 @@ def check_within_limits(robot: Robot, qs: np.ndarray, times: np.ndarray | None =
         return
     k, j = (int(v) for v in bad[0])
     bound = lower[j] if qs[k, j] <= lower[j] else upper[j]
-    where = f"point {k}" + (f" (t = {times[k]:.3f} s" if times is not None else " (") + (
-        f", at {np.round(points[k], 4).tolist()} m)" if points is not None else ")"
-    )
+    details = ([f"t = {times[k]:.3f} s"] if times is not None else []) + (
+        [f"at {np.round(points[k], 4).tolist()} m"] if points is not None else [])
+    where = f"point {k}" + (f" ({', '.join(details)})" if details else "")
     raise IKError(
         f"robot {robot.name!r}: {where} needs joint {j + 1} ({robot.joint_names[j]}) at "
         f"{np.degrees(qs[k, j]):.2f} deg, outside its limit {np.degrees(bound):.1f} deg",
