@@ -10,7 +10,8 @@ Controller (on the nominal model, the one from the URDF):
 
 Plant: the same model plus an optional payload at the end effector the controller does not know
 about (e.g. the patient's forearm on the handle), integrated by ABA with semi-implicit Euler
-(dq += ddq dt, then q += dq dt) at the control period dt, torque held over the step.
+(dq += ddq h, then q += dq h). The servo loop runs at h = dt / ceil(dt / MAX_SERVO_PERIOD), so a
+slow caller (dt = 10 ms, say) still gets a stable 1 kHz servo with the reference held over dt.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from motions.robots import Robot
 DEFAULT_KP = 400.0
 DEFAULT_KD = 40.0
 DEFAULT_KI = 2000.0
+#: Longest servo/integration sub-step (s); the explicit loop is stable well beyond it with these gains.
+MAX_SERVO_PERIOD = 0.001
 
 
 class SimulatedRobot:
@@ -32,7 +35,8 @@ class SimulatedRobot:
 
     Args:
         robot: a loaded `motions.robots.Robot` (its model is the controller's model).
-        dt: control and integration period (s).
+        dt: period (s) at which `step` is called with a new reference; the servo sub-steps it at
+            MAX_SERVO_PERIOD or finer.
         q0: initial joint positions (n,) rad; default the robot's rest posture. dq0: (n,) rad/s, default 0.
         kp, kd, ki: outer-loop gains (1/s^2, 1/s, 1/s^3), scalar or (n,).
         payload_mass: extra mass (kg) at the end-effector frame in the plant only (0: exact model).
@@ -50,6 +54,8 @@ class SimulatedRobot:
         n = robot.n
         self.robot = robot
         self.dt = float(dt)
+        self._substeps = max(1, int(np.ceil(self.dt / MAX_SERVO_PERIOD - 1e-9)))
+        self._h = self.dt / self._substeps
         self.kp = np.broadcast_to(np.asarray(kp, dtype=np.float64), (n,)).copy()
         self.kd = np.broadcast_to(np.asarray(kd, dtype=np.float64), (n,)).copy()
         self.ki = np.broadcast_to(np.asarray(ki, dtype=np.float64), (n,)).copy()
@@ -118,20 +124,22 @@ class SimulatedRobot:
 
         Returns the measured (q, dq) after the step, copies, (n,) rad and rad/s.
         """
-        q, dq = self._q, self._dq
-        e = q_ref - q
-        self._integral += e * self.dt
-        a_cmd = dq_ref - dq
-        a_cmd *= self.kd
-        a_cmd += ddq_ref
-        a_cmd += self.kp * e
-        a_cmd += self.ki * self._integral
-        tau = pin.rnea(self._ctrl_model, self._ctrl_data, q, dq, a_cmd)
-        np.minimum(tau, self.effort_limit, out=tau)     # np.clip costs 3x more per call
-        np.maximum(tau, self._neg_effort_limit, out=tau)
-        ddq = pin.aba(self._plant, self._plant_data, q, dq, tau)
-        self._dq = dq + ddq * self.dt
-        self._q = q + self._dq * self.dt
+        h = self._h
+        for _ in range(self._substeps):
+            q, dq = self._q, self._dq
+            e = q_ref - q
+            self._integral += e * h
+            a_cmd = dq_ref - dq
+            a_cmd *= self.kd
+            a_cmd += ddq_ref
+            a_cmd += self.kp * e
+            a_cmd += self.ki * self._integral
+            tau = pin.rnea(self._ctrl_model, self._ctrl_data, q, dq, a_cmd)
+            np.minimum(tau, self.effort_limit, out=tau)     # np.clip costs 3x more per call
+            np.maximum(tau, self._neg_effort_limit, out=tau)
+            ddq = pin.aba(self._plant, self._plant_data, q, dq, tau)
+            self._dq = dq + ddq * h
+            self._q = q + self._dq * h
         self._tau = tau
         self._steps += 1
         return self._q.copy(), self._dq.copy()

@@ -46,6 +46,16 @@ def test_tracks_a_smooth_reference():
     assert worst < 1e-3  # rad: about |dq_ref| * dt, one control period of motion (2.7e-4 here)
 
 
+def test_slow_caller_gets_a_stable_servo():
+    """Called at 20 Hz the arm still settles on the reference (1 kHz servo sub-steps inside)."""
+    sim = SimulatedRobot(ROBOT, dt=0.05, q0=Q0)
+    target = Q0 + np.radians(5.0)
+    for _ in range(60):
+        q, dq = sim.step(target, ZERO, ZERO)
+    assert np.all(np.isfinite(q)) and np.abs(q - target).max() < 1e-3 and np.abs(dq).max() < 1e-2
+    assert sim.t == pytest.approx(3.0)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"dt": 0.0}, "dt"),
     ({"payload_mass": -1.0}, "payload_mass"),
