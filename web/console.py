@@ -107,8 +107,8 @@ class Console:
             log.warning("console port %d was taken; serving on %d", self._requested_port,
                         server.get_port())
         self._server = server
-        server.gui.configure_theme(control_layout="fixed", control_width="large",
-                                   show_share_button=False, show_logo=False)
+        server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
+        server.gui.main_panel.dock_right()
         # In front of the robot and to its right, a little above the hand: the desired paths
         # sit between the camera and the arm, so the arm rarely hides them.
         server.initial_camera.position = (1.3, -0.78, 0.78)
@@ -138,6 +138,8 @@ class Console:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        if self.controls is not None:
+            self.controls.close()
         if self._server is not None:
             try:
                 self._controller.remove_listener(self._on_controller_event)

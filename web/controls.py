@@ -3,6 +3,11 @@
 Every input calls one `Controller` method; a refusal (`CommandError`) is shown in the error panel
 and the input goes back to the value the service holds. Inputs are created on the viser server (not
 per client), so every tab shows the same values; `sync(view)` writes the service's state into them.
+
+The period number is a draft until it is committed (Enter, or the "Set period" button): viser
+sends every keystroke, and "12" must not be sent as "1" first. The slider sends its value once a
+drag has rested for SLIDER_SETTLE_S. `sync` writes an input only when the service's value changed
+(or right after a command from the page), so it never overwrites a draft being typed.
 """
 
 from __future__ import annotations
@@ -27,8 +32,11 @@ PERIOD_SLIDER_LABEL = "Period slider"
 MODE_LABEL = "Mode"
 MODE_AOS = "AOS (orbital)"
 MODE_AS = "AS (tracking)"
+SET_PERIOD_LABEL = "Set period"
 #: Periods are entered to this step (s); the slider starts at T_min rounded up to it.
 PERIOD_STEP = 0.1
+#: A slider drag is sent once it has rested this long (s), not at every intermediate value.
+SLIDER_SETTLE_S = 0.25
 
 
 def display_name(name: str) -> str:
@@ -112,6 +120,10 @@ class ControlPanel:
         self._on_accepted = on_accepted
         self._lock = threading.Lock()  # one page command at a time, then a sync
         self._last_view: StateView | None = None
+        self._force_sync = True  # write every input at the next sync
+        self._slider_lock = threading.Lock()
+        self._slider_pending: tuple[viser.GuiEvent, float] | None = None
+        self._slider_timer: threading.Timer | None = None
 
         self.errors = ErrorPanel(gui)
         with gui.add_folder("Therapy"):
@@ -123,8 +135,10 @@ class ControlPanel:
             initial = first.nominal_period or low
             # No `min` on the number: a period below T_min goes to the controller, which refuses
             # it with its reason, so the page shows the same refusal REST would get.
-            self.period = gui.add_number(PERIOD_LABEL, initial_value=float(initial),
-                                         step=PERIOD_STEP)
+            with gui.add_form(None) as self.period_form:
+                self.period = gui.add_number(PERIOD_LABEL, initial_value=float(initial),
+                                             step=PERIOD_STEP)
+                self.set_period_button = gui.add_button(SET_PERIOD_LABEL)
             self.period_slider = gui.add_slider(PERIOD_SLIDER_LABEL, min=low, max=high,
                                                 step=PERIOD_STEP,
                                                 initial_value=min(max(initial, low), high))
@@ -139,7 +153,8 @@ class ControlPanel:
             self.program_text = gui.add_markdown("", visible=False)
 
         self.motion.on_update(self._on_motion)
-        self.period.on_update(self._on_period_number)
+        self.period_form.on_submit(self._on_period_number)  # Enter in the number
+        self.set_period_button.on_click(self._on_period_number)
         self.period_slider.on_update(self._on_period_slider)
         self.mode.on_update(self._on_mode)
         self.hold_button.on_click(lambda event: self._run("hold", event, self._controller.hold))
@@ -174,7 +189,8 @@ class ControlPanel:
             else:
                 self.errors.clear()
                 accepted = True
-        self._on_accepted()  # also after a refusal: puts the inputs back to the service's values
+            self._force_sync = True  # also after a refusal: inputs go back to the service's values
+        self._on_accepted()
         return accepted
 
     def _on_motion(self, event: viser.GuiEvent) -> None:
@@ -185,7 +201,28 @@ class ControlPanel:
         self._set_period(event, float(self.period.value))
 
     def _on_period_slider(self, event: viser.GuiEvent) -> None:
-        self._set_period(event, float(self.period_slider.value))
+        if event.client is None:
+            return
+        with self._slider_lock:
+            self._slider_pending = (event, float(self.period_slider.value))
+            if self._slider_timer is not None:
+                self._slider_timer.cancel()
+            self._slider_timer = threading.Timer(SLIDER_SETTLE_S, self._commit_slider)
+            self._slider_timer.daemon = True
+            self._slider_timer.start()
+
+    def _commit_slider(self) -> None:
+        with self._slider_lock:
+            pending, self._slider_pending, self._slider_timer = self._slider_pending, None, None
+        if pending is not None:
+            self._set_period(*pending)
+
+    def close(self) -> None:
+        """Drop a slider value not yet sent."""
+        with self._slider_lock:
+            if self._slider_timer is not None:
+                self._slider_timer.cancel()
+            self._slider_pending, self._slider_timer = None, None
 
     def _set_period(self, event: viser.GuiEvent, period: float) -> None:
         self._run(f"set the period to {period:g} s", event, self._controller.command,
@@ -198,11 +235,17 @@ class ControlPanel:
 
     # -- controller -> page ----------------------------------------------------------------
     def sync(self, view: StateView) -> None:
-        """Write the service's state into the inputs (no command is sent)."""
-        self._last_view = view
+        """Write the service's state into the inputs (no command is sent).
+
+        An input is written when the service's value changed since the last sync, or after a
+        command from the page (so a refused value goes back), never just because it differs:
+        that would overwrite a period being typed.
+        """
+        last, self._last_view = self._last_view, view
+        force, self._force_sync = self._force_sync or last is None, False
         info = self._motions.get(view.motion)
         shown = display_name(view.motion)
-        if shown in self._by_display and self.motion.value != shown:
+        if (force or view.motion != last.motion) and shown in self._by_display:
             self.motion.value = shown
         if info is not None:
             low, high = slider_bounds(info.t_min, info.nominal_period)
@@ -215,17 +258,18 @@ class ControlPanel:
             if (self.period_slider.min, self.period_slider.max) != (low, high):
                 self.period_slider.min = low
                 self.period_slider.max = high
-            self.period.disabled = not info.periodic
-            self.period_slider.disabled = not info.periodic
-        if view.period is not None:
-            if self.period.value != round(view.period, 6):
-                self.period.value = round(view.period, 6)
-            on_slider = min(max(view.period, self.period_slider.min), self.period_slider.max)
-            if abs(self.period_slider.value - on_slider) > 1e-9:
-                self.period_slider.value = on_slider
-        mode = MODE_AS if view.gamma == 0 else MODE_AOS
-        if self.mode.value != mode:
-            self.mode.value = mode
+            for handle in (self.period, self.set_period_button, self.period_slider):
+                handle.disabled = not info.periodic
+        if view.period is not None and (force or view.period != last.period
+                                        or view.motion != last.motion):
+            self.period.value = round(view.period, 6)
+            with self._slider_lock:
+                dragging = self._slider_pending is not None
+            if not dragging:
+                self.period_slider.value = min(max(round(view.period, 6), self.period_slider.min),
+                                               self.period_slider.max)
+        if force or view.gamma != last.gamma:
+            self.mode.value = MODE_AS if view.gamma == 0 else MODE_AOS
         self.hold_button.disabled = view.held
         self.resume_button.disabled = not view.held
         self.status_text.content = self._status_markdown(view)
