@@ -3,14 +3,18 @@
 The CPG outputs joint angles only; the robot's place in the world follows from the feet. The
 replay keeps one *root* foot fixed on the ground (flat, at y = 0) and places the body from it.
 The other foot is on the ground while its sole is within CONTACT_TOLERANCE of the ground and
-it moves slower than CONTACT_SPEED relative to the root (or is below the ground): double
+it moves slower than CONTACT_SPEED and accelerates less than CONTACT_ACCELERATION relative to
+the root (or is below the ground): double
 support, and the support polygon runs from the rear heel to the front toe; otherwise the
 polygon is the root's sole. The root hands over at lift-off, not at touch-down: once the other
 foot has been lifted above ARM_HEIGHT and has come to rest on the ground, the first relative
 motion between the two feet is the root lifting (the gait alternates), so the other foot,
 which has stood still through the double support, becomes the root; its world x is taken from
 the kinematics, so nothing jumps. The ZMP computed with the root fixed is then the real one
-except in the few milliseconds the relative motion takes to pass the thresholds.
+except in the few milliseconds the relative motion takes to pass the thresholds. Whatever the
+state, a foot more than LOWEST_FOOT below the root's sole takes the support at once (the
+ground cannot be entered: the lower foot is the one standing), which resynchronises the
+replay after a transient in which the feet never came to rest together.
 
 All lengths in m. The ZMP is the paper's point-mass formula over the seven link COMs, from the
 joint positions, rates and accelerations with the root ankle fixed.
@@ -25,8 +29,10 @@ import numpy as np
 from motions.biped import model as M
 
 CONTACT_TOLERANCE = 0.002   # m: a sole this close to the ground, and
+CONTACT_ACCELERATION = 0.5  # m/s^2: and accelerating this little (fitted gaits: < 0.25 m/s^2)
 CONTACT_SPEED = 0.02        # m/s: moving this slowly (fitted gaits: < 0.0025 m/s; the CPG in saturated-psi mode sits ~1 deg off the cycle), is on it
 ARM_HEIGHT = 0.01           # m: a foot must rise this high before it may take over the support
+LOWEST_FOOT = 0.005         # m: a foot this far below the root's sole is the one on the ground
 
 
 @dataclass
@@ -80,6 +86,10 @@ def replay(theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, *, root: 
     r_ab = k.points[:, ib, 0]                 # ankle B x relative to ankle A
     b_speed = np.linalg.norm(k.points_d[:, ib], axis=1)
     a_speed = np.linalg.norm(kb.points_d[:, ia], axis=1)
+    # a foot resting on the ground: slow and not accelerating relative to the root (else the
+    # first milliseconds of a lift-off, which start from rest, go unseen)
+    b_still = (b_speed <= CONTACT_SPEED) & (np.linalg.norm(k.points_dd[:, ib], axis=1) <= CONTACT_ACCELERATION)
+    a_still = (a_speed <= CONTACT_SPEED) & (np.linalg.norm(kb.points_dd[:, ia], axis=1) <= CONTACT_ACCELERATION)
 
     n = theta.shape[0]
     roots = np.empty(n, dtype="<U1")
@@ -93,22 +103,22 @@ def replay(theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, *, root: 
 
     def other_of(i: int, foot: str, x: float):
         if foot == "a":
-            return b_low[i], b_speed[i], "b", x + r_ab[i]
-        return a_low_from_b[i], a_speed[i], "a", x - r_ab[i]
+            return b_low[i], b_still[i], "b", x + r_ab[i]
+        return a_low_from_b[i], a_still[i], "a", x - r_ab[i]
 
     for i in range(n):
         h, v, other, other_x = other_of(i, cur, cur_x)
-        on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v <= CONTACT_SPEED)
+        on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v)
         if h > ARM_HEIGHT:
             armed, settled = True, False
         elif armed and on:
             settled = True
-        elif settled and not on:
+        elif (settled and not on) or h < -LOWEST_FOOT:
             cur, cur_x = other, float(other_x)
             armed = settled = False
             switches.append(i)
             h, v, _, _ = other_of(i, cur, cur_x)
-            on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v <= CONTACT_SPEED)
+            on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v)
         roots[i], rx[i], other_h[i], double[i] = cur, cur_x, h, on
     is_b = (roots == "b")
     sel = is_b[:, None, None]

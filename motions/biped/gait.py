@@ -49,7 +49,7 @@ FIT_TOLERANCE = math.radians(0.05)  # largest joint-angle error of the Fourier f
 FIT_ZMP_TOLERANCE = 0.005     # m, largest multibody-ZMP change the fit may cause
 HARMONICS_MAX = 60
 LEAN_MAX = math.radians(12.0)  # largest mean forward torso lean the design may use
-SWING_RAMP = 0.3              # share of the swing spent speeding up (and slowing down)
+SWING_RAMP = 0.15             # share of the swing spent speeding up (and slowing down)
 
 
 @dataclass(frozen=True)
@@ -101,10 +101,10 @@ class GaitSpec:
 
 
 #: the paper's five gaits (step length m, step time s), in timeline order
-#: (the 80 cm step needs a longer ZMP roll and a lower swing to stay inside theta3's bound and
-#: the speed limit; see README)
+#: (the two fast gaits swing lower, and the 80 cm step rolls the ZMP further inside the foot,
+#: to keep speed margin and theta3 inside its bound; see README)
 PAPER_GAITS: tuple[GaitSpec, ...] = (
-    GaitSpec(0.50, 2.0), GaitSpec(0.50, 1.0), GaitSpec(0.80, 1.7, clearance=0.04, zmp_roll=0.15),
+    GaitSpec(0.50, 2.0), GaitSpec(0.50, 1.0, clearance=0.03), GaitSpec(0.80, 1.7, clearance=0.03, zmp_roll=0.15),
     GaitSpec(0.20, 4.0), GaitSpec(0.10, 4.0),
 )
 STANDING_NAME = "standing"

@@ -26,8 +26,8 @@ PAPER_GAINS = {"B": 40.0, "K": 30.0, "D": 60.0, "gamma": 10.0}
 #: RK4 step (s). With the paper's gains and gamma = 10 the phase equation of the fast gaits
 #: (50 cm / 1 s, 80 cm / 1.7 s) is stiff: at dt >= 0.1 ms RK4 leaves the cycle and the phase
 #: freezes (phi stops, V3 stays ~2); at 50 us it converges (see README).
-DT = 5e-5
-SAMPLE_EVERY = 10          # keep every 10th step: 0.5 ms samples for the ZMP replay
+DT = 2e-5
+SAMPLE_EVERY = 25          # keep every 25th step: 0.5 ms samples for the ZMP replay
 
 
 @dataclass
