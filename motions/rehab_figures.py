@@ -21,6 +21,9 @@ import numpy as np  # noqa: E402
 from motions.rehab import RehabRun  # noqa: E402
 
 DPI = 100
+#: Joint plots draw every k-th sample so that a 120 s run has at most this many points per line
+#: (still several per pixel column; the tracking figure keeps every sample to show the peaks).
+MAX_LINE_POINTS = 4000
 
 
 def _switches(ax, run: RehabRun) -> None:
@@ -32,16 +35,18 @@ def _switches(ax, run: RehabRun) -> None:
 def joints_figure(run: RehabRun, path: str) -> None:
     n = run.robot.n
     lim = run.robot.limits
+    k = max(1, int(np.ceil(len(run.t) / MAX_LINE_POINTS)))
+    t = run.t[::k]
     fig, axes = plt.subplots(n, 2, figsize=(11, 1.45 * n + 1), sharex=True)
     for j in range(n):
         for col, (ref, meas, lo, hi, unit) in enumerate((
-            (run.q[:, j], run.mq[:, j], lim.lower[j], lim.upper[j], "deg"),
-            (run.dq[:, j], run.mdq[:, j], -lim.max_velocity[j], lim.max_velocity[j], "deg/s"),
+            (run.q[::k, j], run.mq[::k, j], lim.lower[j], lim.upper[j], "deg"),
+            (run.dq[::k, j], run.mdq[::k, j], -lim.max_velocity[j], lim.max_velocity[j], "deg/s"),
         )):
             ax = axes[j, col]
             _switches(ax, run)
-            ax.plot(run.t, np.degrees(meas), color="tab:orange", lw=2.2, alpha=0.55, label="measured")
-            ax.plot(run.t, np.degrees(ref), color="k", lw=0.8, label="reference (CPG)")
+            ax.plot(t, np.degrees(meas), color="tab:orange", lw=2.2, alpha=0.55, label="measured")
+            ax.plot(t, np.degrees(ref), color="k", lw=0.8, label="reference (CPG)")
             ax.axhline(np.degrees(lo), color="tab:red", ls="--", lw=0.9)
             ax.axhline(np.degrees(hi), color="tab:red", ls="--", lw=0.9, label="limit")
             name = f"q{j + 1}" if col == 0 else f"dq{j + 1}"
@@ -55,7 +60,7 @@ def joints_figure(run: RehabRun, path: str) -> None:
     for ax in axes[-1]:
         ax.set_xlabel("t (s)", fontsize=8)
     fig.suptitle("iiwa rehabilitation: CPG reference and simulated arm against the paper's limits", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.05, top=0.94, wspace=0.18, hspace=0.18)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
@@ -100,7 +105,7 @@ def ee_paths_figure(run: RehabRun, path: str) -> None:
         ax.view_init(elev=22, azim=-60)
         ax.legend(loc="upper left", fontsize=6)
     fig.suptitle("end-effector path (reference), previous and new desired paths", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.96, bottom=0.04, top=0.92, wspace=0.12, hspace=0.12)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
