@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from motions.rehab import RehabRun  # noqa: E402
 
-DPI = 100
+DPI = 90
 #: Joint plots draw every k-th sample so that a 120 s run has at most this many points per line
 #: (still several per pixel column; the tracking figure keeps every sample to show the peaks).
 MAX_LINE_POINTS = 4000
