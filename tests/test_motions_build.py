@@ -139,3 +139,12 @@ def test_waypoint_csv_errors_name_file_and_line(tmp_path):
     dup.write_text("0.6,0,0.5\n0.7,0,0.5\n0.6,0.1,0.5\n0.6,0,0.5\n")
     with pytest.raises(ValueError, match="coincide"):
         read_waypoints_csv(str(dup))
+
+
+def test_icpg_dispatches_motions_list(capsys):
+    from icpg.cli import main
+
+    assert main(["motions", "list"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in out[:3]] == ["horizontal_circle", "vertical_circle", "centre"]
+    assert main(["motions", "rebuild"]) == 2
