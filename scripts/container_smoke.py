@@ -196,7 +196,11 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         start = time.monotonic()
         wheels = wheelhouse_dir(cache_dir)
         build_wheelhouse.download(wheels, log=report.log)
-        debs = build_wheelhouse.download_debs(wheels, log=report.log)
+        try:
+            debs = build_wheelhouse.download_debs(wheels, log=report.log)
+        except RuntimeError:   # no package lists yet on a new machine
+            subprocess.run(["apt-get", "update", "-qq"], check=True, stdin=subprocess.DEVNULL)
+            debs = build_wheelhouse.download_debs(wheels, log=report.log)
         size = sum(p.stat().st_size for p in wheels.glob("*.whl"))
         report.log(f"wheelhouse: {len(list(wheels.glob('*.whl')))} wheels, {size / 2**20:.0f} MiB, "
                    f"debs {debs}, in {wheels}")
@@ -267,7 +271,9 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
     finally:
         start = time.monotonic()
         if container is not None:
+            stop_start = time.monotonic()
             pm.podman("stop", "-t", "10", container, check=False, timeout=60)
+            report.log(f"podman stop (SIGTERM, graceful shutdown): {time.monotonic() - stop_start:.1f} s")
         report.cleanup_problems = pm.close()
         for problem in report.cleanup_problems:
             report.log(f"cleanup problem: {problem}")

@@ -226,7 +226,26 @@ class PodmanSandbox:
                 time.sleep(1)
         if self._mounts_under_root():
             problems.append(f"mounts left under {self.root}: {self._mounts_under_root()}")
+        leftover = self.processes_using_root()
+        if leftover:
+            problems.append(f"processes still running from the sandbox: {leftover}")
         return problems
+
+    def processes_using_root(self) -> list[str]:
+        """'PID command' of each process whose command line names the sandbox dir (conmon...)."""
+        needle = str(self.root).encode()
+        found = []
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit() or int(entry.name) == os.getpid():
+                continue
+            try:
+                cmdline = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if needle in cmdline:
+                program = cmdline.split(b"\0")[0].decode(errors="replace")
+                found.append(f"{entry.name} {program}")
+        return found
 
     def _mounts_under_root(self) -> list[str]:
         root = str(self.root)
