@@ -134,7 +134,7 @@ class RehabRun:
 
     def motion_at(self, t: float) -> str:
         """Name of the motion commanded at time t (s)."""
-        active = [e for e in self.timeline.events if e.t <= t]
+        active = sorted((e for e in self.timeline.events if e.t <= t), key=lambda e: e.t)
         return active[-1].motion if active else self.timeline.start_posture
 
 
@@ -210,8 +210,8 @@ def run_rehab(
         if step % sample_every == 0:
             record(row, step, mq, mdq)
             row += 1
-            if bar is not None and step % 1000 == 0 and step:
-                bar.update(1)
+            if bar is not None and int(step * dt) > bar.n:
+                bar.update(int(step * dt) - bar.n)
         if step == total_steps:
             break
         if osc.step() != StepStatus.OK:
