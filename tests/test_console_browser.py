@@ -48,9 +48,9 @@ def browser() -> Iterator[object]:
             chromium.close()
 
 
-def open_console(browser: object, url: str) -> object:
+def open_console(browser: object, url: str, width: int = 1400, height: int = 900) -> object:
     """A new tab on the console, with the GUI connected and the WebGL notice dismissed."""
-    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    page = browser.new_page(viewport={"width": width, "height": height})
     page.goto(url)
     page.get_by_label("Motion", exact=True).wait_for(timeout=30000)
     # viser tells the user when WebGL runs in software (swiftshader); close it so it hides nothing
@@ -98,12 +98,12 @@ def test_scene_renders_and_moves(page: object, service: ConsoleService) -> None:
     time.sleep(4.0)  # part of a lap of trace
     command(service, motion="vertical_circle", period=7.0)  # previous path shown in orange
     time.sleep(2.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console.png"))  # during the transition
     canvas = scene_canvas(page)
     first = canvas.screenshot()
     time.sleep(1.0)
     second = canvas.screenshot()
-    ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "console.png"))
     Path(ARTIFACTS / "console-canvas.png").write_bytes(second)
     # a blank or failed WebGL canvas is one flat colour: std 0; the robot, grid and paths are not
     assert pixel_std(first) > 0.03, f"canvas looks blank (grey-level std {pixel_std(first):.4f})"
@@ -147,6 +147,42 @@ def test_period_below_t_min_is_refused_on_the_page(page: object, service: Consol
     expect(refusal).to_be_hidden(timeout=PAGE_TIMEOUT_MS)
 
 
+def test_period_is_sent_once_when_committed(page: object, service: ConsoleService) -> None:
+    """Typing "12" key by key sends nothing (no refused "1"); Enter sends 12 once."""
+    command(service, motion="horizontal_circle", period=10.0)
+    period_input = page.get_by_label("Period (s)", exact=True)
+    expect(period_input).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
+    before = service.get("/api/history?limit=1")["total"]
+    period_input.click()
+    period_input.press("Control+a")
+    period_input.press_sequentially("12", delay=150)
+    time.sleep(0.5)
+    assert service.state()["period"] == pytest.approx(10.0)
+    expect(period_input).to_have_value("12")  # the draft is not overwritten by the state sync
+    period_input.press("Enter")
+    wait_for(lambda: service.state()["period"] == pytest.approx(12.0), 5.0, "period 12 s")
+    total = service.get("/api/history?limit=1")["total"]
+    new = service.get(f"/api/history?limit={total - before}")["items"]  # newest first
+    periods = [e["request"].get("period") for e in new if e["kind"] == "command"]
+    assert periods == [12.0], new
+
+
+def test_slider_sets_the_period(page: object, service: ConsoleService) -> None:
+    command(service, motion="horizontal_circle", period=10.0)
+    slider = page.get_by_role("slider")
+    expect(slider).to_have_attribute("aria-valuenow", "10", timeout=PAGE_TIMEOUT_MS)
+    slider.focus()
+    slider.press("ArrowRight")
+    slider.press("ArrowRight")
+    wait_for(lambda: service.state()["period"] == pytest.approx(10.2), 5.0, "slider period 10.2 s")
+    expect(page.get_by_label("Period (s)", exact=True)).to_have_value("10.2", timeout=PAGE_TIMEOUT_MS)
+    # the slider cannot go below T_min: Home puts it at its lowest value, just above T_min
+    slider.press("Home")
+    t_min = next(m["t_min"] for m in service.get("/api/motions") if m["name"] == "horizontal_circle")
+    state = wait_for(lambda: (s := service.state())["period"] < 10.0 and s, 5.0, "slider at its minimum")
+    assert t_min < state["period"] <= t_min + 0.1 + 1e-9
+
+
 def test_rest_command_shows_in_the_controls(page: object, service: ConsoleService) -> None:
     command(service, motion="rounded_square", period=13.5)
     expect(page.get_by_label("Motion", exact=True)).to_have_value("rounded square",
@@ -161,7 +197,7 @@ def test_rest_command_shows_in_the_controls(page: object, service: ConsoleServic
 
 def test_two_tabs_see_the_same_robot(page: object, browser: object, service: ConsoleService) -> None:
     command(service, motion="horizontal_circle", period=9.0)
-    other = open_console(browser, service.console_url)
+    other = open_console(browser, service.console_url, 1000, 700)  # smaller: less to render
     try:
         for tab in (page, other):
             expect(tab.get_by_label("Period (s)", exact=True)).to_have_value("9", timeout=PAGE_TIMEOUT_MS)
