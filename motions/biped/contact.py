@@ -111,7 +111,7 @@ def replay(theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, *, root: 
         on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v)
         if h > ARM_HEIGHT:
             armed, settled = True, False
-        elif armed and on:
+        elif armed and on and h >= -LOWEST_FOOT:
             settled = True
         elif (settled and not on) or h < -LOWEST_FOOT:
             cur, cur_x = other, float(other_x)

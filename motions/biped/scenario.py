@@ -112,34 +112,49 @@ def biped_main(argv: list[str]) -> int:
     return 0
 
 
-def mode_run(gamma: float, scale: float, t_end: float = MODES_T_END, library=None) -> dict:
-    """Standing -> MODES_GAIT with gains (40, 30, 60) * scale and this gamma: |e1|, |tau|, effort."""
+MODES_DT = 1e-4           # the 50 cm / 2 s gait is not stiff: 0.1 ms RK4 matches 20 us (see tests)
+MODES_TORQUE_EVERY = 4    # torques every 4th 0.5 ms sample (2 ms)
+
+
+def mode_run(gamma: float, scale: float, t_end: float = MODES_T_END, library=None, dt: float = MODES_DT) -> dict:
+    """Standing -> MODES_GAIT with gains (40, 30, 60) * scale and this gamma.
+
+    Returns |e1| (shape-space error norm), |tau| (RNEA with the support foot welded, N m), and
+    the convergence effort: the integral over the run of |tau - tau_d|^2, tau_d the torques of
+    the desired motion at the CPG's phase (f(phi), f'(phi), f''(phi)) with the same support, so
+    only what converging costs counts (the steady gait's own torques cancel)."""
     gains = {"B": 40.0 * scale, "K": 30.0 * scale, "D": 60.0 * scale, "gamma": gamma}
-    r = run.run_timeline(((0.0, MODES_GAIT),), t_end=t_end, gains=gains, library=library)
+    every = max(1, int(round(0.0005 / dt)))
+    r = run.run_timeline(((0.0, MODES_GAIT),), t_end=t_end, gains=gains, library=library, dt=dt,
+                         sample_every=every)
     e1n = np.linalg.norm(r.e1, axis=1)
-    sel = slice(None, None, 2)
-    tau = contact.torques(r.y[sel], r.dy[sel], r.ddy[sel], r.replay.root[sel])
-    tn = np.linalg.norm(tau, axis=1)
+    sel = slice(None, None, MODES_TORQUE_EVERY)
+    roots = r.replay.root[sel]
+    tau = contact.torques(r.y[sel], r.dy[sel], r.ddy[sel], roots)
+    motion = r.library[MODES_GAIT].motion
+    f, f1, f2, _ = motion.evaluate_many(r.phase[sel])
+    tau_d = contact.torques(f, f1, f2, roots)
     t_tau = r.t[sel]
-    effort = float(np.trapezoid(tn ** 2, t_tau))
-    return {"gamma": gamma, "scale": scale, "t": r.t, "e1_norm": e1n, "t_tau": t_tau, "tau_norm": tn,
-            "effort": effort, "t_conv": run.convergence_time(r.t, e1n, CONVERGED), "threshold": CONVERGED,
-            "result": r}
+    effort = float(np.trapezoid(np.sum((tau - tau_d) ** 2, axis=1), t_tau))
+    return {"gamma": gamma, "scale": scale, "t": r.t, "e1_norm": e1n, "t_tau": t_tau,
+            "tau_norm": np.linalg.norm(tau, axis=1), "effort": effort,
+            "t_conv": run.convergence_time(r.t, e1n, CONVERGED), "threshold": CONVERGED, "result": r}
 
 
-def match_effort(target: float, lo: float = 0.3, hi: float = 3.0, iterations: int = 10, t_end: float = MODES_T_END,
+def match_effort(target: float, lo: float = 0.25, hi: float = 4.0, iterations: int = 8, t_end: float = MODES_T_END,
                  library=None) -> dict:
-    """Scale the AS (gamma = 0) gains so its effort equals `target` (bisection on the scale);
-    returns the closest run found."""
+    """Scale the AS (gamma = 0) gains so its convergence effort equals `target` (bisection on
+    the log of the scale; the effort grows with the gains); returns the closest run found."""
     runs = {s: mode_run(0.0, s, t_end, library) for s in (lo, hi)}
-    increasing = runs[hi]["effort"] > runs[lo]["effort"]
+    if not (runs[lo]["effort"] <= target <= runs[hi]["effort"]):
+        return min(runs.values(), key=lambda r: abs(r["effort"] - target))
     best = min(runs.values(), key=lambda r: abs(r["effort"] - target))
     for _ in range(iterations):
         mid = math.sqrt(lo * hi)
         r = mode_run(0.0, mid, t_end, library)
         if abs(r["effort"] - target) < abs(best["effort"] - target):
             best = r
-        if (r["effort"] < target) == increasing:
+        if r["effort"] < target:
             lo = mid
         else:
             hi = mid
@@ -165,7 +180,7 @@ def modes_main(argv: list[str]) -> int:
                         f"{aos['tau_norm'][i]:.4f}", f"{as_['tau_norm'][i]:.4f}"])
     path = figures.modes(runs, os.path.join(args.out, "biped_modes.png"))
     print(f"biped-modes: standing -> {MODES_GAIT}, {args.until:g} s each, {time.perf_counter() - t0:.1f} s")
-    print(f"  effort = integral of |tau|^2 dt over the run (RNEA, support foot welded); AS gains scaled by "
+    print(f"  effort = integral of |tau - tau_desired|^2 dt over the run (RNEA, support foot welded); AS gains scaled by "
           f"{as_['scale']:.3f} to match: AOS {aos['effort']:.4g}, AS {as_['effort']:.4g} "
           f"({100 * (as_['effort'] / aos['effort'] - 1):+.2f} %)")
     for label, r in runs.items():
