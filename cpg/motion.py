@@ -199,14 +199,15 @@ class FourierMotion:
                     f"not above its lower limit {limits.lower[j]:.6g} rad",
                     joint=j, time=float(tmin[j]), value=float(fmin[j]), bound=float(limits.lower[j]),
                 )
-        speed = self.max_speed(T)
-        ratio = speed / limits.max_velocity
-        j = int(np.argmax(ratio))
-        if not ratio[j] < 1.0:
-            t_min = self.t_min(limits)
+        # compare periods, not speed ratios: at T = T_min the ratio rounds to 1 - 1e-16
+        nominal_ratio = self.max_speed(self.period) / limits.max_velocity
+        j = int(np.argmax(nominal_ratio))
+        t_min = float(self.period * nominal_ratio[j])
+        if not T > t_min:
+            speed = nominal_ratio[j] * limits.max_velocity[j] * self.period / T
             raise PeriodTooShortError(
                 f"motion '{self.name}': period {T:g} s is too short: joint {j + 1} would move at "
-                f"{speed[j]:.4g} rad/s, limit {limits.max_velocity[j]:.4g} rad/s; "
+                f"{speed:.4g} rad/s, limit {limits.max_velocity[j]:.4g} rad/s; "
                 f"the shortest allowed period is {t_min:.4g} s (T must be > T_min)",
                 period=T, t_min=t_min, joint=j,
             )

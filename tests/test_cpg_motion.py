@@ -110,3 +110,14 @@ def test_constant_motion():
 def test_bad_motion_input(kwargs, message):
     with pytest.raises(cpg.CPGError, match=message):
         cpg.FourierMotion(**kwargs)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_a_period_equal_to_t_min_is_refused(data):
+    """T must be strictly above T_min, even where the speed ratio at T_min rounds below 1."""
+    lim = data.draw(limits())
+    motion, _ = data.draw(feasible_motion(lim))
+    t_min = motion.t_min(lim)
+    with pytest.raises(cpg.PeriodTooShortError):
+        motion.check(lim, t_min)
