@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from playwright import sync_api as playwright_sync
 
 from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
                                    changed_fraction, pixel_std, wait_for)
@@ -22,7 +23,6 @@ pytestmark = [
     pytest.mark.timeout(120),
 ]
 
-playwright_sync = pytest.importorskip("playwright.sync_api")
 expect = playwright_sync.expect
 
 #: Playwright waits this long (ms) for the page to show a value pushed by the service.

@@ -123,7 +123,7 @@ class Console:
             aos_gamma=float(robot.gains.gamma) or 10.0,
             command_error=self._command_error_class(),
             program=self._program_entries(),
-            on_accepted=self._state_dirty.set)
+            on_command=self._state_dirty.set)
         self.panels = LivePanels(server.gui, robot.limits, robot.joint_names)
         self._refresh_state()
         controller.add_listener(self._on_controller_event)

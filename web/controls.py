@@ -103,12 +103,12 @@ class ControlPanel:
         aos_gamma: the gamma that "AOS" sets (the robot's default phase gain, > 0).
         command_error: the `CommandError` class whose instances are refusals.
         program: the entries "Run rehabilitation program" starts (`start_program`'s format).
-        on_accepted: called after any accepted command from the page (the console re-syncs).
+        on_command: called after every command from the page, accepted or refused (re-sync).
     """
 
     def __init__(self, gui: viser.GuiApi, controller: Any, motions: list[MotionInfo], *,
                  aos_gamma: float, command_error: type[Exception],
-                 program: list[dict], on_accepted: Callable[[], None]) -> None:
+                 program: list[dict], on_command: Callable[[], None]) -> None:
         if not motions:
             raise ValueError("the motion library is empty; the console needs at least one motion")
         self._controller = controller
@@ -117,7 +117,7 @@ class ControlPanel:
         self._aos_gamma = float(aos_gamma)
         self._command_error = command_error
         self._program = program
-        self._on_accepted = on_accepted
+        self._on_command = on_command
         self._lock = threading.Lock()  # one page command at a time, then a sync
         self._last_view: StateView | None = None
         self._force_sync = True  # write every input at the next sync
@@ -186,11 +186,15 @@ class ControlPanel:
                 self.errors.show(action, getattr(exc, "status_code", None),
                                  getattr(exc, "message", str(exc)), getattr(exc, "detail", None))
                 accepted = False
+            except Exception as exc:  # noqa: BLE001 - a bug must still show on the page
+                log.exception("console command %r failed", action)
+                self.errors.show(action, None, f"the service failed: {exc!r}")
+                accepted = False
             else:
                 self.errors.clear()
                 accepted = True
             self._force_sync = True  # also after a refusal: inputs go back to the service's values
-        self._on_accepted()
+        self._on_command()
         return accepted
 
     def _on_motion(self, event: viser.GuiEvent) -> None:
