@@ -53,6 +53,10 @@ class Settings(BaseSettings):
         10.0, gt=0, le=600, description="loop timing statistics cover the last this many seconds")
     fault_hold_s: float = Field(
         10.0, ge=0, description="health stays `degraded` this long after the last loop fault, s")
+    loop_priority: int = Field(
+        0, ge=0, le=99,
+        description="SCHED_FIFO real-time priority of the loop thread (1-99; needs CAP_SYS_NICE); "
+                    "0 = normal scheduling")
     switch_interval_s: float = Field(
         0.0002, gt=0, le=0.005,
         description="Python GIL switch interval; short so the loop thread wakes on time")

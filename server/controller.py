@@ -197,7 +197,7 @@ class Controller:
         self._direct_lock = threading.Lock()       # used only while the loop is not running
         window = max(2, int(settings.timing_window_s * settings.loop_rate))
         self.loop = FixedRateLoop(self._tick, settings.loop_rate, window=window,
-                                  on_error=self._on_loop_error)
+                                  on_error=self._on_loop_error, priority=settings.loop_priority)
 
         # listeners
         self._listeners: list[Callable[[dict[str, Any]], None]] = []

@@ -13,6 +13,7 @@ handed to `on_error`, and the loop carries on with the next deadline.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -59,7 +60,7 @@ class FixedRateLoop:
 
     def __init__(self, tick: Callable[[int], None], rate_hz: float, *, window: int = 10000,
                  on_error: Callable[[BaseException], None] | None = None,
-                 name: str = "icpg-loop") -> None:
+                 name: str = "icpg-loop", priority: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         if window < 2:
@@ -69,6 +70,8 @@ class FixedRateLoop:
         self.dt = 1.0 / self.rate_hz
         self._on_error = on_error
         self._name = name
+        self.priority = int(priority)
+        self.realtime = False          # True once SCHED_FIFO was granted
         self._periods = np.full(window, np.nan)   # s, ring buffer of wake-to-wake periods
         self._work = np.full(window, np.nan)      # s, ring buffer of tick() durations
         self._index = 0
@@ -101,7 +104,19 @@ class FixedRateLoop:
         return self._thread is threading.current_thread()
 
     # -- the loop ---------------------------------------------------------------------------
+    def _set_priority(self) -> None:
+        if self.priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # this thread
+            self.realtime = True
+            log.info("loop thread runs SCHED_FIFO at priority %d", self.priority)
+        except (OSError, AttributeError) as exc:
+            log.warning("loop thread keeps normal scheduling: SCHED_FIFO %d refused (%s)",
+                        self.priority, exc)
+
     def _run(self) -> None:
+        self._set_priority()
         dt = self.dt
         clock = time.monotonic
         t0 = clock()

@@ -226,3 +226,18 @@ def test_a_fault_in_the_loop_holds_the_output_and_degrades_health(tmp_path):
         assert ctl.command(periodic(ctl)[0], client="test")["accepted"]
     finally:
         ctl.stop()
+
+
+def test_converged_turns_true_once_the_lyapunov_value_is_below_the_threshold(tmp_path):
+    ctl = Controller(Settings(history_path=tmp_path / "h.sqlite3", console=False, simulate=False))
+    try:
+        ctl.command(periodic(ctl)[0], client="test")     # loop not started: applied directly
+        state = ctl.state()
+        assert not state["converged"] and state["lyapunov"] > state["converged_threshold"]
+        for _ in range(30):                              # 15 s of CPG time, as the loop would
+            ctl._tick(500)
+        state = ctl.state()
+        assert state["converged"] and state["lyapunov"] < state["converged_threshold"]
+        assert state["time"] == pytest.approx(15.0, abs=0.01)
+    finally:
+        ctl.stop()
