@@ -142,6 +142,20 @@ def png_to_gray(png: bytes) -> np.ndarray:
     return rgb[..., :3] @ np.array([0.299, 0.587, 0.114])
 
 
+def png_to_rgb(png: bytes) -> np.ndarray:
+    """Decode PNG bytes into an RGB image (H, W, 3) with values 0-255."""
+    import matplotlib.image
+
+    image = np.asarray(matplotlib.image.imread(io.BytesIO(png), format="png"), dtype=np.float64)
+    return image[..., :3] * 255.0
+
+
+def count_colour(png: bytes, rgb: tuple[int, int, int], tolerance: float = 40.0) -> int:
+    """Number of pixels within `tolerance` (Euclidean, 0-255 scale) of the colour `rgb`."""
+    distance = np.linalg.norm(png_to_rgb(png) - np.asarray(rgb, dtype=np.float64), axis=-1)
+    return int(np.count_nonzero(distance < tolerance))
+
+
 def pixel_std(png: bytes) -> float:
     """Standard deviation of the grey levels of a PNG screenshot (0 for a blank, uniform image)."""
     return float(png_to_gray(png).std())

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from playwright import sync_api as playwright_sync
 
 from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
-                                   changed_fraction, pixel_std, wait_for)
+                                   changed_fraction, count_colour, pixel_std, wait_for)
+from web.scene import CURRENT_PATH_RGB, PREVIOUS_PATH_RGB
 
 pytestmark = [
     pytest.mark.browser,
@@ -96,19 +96,22 @@ def select_option(page: object, label: str, option: str) -> None:
 def test_scene_renders_and_moves(page: object, service: ConsoleService) -> None:
     command(service, motion="horizontal_circle", period=7.0)
     time.sleep(4.0)  # part of a lap of trace
-    command(service, motion="vertical_circle", period=7.0)  # previous path shown in orange
-    time.sleep(2.0)
-    ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "console.png"))  # during the transition
+    command(service, motion="vertical_circle", period=10.0)  # the previous path stays a cycle
+    time.sleep(1.5)
     canvas = scene_canvas(page)
-    first = canvas.screenshot()
+    during = canvas.screenshot()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console.png"))
     time.sleep(1.0)
-    second = canvas.screenshot()
-    Path(ARTIFACTS / "console-canvas.png").write_bytes(second)
+    later = canvas.screenshot()
+    (ARTIFACTS / "console-canvas.png").write_bytes(later)
     # a blank or failed WebGL canvas is one flat colour: std 0; the robot, grid and paths are not
-    assert pixel_std(first) > 0.03, f"canvas looks blank (grey-level std {pixel_std(first):.4f})"
+    assert pixel_std(during) > 0.03, f"canvas looks blank (grey-level std {pixel_std(during):.4f})"
+    # the current desired path (green) and, during the transition, the previous one (orange)
+    green, orange = count_colour(during, CURRENT_PATH_RGB), count_colour(during, PREVIOUS_PATH_RGB)
+    assert green > 30 and orange > 30, f"path pixels: green {green}, orange {orange}"
     # only the robot and its trace move: the picture must change within a second
-    moved = changed_fraction(first, second)
+    moved = changed_fraction(during, later)
     assert moved > 1e-4, f"scene did not change in 1 s (changed pixels {moved:.2e})"
 
 

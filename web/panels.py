@@ -99,8 +99,8 @@ class LivePanels:
         with gui.add_folder("Live"):
             self.converged_text = gui.add_markdown("")
             self.timing_text = gui.add_markdown("")
-            limit_series = (_series("limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0),
-                            _series("limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0))
+            limit_series = (_series("+limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0),
+                            _series("-limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0))
             joint_series = tuple(_series(label, JOINT_COLOURS[i % len(JOINT_COLOURS)])
                                  for i, label in enumerate(labels))
             fixed = {"x": {"time": False, "auto": True}, "y": {"auto": False, "range": (-1.1, 1.1)}}
