@@ -205,3 +205,23 @@ def test_console_inputs_follow_commands_from_outside_the_page(controller: object
     finally:
         console.stop()
     console.stop()  # idempotent
+
+
+def test_console_serves_another_robot(tmp_path: Path) -> None:
+    """Nothing in the console is iiwa-specific: the panda (URDF with .dae meshes and gripper
+    joints the CPG does not drive) loads, and its library fills the dropdown."""
+    from server.config import Settings
+    from server.controller import Controller
+    from web.console import Console
+
+    ctl = Controller(Settings(robot="panda", history_path=tmp_path / "h.sqlite3", console=False,
+                              simulate=False))
+    ctl.start()
+    console = Console(ctl, "127.0.0.1", 0)
+    try:
+        console.start()
+        assert list(console.controls.motion.options) == [display_name(n) for n in ctl.library.names]
+        wait_for(lambda: len(console.scene.trace._times) > 10, 5.0, "trace points")
+    finally:
+        console.stop()
+        ctl.stop()

@@ -98,8 +98,7 @@ class Console:
         """Build the page and start serving it; returns once the console thread runs."""
         if self._server is not None:
             raise RuntimeError("console already started")
-        controller = self._controller
-        robot, library = controller.robot, controller.library
+        library = self._controller.library
         self._entries = {name: library.get(name) for name in library.names}
         server = viser.ViserServer(host=self._host, port=self._requested_port, verbose=False,
                                    label="icpg therapist console")
@@ -107,10 +106,27 @@ class Console:
             log.warning("console port %d was taken; serving on %d", self._requested_port,
                         server.get_port())
         self._server = server
+        try:
+            self._build(server)
+        except BaseException:
+            server.stop()  # free the port: the service goes on without a console
+            self._server = None
+            raise
+        controller.add_listener(self._on_controller_event)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
+        self._thread.start()
+        log.info("therapist console on %s", self.url)
+
+    def _build(self, server: viser.ViserServer) -> None:
+        """Lay out the page: theme, camera, scene, controls, live panels; first state sync."""
+        controller = self._controller
+        robot = controller.robot
         server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         server.gui.main_panel.dock_right()
         # In front of the robot and to its right, a little above the hand: the desired paths
-        # sit between the camera and the arm, so the arm rarely hides them.
+        # sit between the camera and the arm, so the arm rarely hides them. Framed for an arm
+        # of about 1 m reach on the origin (iiwa, panda); the user can orbit and zoom.
         server.initial_camera.position = (1.3, -0.78, 0.78)
         server.initial_camera.look_at = (0.3, 0.0, 0.42)
         server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -126,11 +142,6 @@ class Console:
             on_command=self._state_dirty.set)
         self.panels = LivePanels(server.gui, robot.limits, robot.joint_names)
         self._refresh_state()
-        controller.add_listener(self._on_controller_event)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
-        self._thread.start()
-        log.info("therapist console on %s", self.url)
 
     def stop(self) -> None:
         """Stop the console thread and the viser server (idempotent)."""
