@@ -112,7 +112,7 @@ class Console:
             server.stop()  # free the port: the service goes on without a console
             self._server = None
             raise
-        controller.add_listener(self._on_controller_event)
+        self._controller.add_listener(self._on_controller_event)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
         self._thread.start()
