@@ -49,34 +49,49 @@ def phase_portraits(result, path: str) -> str:
         new = lib[name].motion
         for col, j in enumerate((0, 5)):
             ax = axes[k, col]
-            for motion, style, label in ((old, "--", "previous desired"), (new, ":", "new desired")):
+            ax.plot(np.degrees(result.y[m, j]), np.degrees(result.dy[m, j]), color="0.2", lw=0.6, label="CPG output")
+            for motion, style, color, label in ((old, "--", "tab:blue", "previous desired"),
+                                                (new, ":", "tab:orange", "new desired")):
                 if motion.is_periodic:
                     _, f, f1 = motion.sample(count=400)
-                    ax.plot(np.degrees(f[:, j]), np.degrees(f1[:, j]), style, lw=1.2, label=label)
+                    ax.plot(np.degrees(f[:, j]), np.degrees(f1[:, j]), style, color=color, lw=1.6, label=label)
                 else:
-                    ax.plot(np.degrees(motion.offset[j]), 0.0, "o", ms=5, label=label)
-            ax.plot(np.degrees(result.y[m, j]), np.degrees(result.dy[m, j]), color="k", lw=0.5, label="CPG output")
+                    ax.plot(np.degrees(motion.offset[j]), 0.0, "o", color=color, ms=6, label=label)
             lo, hi = result.switch_times[k], (result.switch_times[k + 1] if k + 1 < k_count else result.t[-1])
             ax.set_title(f"{M.JOINT_NAMES[j]}, t in ({lo:g}, {hi:g}) s: {name}", fontsize=8)
             ax.set_xlabel("deg", fontsize=7)
             ax.set_ylabel("deg/s", fontsize=7)
             ax.tick_params(labelsize=7)
-    axes[0, 0].legend(fontsize=6)
+    axes[1, 0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
 
+def wrapped_phase_offset(result) -> np.ndarray:
+    """(N,) phi - t wrapped into (-P/2, P/2] of the active gait's stride P (NaN while standing):
+    adding whole strides to phi changes nothing, and 'nearest' re-anchors phi at each switch."""
+    out = np.full(result.t.shape, np.nan)
+    for k, name in enumerate(result.names):
+        entry = result.library[name]
+        if entry.kind != "periodic":
+            continue
+        m = result.motion == k
+        P = entry.nominal_period
+        out[m] = (result.phase[m] - result.t[m] + P / 2) % P - P / 2
+    return out
+
+
 def phase_offset(result, offsets, path: str) -> str:
     fig, ax = plt.subplots(figsize=(9, 3.5))
-    ax.plot(result.t, result.phase - result.t, lw=0.8, color="k")
+    ax.plot(result.t, wrapped_phase_offset(result), lw=0.8, color="k")
     _switch_lines(ax, result)
     for o in offsets:
-        ax.annotate(f"{o['offset']:+.2f} s", (o["start"] + 1, o["offset"]), fontsize=8, color="tab:green")
+        ax.annotate(f"{o['offset']:+.2f} s", (o["start"] + 1, o["offset"] + 0.1), fontsize=8, color="tab:green")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("phi - t (s)")
-    ax.set_title("Phase minus time (settled offset per gait, wrapped into its stride)")
+    ax.set_ylabel("phi - t (s), modulo the stride")
+    ax.set_title("Phase minus time: settles to a constant offset in every gait window")
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
@@ -144,18 +159,22 @@ def snapshots(result, path: str, windows=SNAPSHOT_TIMES) -> str:
 
 
 def modes(runs: dict, path: str) -> str:
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for label, r in runs.items():
         axes[0].plot(r["t"], r["e1_norm"], lw=0.9, label=f"{label} (converged at {r['t_conv']:.2f} s)")
-        axes[1].plot(r["t_tau"], r["tau_norm"], lw=0.6, label=f"{label}, effort {r['effort']:.3g} N^2 m^2 s")
+        axes[1].plot(r["t_tau"], r["tau_norm"], lw=0.6, label=label)
+        axes[2].plot(r["t_tau"], r["tau_error_norm"], lw=0.8, label=f"{label}, effort {r['effort']:.3g} N^2 m^2 s")
     axes[0].set_yscale("log")
+    axes[0].set_ylim(1e-8, 2.0)
     axes[0].set_ylabel("|e1| = |s1 - g_p|")
     axes[0].axhline(runs[next(iter(runs))]["threshold"], color="0.5", ls="--", lw=0.8)
     axes[1].set_ylabel("|tau| (N m)")
-    axes[1].set_xlabel("t (s)")
-    axes[0].legend(fontsize=8)
-    axes[1].legend(fontsize=8)
-    axes[0].set_title("Standing -> 50 cm / 2 s: trajectory tracking (AS) vs limit-cycle tracking (AOS)")
+    axes[2].set_ylabel("|tau - tau_d| (N m)")
+    axes[2].set_xlabel("t (s)")
+    axes[2].set_xlim(-0.1, 4.0)
+    for ax in axes:
+        ax.legend(fontsize=8)
+    axes[0].set_title("Standing -> 50 cm / 2 s: trajectory tracking (AS) vs limit-cycle tracking (AOS)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)

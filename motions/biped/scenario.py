@@ -137,7 +137,8 @@ def mode_run(gamma: float, scale: float, t_end: float = MODES_T_END, library=Non
     t_tau = r.t[sel]
     effort = float(np.trapezoid(np.sum((tau - tau_d) ** 2, axis=1), t_tau))
     return {"gamma": gamma, "scale": scale, "t": r.t, "e1_norm": e1n, "t_tau": t_tau,
-            "tau_norm": np.linalg.norm(tau, axis=1), "effort": effort,
+            "tau_norm": np.linalg.norm(tau, axis=1), "tau_error_norm": np.linalg.norm(tau - tau_d, axis=1),
+            "effort": effort,
             "t_conv": run.convergence_time(r.t, e1n, CONVERGED), "threshold": CONVERGED, "result": r}
 
 
