@@ -62,7 +62,7 @@ def phase_portraits(result, path: str) -> str:
             ax.set_xlabel("deg", fontsize=7)
             ax.set_ylabel("deg/s", fontsize=7)
             ax.tick_params(labelsize=7)
-    axes[1, 0].legend(fontsize=6)
+    axes[min(1, k_count - 1), 0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
