@@ -12,7 +12,8 @@ from typing import Any, Sequence
 
 import numpy as np
 import viser
-from viser.extras import ViserUrdf
+
+from web.robot_view import UrdfRobotView
 
 #: RGB colours (0-255). The trace fades from TRACE_RGB (now) to TRACE_OLD_RGB (one cycle ago).
 TRACE_RGB = np.array([31, 119, 180], dtype=np.float64)  # blue: where the hand went
@@ -20,7 +21,7 @@ TRACE_OLD_RGB = np.array([205, 222, 240], dtype=np.float64)  # pale blue, still 
 CURRENT_PATH_RGB = (44, 160, 44)  # green: the desired path of the motion now commanded
 PREVIOUS_PATH_RGB = (255, 127, 14)  # orange: the motion before the last switch
 CENTRE_RGB = (214, 39, 40)  # red: the centre posture
-ROBOT_RGB = (0.86, 0.86, 0.88)  # light grey links (0-1, as ViserUrdf takes it)
+ROBOT_RGB = (0.86, 0.86, 0.88)  # light grey links (0-1)
 
 #: Line widths in screen pixels: the desired paths are wider than the trace, so where the hand
 #: runs on a path (converged) the trace shows as a line inside it and the path as its border.
@@ -156,9 +157,8 @@ class RobotScene:
                               plane="xy", position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
         # One light grey for every link: the URDF's own materials render almost black without
         # the environment map, which is off for speed (see above).
-        self._urdf = ViserUrdf(server, Path(urdf_path), root_node_name="/robot",
-                               mesh_color_override=ROBOT_RGB)
-        urdf_order = list(self._urdf.get_actuated_joint_names())
+        self.robot = UrdfRobotView(server, urdf_path, root="/robot", color=ROBOT_RGB)
+        urdf_order = list(self.robot.joint_names)
         unknown = [name for name in joint_names if name not in urdf_order]
         if unknown:
             raise ValueError(f"URDF {urdf_path} has no actuated joint(s) {unknown}; it has {urdf_order}")
@@ -178,7 +178,7 @@ class RobotScene:
     def set_joints(self, q: np.ndarray) -> None:
         """Move the robot to joint positions `q` (n,) rad, in the controller's joint order."""
         self._urdf_q[self._urdf_index] = np.asarray(q, dtype=np.float64)
-        self._urdf.update_cfg(self._urdf_q)
+        self.robot.set_joints(self._urdf_q)
 
     def set_desired_paths(self, current: np.ndarray | None, previous: np.ndarray | None) -> None:
         """Show the current desired end-effector path (N, 3) m and, during a transition, the previous.
