@@ -2,11 +2,13 @@
 console on loopback ports) and Debian's Chromium, headless, driven by Playwright, used the way a
 therapist uses the page. Screenshots go to artifacts/ (git-ignored).
 
-Skipped only when /usr/bin/chromium is absent (`.ci/run` installs it).
+Skipped only when /usr/bin/chromium is absent (`.ci/run` installs it); under CI (CI set in the
+environment) a missing Chromium fails the tests instead.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 
@@ -19,7 +21,8 @@ from web.scene import CURRENT_PATH_RGB, PREVIOUS_PATH_RGB
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
+                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
     pytest.mark.timeout(120),
 ]
 
