@@ -40,6 +40,8 @@ PREVIOUS_PATH_MIN_CYCLES = 1.0
 PREVIOUS_PATH_MAX_CYCLES = 3.0
 #: Length of a "cycle" for a posture, s (how long the previous path stays after going to rest).
 POSTURE_CYCLE_S = 10.0
+#: A failing console tick logs its traceback at most this often, s.
+ERROR_LOG_INTERVAL_S = 10.0
 
 
 class Console:
@@ -52,6 +54,11 @@ class Console:
         rate_hz: robot and trace updates per second (>= 30).
         plot_rate_hz: chart updates per second.
         state_poll_hz: state refreshes per second when no controller event arrives.
+
+    Attributes:
+        measured_rate_hz: robot updates sent to the page per second, over the last 2 s (shown
+            in the loop timing line).
+        scene, controls, panels: the page's parts (after `start()`).
     """
 
     def __init__(self, controller: Any, host: str = "127.0.0.1", port: int = 8080, *,
@@ -236,6 +243,7 @@ class Console:
         last_seq = None
         deadline = time.monotonic()
         rate_window: list[float] = []
+        last_error_log = -ERROR_LOG_INTERVAL_S
         while not self._stop.is_set():
             deadline += tick
             now = time.monotonic()
@@ -248,11 +256,12 @@ class Console:
                         scene.trace.append(frame.t, frame.ee)
                         scene.trace.draw(frame.period)
                     panels.append(frame.t, frame.phase, frame.period, frame.q, frame.dq)
-                rate_window.append(now)
-                if len(rate_window) > 2 * self.rate_hz:
-                    rate_window.pop(0)
-                if len(rate_window) > 1:
-                    self.measured_rate_hz = (len(rate_window) - 1) / (rate_window[-1] - rate_window[0])
+                    # robot updates sent per second, over the last 2 s
+                    rate_window.append(now)
+                    while rate_window and rate_window[0] < now - 2.0:
+                        rate_window.pop(0)
+                    if len(rate_window) > 1 and rate_window[-1] > rate_window[0]:
+                        self.measured_rate_hz = (len(rate_window) - 1) / (rate_window[-1] - rate_window[0])
                 if now >= next_plot:
                     next_plot = now + 1.0 / self.plot_rate_hz
                     panels.draw()
@@ -261,7 +270,9 @@ class Console:
                     next_state = now + 1.0 / self.state_poll_hz
                     self._refresh_state()
             except Exception:  # noqa: BLE001 - the page must keep updating after one bad tick
-                log.exception("console update failed; continuing")
+                if now - last_error_log > ERROR_LOG_INTERVAL_S:  # at most one traceback per interval
+                    last_error_log = now
+                    log.exception("console update failed; continuing")
             delay = deadline - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)

@@ -138,7 +138,8 @@ class LivePanels:
         self.phase_plot.data = (t, rows[:, 2 * n], rows[:, 2 * n + 1])
 
     def show_status(self, view: StateView, console_rate_hz: float) -> None:
-        """Write the converged indicator and the loop timing from the service's state."""
+        """Write the converged indicator and the loop timing from the service's state, and the
+        console's own robot update rate (updates/s)."""
         if view.converged is None:
             self.converged_text.content = "Convergence: unknown"
         else:
@@ -153,6 +154,6 @@ class LivePanels:
                 f"Loop: {timing.get('rate_hz', 0.0):.0f} Hz (target "
                 f"{timing.get('target_rate_hz', 0.0):.0f}), work {timing.get('mean_work_ms', 0.0):.3f} ms "
                 f"mean / {timing.get('p99_work_ms', 0.0):.3f} ms p99, overruns "
-                f"{timing.get('overruns', 0)}; page updates {console_rate_hz:.0f} Hz")
+                f"{timing.get('overruns', 0)}; robot view {console_rate_hz:.0f} updates/s")
         else:
-            self.timing_text.content = f"Page updates {console_rate_hz:.0f} Hz"
+            self.timing_text.content = f"Robot view {console_rate_hz:.0f} updates/s"
