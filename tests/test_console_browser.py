@@ -252,3 +252,13 @@ def test_rehabilitation_program_runs_with_progress(page: object, service: Consol
     page.get_by_role("button", name="Cancel program", exact=True).click()
     wait_for(lambda: service.get("/api/program")["state"] == "cancelled", 5.0, "program cancelled")
     expect(page.get_by_text("Program cancelled", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+
+
+def test_live_panels_are_shown(page: object, service: ConsoleService) -> None:
+    for title in ("Joint positions / position limit", "Joint velocities / velocity limit", "Phase"):
+        expect(page.get_by_text(title, exact=True)).to_be_attached()
+    expect(page.get_by_text("Lyapunov V =", exact=False)).to_be_visible()
+    expect(page.get_by_text("Loop:", exact=False)).to_be_visible()
+    expect(page.get_by_text("updates/s", exact=False)).to_be_visible()
+    # the charts are drawn: uPlot canvases besides the scene's
+    assert page.locator(".uplot canvas").count() >= 3
