@@ -37,9 +37,12 @@ sys.path.insert(0, str(REPO))
 from tests.server_support import ServerProcess  # noqa: E402
 
 
-def _client_process(url: str, count: int, seconds: float, conn) -> None:
+def _client_process(url: str, count: int, seconds: float, conn, nice: int) -> None:
     """Open `count` clients, report 'connected', read for `seconds`, report the counts."""
     from websockets.asyncio.client import connect
+
+    if nice:
+        os.nice(nice)
 
     async def main() -> None:
         sockets = [await connect(url, max_size=2**20, ping_interval=None) for _ in range(count)]
@@ -84,10 +87,10 @@ def _cpu_seconds(proc: psutil.Process) -> float:
     return t.user + t.system
 
 
-def run_one(srv: ServerProcess, clients: int, rate: float, seconds: float) -> dict:
+def run_one(srv: ServerProcess, clients: int, rate: float, seconds: float, nice: int) -> dict:
     url = f"{srv.ws_url}/ws/reference?rate={rate:g}"
     parent, child = mp.Pipe()
-    worker = mp.get_context("spawn").Process(target=_client_process, args=(url, clients, seconds, child))
+    worker = mp.get_context("spawn").Process(target=_client_process, args=(url, clients, seconds, child, nice))
     worker.start()
     if not parent.poll(60) or parent.recv() != "connected":
         raise RuntimeError("clients did not connect")
@@ -127,17 +130,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loop-rate", type=float, default=1000.0, help="CPG loop rate, Hz")
     parser.add_argument("--loop-priority", type=int, default=0,
                         help="SCHED_FIFO priority of the server's loop thread (0 = normal)")
+    parser.add_argument("--nice", type=int, default=0,
+                        help="niceness added to the server and client processes (negative needs "
+                             "root: a bigger CPU share on a shared machine)")
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     counts = [int(c) for c in args.clients.split(",")]
     with tempfile.TemporaryDirectory() as tmp:
         srv = ServerProcess("--rate", f"{args.loop_rate:g}", "--history", f"{tmp}/history.sqlite3",
                             "--log-level", "warning", "--loop-priority", str(args.loop_priority),
-                            env={"ICPG_TIMING_WINDOW_S": f"{args.seconds:g}"}).start()
+                            env={"ICPG_TIMING_WINDOW_S": f"{args.seconds:g}"}, nice=args.nice).start()
         try:
             time.sleep(2.0)
             idle = httpx.get(f"{srv.base_url}/api/state").json()["loop"]
             print(f"machine: {psutil.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; "
+                  f"loop priority {args.loop_priority}, nice {args.nice}; "
                   f"idle loop before the runs: p99 period error {idle['p99_period_error_ms']:.3f} ms, "
                   f"{idle['overruns']} overruns so far")
             header = (f"{'clients':>7} {'p99 err ms':>10} {'max ms':>7} {'overruns':>8} {'skipped':>7} "
@@ -146,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             print(header)
             results = []
             for count in counts:
-                r = run_one(srv, count, args.rate, args.seconds)
+                r = run_one(srv, count, args.rate, args.seconds, args.nice)
                 results.append(r)
                 frames = f"{r['frames_min']}/{r['frames_mean']:.0f} (of {r['expected']:.0f})"
                 print(f"{count:>7} {r['p99_period_error_ms']:>10.3f} {r['max_period_ms']:>7.2f} "

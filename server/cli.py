@@ -10,6 +10,7 @@ stop and the history is flushed.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -109,6 +110,11 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda signum, frame: log.info("signal %d: shutting down", signum))
     controller.start()
     console = _start_console(controller, settings)
+    # everything built so far lives until shutdown: move it out of the cyclic collector's
+    # reach, so a full collection (which runs in whichever thread triggers it, the loop
+    # thread included) stays short
+    gc.collect()
+    gc.freeze()
     try:
         server.run(sockets=[sock])
     finally:

@@ -66,7 +66,8 @@ class Settings(BaseSettings):
                     "stale frames can queue for a slow stream client")
     max_stream_clients: int = Field(
         256, ge=1, description="most websocket stream clients at once (more are refused, code 1013)")
-    log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info")
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
+        "info", description="log level of the service and uvicorn")
 
     @field_validator("period", "gamma")
     @classmethod

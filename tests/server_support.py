@@ -83,7 +83,9 @@ class ServerThread:
 class ServerProcess:
     """`python -m icpg.cli serve ...` as a subprocess on a free port."""
 
-    def __init__(self, *args: str, env: dict[str, str] | None = None, port: int | None = None) -> None:
+    def __init__(self, *args: str, env: dict[str, str] | None = None, port: int | None = None,
+                 nice: int = 0) -> None:
+        self.nice = nice          # added to the process's niceness (negative: more CPU share)
         self.port = port or free_port()
         self.base_url = f"http://127.0.0.1:{self.port}"
         self.ws_url = f"ws://127.0.0.1:{self.port}"
@@ -96,7 +98,8 @@ class ServerProcess:
     def start(self, timeout: float = 90.0) -> "ServerProcess":
         self.process = subprocess.Popen(
             [sys.executable, "-m", "icpg.cli", "serve", *self.args], cwd=REPO, env=self.env,
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=(lambda: os.nice(self.nice)) if self.nice else None)
         try:
             wait_healthy(self.base_url, timeout, self.process)
         except Exception:

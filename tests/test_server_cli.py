@@ -119,3 +119,26 @@ def test_the_console_starts_beside_the_api_and_stops_with_it(tmp_path):
     else:
         assert console_up
         assert port_is_free(console_port)
+
+
+def test_sigterm_with_open_stream_clients_still_exits_cleanly(tmp_path):
+    import time
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    srv = ServerProcess("--history", str(tmp_path / "h.sqlite3")).start()
+    clients = [connect(f"{srv.ws_url}/ws/reference?rate=100") for _ in range(3)]
+    for ws in clients:
+        ws.recv(timeout=5)
+    started = time.monotonic()
+    rc = srv.stop(signal.SIGTERM)
+    took = time.monotonic() - started
+    assert rc == 0, srv.output
+    assert took < 15
+    for ws in clients:
+        with pytest.raises(ConnectionClosed):
+            while True:
+                ws.recv(timeout=5)
+        ws.close()
+    assert port_is_free(srv.port)
