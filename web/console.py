@@ -11,7 +11,8 @@ The console calls only `server.controller.Controller` methods (`command`, `set_m
 validation as the same command over REST, and a refusal shows its message on the page.
 
 One console thread (`icpg-console`) moves the robot from `controller.latest()` at `rate_hz`
-(default 40 Hz), draws the end-effector trace, and refreshes the charts and the inputs from
+(default 40 Hz), redraws the end-effector trace at half that rate, and refreshes the charts
+(`plot_rate_hz`) and the inputs from
 `controller.state()` (on every controller event, and at least `state_poll_hz` times a second so
 the program's progress and REST changes appear without an event). Scene and GUI elements live on
 the viser server, not per client, so every tab sees the same robot and the same inputs.
@@ -40,6 +41,9 @@ PREVIOUS_PATH_MIN_CYCLES = 1.0
 PREVIOUS_PATH_MAX_CYCLES = 3.0
 #: Length of a "cycle" for a posture, s (how long the previous path stays after going to rest).
 POSTURE_CYCLE_S = 10.0
+#: The trace is redrawn every TRACE_EVERY robot updates (it is the costliest message to send; at
+#: 40 robot updates/s it still grows 20 times a second).
+TRACE_EVERY = 2
 #: A failing console tick logs its traceback at most this often, s.
 ERROR_LOG_INTERVAL_S = 10.0
 
@@ -244,6 +248,7 @@ class Console:
         deadline = time.monotonic()
         rate_window: list[float] = []
         last_error_log = -ERROR_LOG_INTERVAL_S
+        updates = 0
         while not self._stop.is_set():
             deadline += tick
             now = time.monotonic()
@@ -251,10 +256,12 @@ class Console:
                 frame = self._controller.latest()
                 if frame is not None and frame.seq != last_seq:
                     last_seq = frame.seq
+                    updates += 1
                     with server.atomic():
                         scene.set_joints(frame.q)
                         scene.trace.append(frame.t, frame.ee)
-                        scene.trace.draw(frame.period)
+                        if updates % TRACE_EVERY == 0:
+                            scene.trace.draw(frame.period)
                     panels.append(frame.t, frame.phase, frame.period, frame.q, frame.dq)
                     # robot updates sent per second, over the last 2 s
                     rate_window.append(now)
