@@ -51,11 +51,29 @@ def test_zmp_inside_at_every_sample_including_the_switch(start_walk):
     assert start_walk.replay.zmp_margin.min() > 0
 
 
-@pytest.mark.xfail(strict=True, reason="50 cm / 2 s -> 50 cm / 1 s: the CPG transient takes the ZMP "
-                                       "out of the polygon for ~0.4 s (see README)")
-def test_zmp_inside_through_the_switch_to_the_fast_gait():
-    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1")), t_end=7.0)
-    assert r.replay.zmp_margin[r.t > 0.05].min() > 0
+@pytest.fixture(scope="module")
+def speed_up():
+    """50 cm / 2 s -> 50 cm / 1 s at 4 s (the cadence doubles), 3 s after."""
+    return run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1")), t_end=7.0)
+
+
+def _since_switch(r):
+    times = np.array(r.switch_times)
+    return r.t - times[np.searchsorted(times, r.t, side="right") - 1]
+
+
+def test_zmp_inside_through_the_switch_to_the_fast_gait_after_the_step(speed_up):
+    r = speed_up
+    assert r.replay.zmp_margin[_since_switch(r) > 0.05].min() > 0.0
+    assert len(r.replay.switches) >= 4
+    (first, second) = r.phase_offsets(tail=0.5)
+    assert second["spread"] < 0.005
+
+
+@pytest.mark.xfail(strict=True, reason="the acceleration reference steps at a switch: the ZMP is "
+                                       "outside for ~45 ms after 50/2 -> 50/1 (see README)")
+def test_zmp_inside_through_the_switch_to_the_fast_gait_at_every_sample(speed_up):
+    assert speed_up.replay.zmp_margin.min() > 0.0
 
 
 def test_csv_and_figures(tmp_path):

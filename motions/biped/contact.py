@@ -2,19 +2,16 @@
 
 The CPG outputs joint angles only; the robot's place in the world follows from the feet. The
 replay keeps one *root* foot fixed on the ground (flat, at y = 0) and places the body from it.
-The other foot is on the ground while its sole is within CONTACT_TOLERANCE of the ground and
-it moves slower than CONTACT_SPEED and accelerates less than CONTACT_ACCELERATION relative to
-the root (or is below the ground): double
-support, and the support polygon runs from the rear heel to the front toe; otherwise the
-polygon is the root's sole. The root hands over at lift-off, not at touch-down: once the other
-foot has been lifted above ARM_HEIGHT and has come to rest on the ground, the first relative
-motion between the two feet is the root lifting (the gait alternates), so the other foot,
-which has stood still through the double support, becomes the root; its world x is taken from
-the kinematics, so nothing jumps. The ZMP computed with the root fixed is then the real one
-except in the few milliseconds the relative motion takes to pass the thresholds. Whatever the
-state, a foot more than LOWEST_FOOT below the root's sole takes the support at once (the
-ground cannot be entered: the lower foot is the one standing), which resynchronises the
-replay after a transient in which the feet never came to rest together.
+The other foot supports too (double support: the polygon runs from the rear heel to the front
+toe; otherwise it is the root's sole) while its sole is within CONTACT_TOLERANCE of the ground or
+below it, or within HOVER_TOLERANCE and still relative to the root (slower than CONTACT_SPEED,
+accelerating less than CONTACT_ACCELERATION). The root hands over at lift-off, not at
+touch-down: once the other foot has been lifted above ARM_HEIGHT and has come to rest on the
+ground, the first relative motion between the feet is the root lifting (the gait alternates),
+so the foot that stood still becomes the root; its world x comes from the kinematics, so
+nothing jumps. A lifted foot that ends up more than LOWEST_FOOT below the root's sole (a
+landing that slides or presses into the ground, as CPG transients can make) takes the support
+at once: the lower foot is the one standing.
 
 All lengths in m. The ZMP is the paper's point-mass formula over the seven link COMs, from the
 joint positions, rates and accelerations with the root ankle fixed.
@@ -28,9 +25,11 @@ import numpy as np
 
 from motions.biped import model as M
 
-CONTACT_TOLERANCE = 0.002   # m: a sole this close to the ground, and
-CONTACT_ACCELERATION = 0.5  # m/s^2: and accelerating this little (fitted gaits: < 0.25 m/s^2)
-CONTACT_SPEED = 0.02        # m/s: moving this slowly (fitted gaits: < 0.0025 m/s; the CPG in saturated-psi mode sits ~1 deg off the cycle), is on it
+CONTACT_TOLERANCE = 0.002   # m: a sole this close to the ground (or below it) touches it, whatever it does
+HOVER_TOLERANCE = 0.008     # m: a sole this close that stands still relative to the root is on it too
+                            # (the CPG's error after a switch leaves a landed foot a few mm up)
+CONTACT_SPEED = 0.04        # m/s: "still": slower than this (fitted gaits in double support: < 3 mm/s)
+CONTACT_ACCELERATION = 0.5  # m/s^2: and accelerating less than this (fitted gaits: < 0.25 m/s^2)
 ARM_HEIGHT = 0.01           # m: a foot must rise this high before it may take over the support
 LOWEST_FOOT = 0.005         # m: a foot this far below the root's sole is the one on the ground
 
@@ -106,20 +105,23 @@ def replay(theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, *, root: 
             return b_low[i], b_still[i], "b", x + r_ab[i]
         return a_low_from_b[i], a_still[i], "a", x - r_ab[i]
 
+    def supports(h: float, still: bool) -> bool:
+        return h <= CONTACT_TOLERANCE or (h <= HOVER_TOLERANCE and still)
+
     for i in range(n):
-        h, v, other, other_x = other_of(i, cur, cur_x)
-        on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v)
+        h, still, other, other_x = other_of(i, cur, cur_x)
         if h > ARM_HEIGHT:
             armed, settled = True, False
-        elif armed and on and h >= -LOWEST_FOOT:
-            settled = True
-        elif (settled and not on) or h < -LOWEST_FOOT:
+        elif armed and h < -LOWEST_FOOT or (settled and not still):
+            # the other foot is the lower one, or the first relative motion after it came to
+            # rest on the ground: the root is the one leaving it
             cur, cur_x = other, float(other_x)
             armed = settled = False
             switches.append(i)
-            h, v, _, _ = other_of(i, cur, cur_x)
-            on = h < -CONTACT_TOLERANCE or (h <= CONTACT_TOLERANCE and v)
-        roots[i], rx[i], other_h[i], double[i] = cur, cur_x, h, on
+            h, still, _, _ = other_of(i, cur, cur_x)
+        elif armed and still and supports(h, still):
+            settled = True
+        roots[i], rx[i], other_h[i], double[i] = cur, cur_x, h, supports(h, still)
     is_b = (roots == "b")
     sel = is_b[:, None, None]
     shift = np.stack([rx, np.zeros(n)], 1)[:, None, :]

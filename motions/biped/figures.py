@@ -101,7 +101,7 @@ def phase_offset(result, offsets, path: str) -> str:
 def zmp(result, path: str) -> str:
     rep = result.replay
     ref = rep.root_x
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     ax.fill_between(result.t, rep.support_min - ref, rep.support_max - ref, color="tab:green", alpha=0.25,
                     label="support polygon")
     ax.plot(result.t, rep.support_min - ref, color="tab:green", lw=0.6)
@@ -109,10 +109,19 @@ def zmp(result, path: str) -> str:
     ax.plot(result.t, rep.zmp_x - ref, color="k", lw=0.6, label="zmp_x")
     _switch_lines(ax, result)
     ax.set_ylim(-1.2, 1.4)
-    ax.set_xlabel("t (s)")
     ax.set_ylabel("x - support ankle x (m)")
     ax.set_title("ZMP along the walking direction against the support polygon (blue: motion switches)")
     ax.legend(fontsize=8, loc="upper right")
+    margin = 100 * rep.zmp_margin
+    ax2.plot(result.t, np.clip(margin, -20, 30), color="k", lw=0.6)
+    ax2.axhline(0.0, color="tab:red", lw=0.8)
+    out = margin <= 0
+    ax2.plot(result.t[out], np.clip(margin[out], -20, 30), "r.", ms=2, label="outside")
+    _switch_lines(ax2, result)
+    ax2.set_ylim(-21, 31)
+    ax2.set_ylabel("margin (cm, clipped)")
+    ax2.set_xlabel("t (s)")
+    ax2.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
