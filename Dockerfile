@@ -1,9 +1,13 @@
 # icpg: the reference-trajectory service (REST + websocket API on 8000, therapist console on 8080).
 #
 #   docker build -t icpg .                                   # dependencies from the package index
-#   python3 scripts/build_wheelhouse.py wheelhouse/          # air-gapped: fetch the wheels once ...
-#   docker build --build-arg WHEELHOUSE=wheelhouse -t icpg . # ... then build with no network at all
-#   docker run --rm -p 8000:8000 -p 8080:8080 icpg
+#   docker run --rm -p 8000:8000 -p 8080:8080 -v icpg-data:/home/icpg/data icpg
+#
+# Air-gapped: on a machine with internet, fetch the wheels and .debs once, inside the base image
+# so the .debs match its Debian release, then carry the folder to the build host:
+#   docker run --rm -v "$PWD":/src -w /src python:3.11-slim \
+#     sh -c 'apt-get update -qq && python3 scripts/build_wheelhouse.py --debs wheelhouse'
+#   docker build --build-arg WHEELHOUSE=wheelhouse -t icpg .   # needs no network at all
 #
 # WHEELHOUSE names a folder inside the build context; when it is set, pip installs from that
 # folder only (--no-index). The build context is bind-mounted for the one install step instead of
@@ -34,7 +38,8 @@ RUN --mount=type=bind,target=/context \
       apt-get install -y --no-install-recommends $SYSTEM_PACKAGES; \
       rm -rf /var/lib/apt/lists/*; \
     fi; \
-    useradd --create-home --uid 10001 --user-group --shell /usr/sbin/nologin icpg
+    useradd --create-home --uid 10001 --user-group --shell /usr/sbin/nologin icpg; \
+    install -d -o icpg -g icpg /home/icpg/data
 # Install the package and its dependencies into /opt/icpg. The sources are copied out of the
 # read-only context (pip builds in the source tree). The C++ headers that Pinocchio's wheels ship
 # for compiling against them (~200 MB) are removed: nothing compiles at run time.
@@ -57,7 +62,8 @@ RUN --mount=type=bind,target=/context \
 ENV PATH=/opt/icpg/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     MPLCONFIGDIR=/home/icpg/.cache/matplotlib \
-    NUMBA_CACHE_DIR=/home/icpg/.cache/numba
+    NUMBA_CACHE_DIR=/home/icpg/.cache/numba \
+    ICPG_HISTORY_PATH=/home/icpg/data/icpg-history.sqlite3
 USER icpg
 WORKDIR /home/icpg
 EXPOSE 8000 8080

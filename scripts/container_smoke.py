@@ -262,6 +262,11 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         report.log(f"service runs as uid {uid}")
         if uid == "0":
             raise AssertionError("the service runs as root inside the container")
+        writable = pm.podman("exec", container, "test", "-w", "/home/icpg/data", check=False)
+        report.log(f"/home/icpg/data (ICPG_HISTORY_PATH's folder) writable by the service: "
+                   f"{writable.returncode == 0}")
+        if writable.returncode != 0:
+            raise AssertionError("/home/icpg/data is not writable by the service user")
         step("checks from the host (health, websocket, console, healthcheck)", start)
     except BaseException:
         if container is not None:
