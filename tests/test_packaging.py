@@ -87,9 +87,10 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
 
 def test_wheel_carries_every_file_of_the_packages(wheel: zipfile.ZipFile) -> None:
     """Each tracked file under a package folder (code, motion library JSON, specs, static web
-    files) is in the wheel, so an installed copy (the Docker image) has what a checkout has."""
+    files; not Markdown notes) is in the wheel, so an installed copy (the Docker image) has what a checkout has."""
     in_wheel = set(wheel.namelist())
-    files = _repo_files(_package_dirs())
+    # notes for developers (README.md beside the code) are not needed by an installed copy
+    files = [f for f in _repo_files(_package_dirs()) if not f.endswith((".md", ".rst"))]
     assert any(f.endswith(".json") for f in files), "expected the motion library's JSON files"
     missing = [f for f in files if f not in in_wheel]
     assert not missing, ("files missing from the wheel (add them to "
