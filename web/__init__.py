@@ -2,6 +2,8 @@
 
 `web.console.Console(controller, host, port)` serves the page; it talks to the service only
 through `server.controller.Controller` methods, so the page and REST share one validation path.
-Modules: `scene` (robot, traces, paths, markers), `controls` (the therapist's inputs),
-`panels` (live plots and indicators), `console` (wiring and the update thread).
+Modules: `scene` (floor, desired paths, trace, centre marker), `robot_view` (the URDF robot,
+moved one quaternion per joint), `controls` (the therapist's inputs and the error panel),
+`panels` (live charts and indicators), `state_view` (the only reader of the state dict),
+`console` (wiring and the update thread).
 """
