@@ -14,8 +14,8 @@ single support:
     [T + bT, 2T)   B supports, A swings from 0 to 2 L
 
 Steps of the design:
- 1. hip at a constant height; swing ankle on a minimum-jerk x path and a C2 bump in y
-    (both soles parallel to the ground);
+ 1. hip at a constant height; swing ankle on a C2 x path (a smooth trapezoid in rate) and a
+    C2 bump in y (both soles parallel to the ground);
  2. the ZMP plan: inside the supporting foot during single support (rolling from behind to
     ahead of the foot's middle), a cubic Hermite from foot to foot in double support;
  3. the COM path x_c from the cart-table model g zmp = g x_c - h x_c'' (periodic solution by
@@ -157,16 +157,10 @@ class GaitDesign:
 
 # -- small building blocks -------------------------------------------------------------------
 
-def _min_jerk(u: np.ndarray) -> np.ndarray:
-    """0 -> 1 on u in [0, 1] with zero rate and acceleration at both ends."""
-    u = np.clip(u, 0.0, 1.0)
-    return u ** 3 * (10 - 15 * u + 6 * u ** 2)
-
-
 def _smooth_trapezoid(u: np.ndarray, ramp: float | None = None) -> np.ndarray:
     """0 -> 1 on u in [0, 1]: the rate rises (smoothstep) over `ramp`, stays flat, and falls
     over the last `ramp`, so rate and acceleration are 0 at both ends (C2 path) and the peak
-    rate is only 1 / (1 - ramp) times the mean (1.875 for minimum jerk)."""
+    rate is only 1 / (1 - ramp) times the mean (1.875 for a minimum-jerk path)."""
     u = np.clip(u, 0.0, 1.0)
     r = SWING_RAMP if ramp is None else ramp
     peak = 1.0 / (1.0 - r)
