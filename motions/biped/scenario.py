@@ -74,7 +74,10 @@ def _timeline_until(t_end: float):
 
 
 def biped_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="icpg scenario biped", description=__doc__.split("\n\n")[1])
+    p = argparse.ArgumentParser(prog="icpg scenario biped",
+                                description="the paper's walking timeline from standing (B=40, K=30, D=60, "
+                                            "gamma=10): writes DIR/biped.csv (100 rows/s) and the figures, "
+                                            "prints the checks")
     p.add_argument("-o", "--out", required=True, help="output folder")
     p.add_argument("--until", type=float, default=run.PAPER_T_END, help="stop at this time (s), default 70")
     p.add_argument("--phase-on-switch", choices=["nearest", "keep"], default="nearest")
