@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 OK, NONFINITE, PSI_DOMAIN = 0, 1, 2
+STIFF = 3  # internal: RK4 declined the step (dt beyond its stability region); never returned to callers
 BOUNDED, UNBOUNDED = 0, 1
 
 
@@ -145,6 +146,12 @@ def rhs(x, params, coef, scal, trig, out, aux):
     return OK
 
 
+#: Stiff fallback: no state component may change by more than this per sub-step.
+MAX_SUBSTEP_CHANGE = 0.05
+#: Explicit RK4 is used while dt * (fast rate) stays below this (its real-axis stability bound is 2.78).
+RK4_STABLE = 2.0
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
     """Evaluate rhs at the candidate xs; if it is OK, make xs the state (and its derivative k)."""
@@ -160,9 +167,10 @@ def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
+def rk4_step(x, k, aux, dt, params, coef, scal, trig, work, check_stiff=False):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
-    on return. work: shape (5, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged."""
+    on return. work: shape (5, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged.
+    With check_stiff, a step beyond RK4's stability region returns STIFF instead."""
     N = x.shape[0]
     xs = work[0]
     k2 = work[1]
@@ -189,6 +197,19 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
     st = rhs(xs, params, coef, scal, trig, k3, aux_new)
     if st != OK:
         return st
+    if check_stiff:
+        # Stiffness detection from the stages (as in Hairer & Wanner's DOPRI5): for x' = lambda x,
+        # 2 |k3 - k2| / |k2 - k1| = |dt lambda| exactly. Beyond RK4's stability region the step would
+        # be garbage that can look fine (e.g. a phase that freezes), so decline it.
+        num = 0.0
+        den = 0.0
+        scale = 0.0
+        for i in range(N):
+            num += (k3[i] - k2[i]) ** 2
+            den += (k2[i] - k[i]) ** 2
+            scale += k[i] * k[i]
+        if den > 1e-20 * (1.0 + scale) and 4.0 * num > RK4_STABLE * RK4_STABLE * den:
+            return STIFF
     for i in range(N):
         xs[i] = x[i] + dt * k3[i]
     st = rhs(xs, params, coef, scal, trig, k4, aux_new)
@@ -201,10 +222,6 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work):
     return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
-#: Stiff fallback: no state component may change by more than this per sub-step.
-MAX_SUBSTEP_CHANGE = 0.05
-#: Explicit RK4 is used while dt * (fast rate) stays below this (its real-axis stability bound is 2.78).
-RK4_STABLE = 2.0
 #: Give up (and keep the state) after this many sub-steps within one step.
 MAX_SUBSTEPS = 4000
 
@@ -249,14 +266,16 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
 
     Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (math.md section 5): from 1e-9 rad
     off a limit, moving towards it, s2 has a mode with a time constant below a nanosecond while the
-    motion itself stays O(1). When the plain RK4 step fails, dt is covered by implicit Euler sub-steps
-    sized so that no state component moves by more than MAX_SUBSTEP_CHANGE. The same happens, without
+    motion itself stays O(1); with many harmonics and gamma >> 1 the phase equation can be as stiff.
+    When the plain RK4 step fails or is beyond RK4's stability region (detected from its stages), dt
+    is covered by sub-steps sized so that no state component moves by more than MAX_SUBSTEP_CHANGE,
+    each by RK4 where that is stable and by implicit Euler where it is not. The same happens, without
     trying RK4 first, whenever dt times the fast rate (aux[2]) is beyond RK4's stability region. backup: (3, 2n+1) and
     jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
     """
     if aux[2] * dt < RK4_STABLE:
-        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work)
-        if st != NONFINITE:
+        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work, True)
+        if st != NONFINITE and st != STIFF:
             return st
     N = x.shape[0]
     for i in range(N):
@@ -276,7 +295,10 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
         h = remaining
         if kmax * h > MAX_SUBSTEP_CHANGE * shrink:
             h = MAX_SUBSTEP_CHANGE * shrink / kmax
-        st = implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac)
+        # a sub-step that RK4 can take stably is taken by RK4 (4th order); the rest implicitly
+        st = rk4_step(x, k, aux, h, params, coef, scal, trig, work, True)
+        if st == STIFF or st == NONFINITE:
+            st = implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac)
         count += 1
         if st == OK:
             remaining -= h

@@ -12,6 +12,13 @@ from cpg import kernel, reference
 from tests.cpg_strategies import feasible_motion, inside_state, limits
 
 
+def plain_rk4(osc) -> int:
+    """One classic RK4 step of the kernel on the oscillator's state, without the stiff fallback
+    (which `osc.step()` may take, legitimately leaving the pure RK4 path)."""
+    return kernel.rk4_step(osc._x, osc._k, osc._aux, osc.dt, osc._params, osc._coef, osc._scal, osc._trig,
+                           osc._work)
+
+
 @st.composite
 def bounded_case(draw, p_choice=None):
     lim = draw(limits())
@@ -38,11 +45,11 @@ def test_jit_rhs_and_step_equal_reference(osc):
     assert np.all(np.abs(osc._k - dx_ref) <= 1e-9 * scale)
     assert osc.lyapunov == pytest.approx(V_ref, rel=1e-9, abs=1e-12)
     x_ref, status = reference.rk4_step(reference.bounded_rhs, x, osc.dt, model)
-    assert osc.step() == status
+    assert plain_rk4(osc) == status
     if status == 0:
         # rounding of the stages is amplified by the step's size: compare at that scale
         tol = 1e-10 * (1.0 + np.abs(x).max() + osc.dt * np.abs(dx_ref).max())
-        assert np.abs(osc.state - x_ref).max() <= tol
+        assert np.abs(osc._x - x_ref).max() <= tol
 
 
 @settings(max_examples=40, deadline=None)
@@ -58,8 +65,8 @@ def test_unbounded_jit_equals_reference(data):
     dx, V, _ = reference.unbounded_rhs(osc.state, osc._reference_model)
     assert np.allclose(osc._k, dx, rtol=1e-10, atol=1e-10) and osc.lyapunov == pytest.approx(V)
     x_ref, _ = reference.rk4_step(reference.unbounded_rhs, osc.state, osc.dt, osc._reference_model)
-    osc.step()
-    assert np.allclose(osc.state, x_ref, rtol=1e-10, atol=1e-12)
+    plain_rk4(osc)
+    assert np.allclose(osc._x, x_ref, rtol=1e-10, atol=1e-12)
 
 
 @settings(max_examples=80, deadline=None)
@@ -143,3 +150,19 @@ def test_vectorised_lyapunov_over_phases_equals_reference(osc, phi):
     V = reference.lyapunov_at_phases(osc.state, osc._reference_model, np.array([phi]))[0]
     V_ref = reference.bounded_terms(x, osc._reference_model)["V"]
     assert (not np.isfinite(V_ref) and V == np.inf) or V == pytest.approx(V_ref, rel=1e-9, abs=1e-12)
+
+
+def test_stiffness_detection_declines_an_unstable_rk4_step():
+    """For x' = lambda x the stages give 2|k3 - k2| / |k2 - k1| = |dt lambda|: a step beyond RK4's
+    stability region is declined (STIFF), and robust_step covers it by stable sub-steps instead."""
+    # unbounded oscillator on a constant posture: s'' = -B s' - K s, eigenvalues ~ -B for B >> K
+    motion = cpg.ConstantMotion([0.0])
+    for B, stiff in ((100.0, False), (5000.0, True)):       # dt |lambda| = 0.1 or 5
+        osc = cpg.UnboundedOscillator(cpg.Gains(B=B, K=1.0, D=None, gamma=0.0), motion,
+                                      position=[0.5], velocity=[0.0])
+        x = osc._x.copy(), osc._k.copy(), osc._aux.copy()
+        st_ = kernel.rk4_step(*x, osc.dt, osc._params, osc._coef, osc._scal, osc._trig, osc._work, True)
+        assert (st_ == kernel.STIFF) == stiff
+        for _ in range(2000):
+            assert osc.step() == cpg.StepStatus.OK
+        assert abs(osc.y[0]) < 0.5 and np.isfinite(osc.y[0])  # decays instead of blowing up
