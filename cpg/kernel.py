@@ -1,10 +1,13 @@
 """The compiled (numba) oscillator kernel: the same equations as `cpg.reference`, written as loops.
 
-Layout of the packed arguments (built once per motion switch by `pack_params`):
-    params: shape (6, n) rows = y_avg, d_y, d_v, B, K, D
-    coef:   shape (n, 1 + 2m) = [offset | cos (m) | sin (m)]
-    scal:   shape (4,) = omega (rad/s), gamma, p (0 = exact psi), kind (0 bounded, 1 unbounded)
-    trig:   shape (2, m) scratch for cos(k omega phi), sin(k omega phi)
+Layout of the packed arguments (built once per motion switch by `pack_params`). Slot 0 is the
+active motion, slot 1 the motion a blended switch comes from (see `rhs`):
+    params: shape (2, 6, n) rows = y_avg, d_y, d_v, B, K, D
+    coef:   shape (2, n, 1 + 2M) = [offset | cos (M) | sin (M)], M >= each slot's harmonics
+    scal:   shape (3, 5); rows 0, 1 = omega (rad/s), gamma, p (0 = exact psi), kind (0 bounded,
+            1 unbounded), harmonics m; row 2 = the blend: active (0/1), weight w of slot 0,
+            phase offset of slot 1 (s), elapsed (s), duration (s)
+    trig:   shape (2, M) scratch for cos(k omega phi), sin(k omega phi)
 Kernels use error_model="numpy": a division by zero gives inf (caught as NONFINITE), never raises.
 State x (2n+1,) and its derivative k (2n+1,) travel together: RK4's last evaluation at the new
 state is kept as the next step's first stage (first-same-as-last), and it gives the outputs
@@ -23,12 +26,63 @@ STIFF = 3  # internal: RK4 declined the step (dt beyond its stability region); n
 BOUNDED, UNBOUNDED = 0, 1
 
 
-def pack_params(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(params (6, n), coef (n, 1 + 2m), scal (4,)) from a `cpg.reference.Model`; kind set by caller."""
-    params = np.ascontiguousarray(np.vstack([model.y_avg, model.d_y, model.d_v, model.B, model.K, model.D]))
-    coef = np.ascontiguousarray(np.hstack([model.offset[:, None], model.cos, model.sin]))
-    scal = np.array([model.omega, model.gamma, model.p, 0.0])
-    return params, coef, scal
+def pack_params(model, kind: int, previous: tuple | None = None, blend_duration: float = 0.0,
+                phase_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(params, coef, scal, trig) for the active `cpg.reference.Model`; with `previous` (the packed
+    arrays in use so far) and blend_duration > 0, slot 1 holds the motion blended out of."""
+    m = model.cos.shape[1]
+    M = m
+    if previous is not None and blend_duration > 0:
+        M = max(m, int(previous[2][0, 4]))
+    params = np.zeros((2, 6, model.offset.shape[0]))
+    coef = np.zeros((2, model.offset.shape[0], 1 + 2 * M))
+    scal = np.zeros((3, 5))
+    params[0] = np.vstack([model.y_avg, model.d_y, model.d_v, model.B, model.K, model.D])
+    coef[0, :, 0] = model.offset
+    coef[0, :, 1:1 + m] = model.cos
+    coef[0, :, 1 + M:1 + M + m] = model.sin
+    scal[0] = [model.omega, model.gamma, model.p, kind, m]
+    if previous is not None and blend_duration > 0:
+        p_params, p_coef, p_scal, _ = previous
+        pm = int(p_scal[0, 4])
+        pM = (p_coef.shape[2] - 1) // 2
+        params[1] = p_params[0]
+        coef[1, :, 0] = p_coef[0, :, 0]
+        coef[1, :, 1:1 + pm] = p_coef[0, :, 1:1 + pm]
+        coef[1, :, 1 + M:1 + M + pm] = p_coef[0, :, 1 + pM:1 + pM + pm]
+        scal[1] = p_scal[0]
+        scal[2] = [1.0, 0.0, phase_offset, 0.0, blend_duration]
+    return params, coef, scal, np.zeros((2, max(M, 1)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def smoothstep(u):
+    """0 -> 1 with zero first and second derivatives at both ends (C2): 10u^3 - 15u^4 + 6u^5."""
+    if u <= 0.0:
+        return 0.0
+    if u >= 1.0:
+        return 1.0
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def begin_step(scal, dt):
+    """Set the blend weight for the coming step of dt (evaluated at its midpoint); returns True
+    while a blend is active."""
+    if scal[2, 0] == 0.0:
+        return False
+    scal[2, 1] = smoothstep((scal[2, 3] + 0.5 * dt) / scal[2, 4])
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def end_step(scal, dt):
+    """Account a finished step of dt in the blend; ends the blend when it is complete."""
+    if scal[2, 0] != 0.0:
+        scal[2, 3] += dt
+        if scal[2, 3] >= scal[2, 4]:
+            scal[2, 0] = 0.0
+            scal[2, 1] = 1.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -44,14 +98,14 @@ def _fill_trig(phi, omega, m, trig):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _desired_joint(j, coef, trig, m, omega):
+def _desired_joint(j, coef, trig, m, M, omega):
     f = coef[j, 0]
     f1 = 0.0
     f2 = 0.0
     for k in range(m):
         w = omega * (k + 1)
         ca = coef[j, 1 + k]
-        sa = coef[j, 1 + m + k]
+        sa = coef[j, 1 + M + k]
         c = trig[0, k]
         s = trig[1, k]
         f += ca * c + sa * s
@@ -61,15 +115,11 @@ def _desired_joint(j, coef, trig, m, omega):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rhs(x, params, coef, scal, trig, out, aux):
-    """dx/dt into `out`, V into aux[0], max |u| into aux[1], the fast rate into aux[2]; returns a status.
-
-    The fast rate (1/s) is max_j (D_j / B_j) d_v,j / J_s1,j: the damping of s2 near a position limit,
-    the stiff mode that explicit RK4 can only follow while dt times it stays below ~2.8.
-    """
+def _rhs_single(x, params, coef, scal, trig, out, aux):
+    """dx/dt of one motion (one slot of the packed arrays); see `rhs`."""
     n = params.shape[1]
-    m = (coef.shape[1] - 1) // 2
-    omega, gamma, p, kind = scal[0], scal[1], scal[2], scal[3]
+    M = (coef.shape[1] - 1) // 2
+    omega, gamma, p, kind, m = scal[0], scal[1], scal[2], scal[3], int(scal[4])
     phi = x[2 * n]
     _fill_trig(phi, omega, m, trig)
     V = 0.0
@@ -78,7 +128,7 @@ def rhs(x, params, coef, scal, trig, out, aux):
     fast = 0.0
     if kind == UNBOUNDED:
         for j in range(n):
-            f, f1, f2 = _desired_joint(j, coef, trig, m, omega)
+            f, f1, f2 = _desired_joint(j, coef, trig, m, M, omega)
             B = params[3, j]
             K = params[4, j]
             e_s = x[j] - f
@@ -89,7 +139,7 @@ def rhs(x, params, coef, scal, trig, out, aux):
             V += 0.5 * (K * e_s * e_s + e_ds * e_ds)
     else:
         for j in range(n):
-            f, f1, f2 = _desired_joint(j, coef, trig, m, omega)
+            f, f1, f2 = _desired_joint(j, coef, trig, m, M, omega)
             y_avg = params[0, j]
             d_y = params[1, j]
             d_v = params[2, j]
@@ -143,6 +193,37 @@ def rhs(x, params, coef, scal, trig, out, aux):
             return NONFINITE
     if not math.isfinite(V):
         return NONFINITE
+    return OK
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def rhs(x, params, coef, scal, trig, out, aux):
+    """dx/dt into `out`, V into aux[0], max |u| into aux[1], the fast rate into aux[2]; returns a status.
+
+    The fast rate (1/s) is max_j (D_j / B_j) d_v,j / J_s1,j: the damping of s2 near a position limit,
+    the stiff mode that explicit RK4 can only follow while dt times it stays below ~2.8.
+
+    During a blended switch (scal[2, 0] = 1) the right-hand side is w f_new + (1 - w) f_old, both
+    evaluated at the same shape state (the old motion at phase phi + its offset), with w rising
+    smoothly from 0 to 1: the acceleration reference ddy then changes continuously instead of
+    jumping at the switch. V, the psi status and the convergence theory are those of the new motion.
+    """
+    st = _rhs_single(x, params[0], coef[0], scal[0], trig, out, aux)
+    if st != OK or scal[2, 0] == 0.0:
+        return st
+    N = x.shape[0]
+    w = scal[2, 1]
+    xo = x.copy()
+    xo[N - 1] += scal[2, 2]
+    out_old = np.empty(N)
+    aux_old = np.empty(3)
+    st = _rhs_single(xo, params[1], coef[1], scal[1], trig, out_old, aux_old)
+    if st != OK:
+        return st
+    for i in range(N):
+        out[i] = w * out[i] + (1.0 - w) * out_old[i]
+    if aux_old[2] > aux[2]:
+        aux[2] = aux_old[2]
     return OK
 
 
@@ -273,6 +354,20 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     trying RK4 first, whenever dt times the fast rate (aux[2]) is beyond RK4's stability region. backup: (3, 2n+1) and
     jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
     """
+    blending = begin_step(scal, dt)
+    if blending:
+        # k was evaluated with the previous step's weight: re-evaluate it with this step's
+        st = rhs(x, params, coef, scal, trig, k, aux)
+        if st != OK:
+            return st
+    st = _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac)
+    if st == OK and blending:
+        end_step(scal, dt)
+    return st
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     if aux[2] * dt < RK4_STABLE:
         st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work, True)
         if st != NONFINITE and st != STIFF:
@@ -321,8 +416,8 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
 @njit(cache=True, nogil=True, error_model="numpy")
 def outputs(x, k, aux, params, scal, out):
     """Fill out (3n+1,) = [y (n), dy (n), ddy (n), V] from the state and its derivative."""
-    n = params.shape[1]
-    if scal[3] == UNBOUNDED:
+    n = params.shape[2]
+    if scal[0, 3] == UNBOUNDED:
         for j in range(n):
             out[j] = x[j]
             out[n + j] = x[n + j]
@@ -331,9 +426,9 @@ def outputs(x, k, aux, params, scal, out):
         for j in range(n):
             t1 = math.tanh(x[j])
             t2 = math.tanh(x[n + j])
-            out[j] = params[0, j] + params[1, j] * t1
-            out[n + j] = params[2, j] * t2
-            out[2 * n + j] = params[2, j] * (1.0 - t2 * t2) * k[n + j]
+            out[j] = params[0, 0, j] + params[0, 1, j] * t1
+            out[n + j] = params[0, 2, j] * t2
+            out[2 * n + j] = params[0, 2, j] * (1.0 - t2 * t2) * k[n + j]
     out[3 * n] = aux[0]
 
 
@@ -344,7 +439,7 @@ def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, 
     Returns (steps done, rows written, status); stops at the first non-OK status."""
     row = row0
     out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
-    n = params.shape[1]
+    n = params.shape[2]
     backup = np.empty((3, x.shape[0]))
     jac = np.empty((x.shape[0], x.shape[0]))
     for i in range(steps):
@@ -362,7 +457,8 @@ def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, sample_every, 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def step_batch(X, Kd, A, dt, params, coef, scal, trig, work, status):
-    """One RK4 step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, 2)."""
+    """One step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, 3).
+    (No blended switches in a batch: the blend clock would advance once per oscillator.)"""
     backup = np.empty((3, X.shape[1]))
     jac = np.empty((X.shape[1], X.shape[1]))
     for i in range(X.shape[0]):

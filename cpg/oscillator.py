@@ -71,13 +71,15 @@ class _Oscillator:
     def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
         raise NotImplementedError
 
-    def _install(self, motion: FourierMotion, period: float, gamma: float) -> None:
-        """Pack the kernel arguments for (motion, period, gamma) and refresh the derivative."""
+    def _install(self, motion: FourierMotion, period: float, gamma: float, blend: float = 0.0,
+                 phase_offset: float = 0.0) -> None:
+        """Pack the kernel arguments for (motion, period, gamma) and refresh the derivative; with
+        blend > 0 (s) the motion in use so far is blended out over that time."""
         model = self._model(motion, period, gamma)
         self._reference_model = model
-        self._params, self._coef, self._scal = kernel.pack_params(model)
-        self._scal[3] = self._kind
-        self._trig = np.zeros((2, max(motion.harmonics, 1)))
+        previous = (self._params, self._coef, self._scal, self._trig) if blend > 0 else None
+        self._params, self._coef, self._scal, self._trig = kernel.pack_params(
+            model, self._kind, previous, blend, phase_offset)
         self._motion, self._period = motion, period
         self._refresh()
 
@@ -126,19 +128,27 @@ class _Oscillator:
 
     # -- online changes ------------------------------------------------------------------------
     def set_motion(self, motion: FourierMotion, period: float | None = None,
-                   phase_on_switch: PhaseOnSwitch = "keep") -> None:
+                   phase_on_switch: PhaseOnSwitch = "keep", blend: float = 0.0) -> None:
         """Switch the desired motion (and its period) now. The shape states are kept, so y and dy
         are continuous; `keep` lets the phase run on (the paper), `nearest` re-anchors it at the
-        point of the new cycle closest to the current state in the Lyapunov metric."""
+        point of the new cycle closest to the current state in the Lyapunov metric.
+
+        blend (s): 0 switches the right-hand side at once (the paper), so the acceleration reference
+        ddy jumps; > 0 blends it from the old motion to the new one with a C2 weight over that time,
+        so ddy is continuous too (a switch during a blend starts from the motion being blended in).
+        """
         if motion.n != self.n:
             raise CPGError(f"motion '{motion.name}' has {motion.n} joints; this oscillator has {self.n}")
         if phase_on_switch not in ("keep", "nearest"):
             raise CPGError(f"phase_on_switch is {phase_on_switch!r}; allowed: 'keep', 'nearest'")
+        if not (isinstance(blend, (int, float)) and math.isfinite(blend) and blend >= 0):
+            raise CPGError(f"blend is {blend!r}; it must be a finite number >= 0 s")
         period = motion.play_period(period)
         self._validate_motion(motion, period)
+        phase_before = self.phase
         if phase_on_switch == "nearest" and motion.is_periodic:
             self._x[2 * self.n] = self._nearest_phase(motion, period)
-        self._install(motion, period, self.gamma)
+        self._install(motion, period, self.gamma, float(blend), phase_before - self.phase)
 
     def set_period(self, period: float, phase_on_switch: PhaseOnSwitch = "keep") -> None:
         """Play the current motion at another period (s)."""
@@ -147,7 +157,9 @@ class _Oscillator:
     def set_gamma(self, gamma: float) -> None:
         """Change the phase coupling online: 0 = trajectory tracking (AS), >> 1 = limit cycle (AOS)."""
         self._gains = self._gains.replace(gamma=gamma)
-        self._install(self._motion, self._period, self._gains.gamma)
+        self._reference_model = self._reference_model._replace(gamma=self._gains.gamma)
+        self._scal[0, 1] = self._scal[1, 1] = self._gains.gamma   # in place: a blend in progress goes on
+        self._refresh()
 
     def _validate_motion(self, motion: FourierMotion, period: float) -> None:
         pass
@@ -235,6 +247,11 @@ class _Oscillator:
         return self._gains.gamma
 
     @property
+    def blending(self) -> float:
+        """Weight of the new motion during a blended switch, in (0, 1); 1.0 when no blend is active."""
+        return float(self._scal[2, 1]) if self._scal[2, 0] else 1.0
+
+    @property
     def gains(self) -> Gains:
         return self._gains
 
@@ -290,11 +307,11 @@ class BoundedOscillator(_Oscillator):
     @property
     def psi_mode(self) -> Literal["exact", "saturated"]:
         """Which psi is in use for the active motion: the exact atanh(u) or the smooth saturation."""
-        return "exact" if self._scal[2] == 0.0 else "saturated"
+        return "exact" if self._scal[0, 2] == 0.0 else "saturated"
 
     @property
     def saturation_p(self) -> float | None:
-        return None if self._scal[2] == 0.0 else float(self._scal[2])
+        return None if self._scal[0, 2] == 0.0 else float(self._scal[0, 2])
 
     def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
         B, K, D = self._gain_arrays

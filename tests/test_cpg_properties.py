@@ -127,7 +127,8 @@ def switching_case(draw):
     motions.append((posture, None))
     pos, vel = draw(inside_state(lim, 0.99))
     schedule = draw(st.lists(st.tuples(st.integers(1, 600), st.integers(0, 3),
-                                       st.sampled_from(["keep", "nearest"])), min_size=1, max_size=6))
+                                       st.sampled_from(["keep", "nearest"]),
+                                       st.sampled_from([0.0, 0.0, 0.05, 0.3])), min_size=1, max_size=6))
     return lim, motions, pos, vel, schedule, draw(st.sampled_from([0.0, 10.0])), draw(st.sampled_from(["auto", 8.0]))
 
 
@@ -138,7 +139,7 @@ def test_bounds_hold_and_outputs_are_continuous_across_random_switches(case):
     motion, period = motions[0]
     osc = cpg.BoundedOscillator(lim, cpg.Gains(**GAINS, gamma=gamma, p=p), motion, period,
                                 position=pos, velocity=vel)
-    for steps, which, phase_mode in schedule:
+    for steps, which, phase_mode, blend in schedule:
         samples = np.zeros((steps, 3 * lim.n + 2))
         _, rows, status = osc.advance_sampled(steps, 1, samples, 0)
         assert status == cpg.StepStatus.OK
@@ -148,7 +149,7 @@ def test_bounds_hold_and_outputs_are_continuous_across_random_switches(case):
         assert np.all(np.abs(dy) < lim.max_velocity)
         y_before, dy_before = osc.y, osc.dy
         new_motion, new_period = motions[which]
-        osc.set_motion(new_motion, new_period, phase_mode)
+        osc.set_motion(new_motion, new_period, phase_mode, blend=blend)
         assert np.array_equal(osc.y, y_before) and np.array_equal(osc.dy, dy_before)  # continuous
 
 
@@ -193,3 +194,47 @@ def test_printed_psi_t_makes_V3_rise():
     assert np.diff(corrected).max() <= 1e-10
     assert np.diff(printed).max() > 1e-5            # V3 rises (seen: 1.5e-4): not a Lyapunov function any more
     assert printed[-1] > 1e-5 > 1e-9 > corrected[-1]   # and the error does not converge (seen: 1.7e-4 vs 1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.data())
+def test_a_blended_switch_keeps_the_acceleration_continuous(data):
+    """blend > 0: ddy changes by O(dt) per step across the switch, where a plain switch jumps."""
+    lim = data.draw(limits())
+    (m1, T1), (m2, T2) = data.draw(feasible_motion(lim)), data.draw(feasible_motion(lim))
+    phase_mode = data.draw(st.sampled_from(["keep", "nearest"]))
+
+    def ddy_around_switch(blend):
+        osc = cpg.BoundedOscillator(lim, cpg.Gains(**GAINS, gamma=10.0), m1, T1, dt=1e-3)
+        osc.advance(2000)
+        before = osc.ddy
+        osc.set_motion(m2, T2, phase_mode, blend=blend)
+        jump = np.abs(osc.ddy - before).max()          # the change at the switch instant
+        samples = trace(osc, int(max(blend, 0.01) / osc.dt) + 500)
+        ddy = samples[:, 2 * lim.n + 1:3 * lim.n + 1]
+        return jump, np.abs(np.diff(ddy, axis=0)).max(), osc
+
+    jump, _, plain = ddy_around_switch(0.0)
+    blend_jump, largest_step_change, blended = ddy_around_switch(0.3)
+    note(f"plain jump {jump}, blended jump {blend_jump}, largest per-step change {largest_step_change}")
+    assert blend_jump < 1e-9 * (1.0 + jump)            # the blend starts at weight 0: no jump (rounding)
+    assert blended.blending == 1.0 and blended.lyapunov < 1e3
+    assert np.array_equal(blended.y, blended.y)        # finite
+    if jump > 1e-3:
+        assert largest_step_change < 0.5 * jump + 1e-9
+
+
+def test_blend_weight_runs_from_0_to_1_over_the_blend_time():
+    lim = cpg.JointLimits([-1.0], [1.0], [1.0])
+    a = cpg.FourierMotion([0.0], [[0.3]], [[0.0]], period=5.0)
+    b = cpg.ConstantMotion([0.4])
+    osc = cpg.BoundedOscillator(lim, cpg.Gains(**GAINS), a, dt=1e-3)
+    osc.set_motion(b, blend=0.2)
+    weights = []
+    for _ in range(250):
+        osc.step()
+        weights.append(osc.blending)
+    assert weights[0] < 1e-3 and 0.4 < weights[99] < 0.6 and weights[198] < 1.0 and weights[199:] == [1.0] * 51
+    assert np.all(np.diff(weights) >= 0)
+    with pytest.raises(cpg.CPGError, match="blend"):
+        osc.set_motion(a, blend=-1.0)
