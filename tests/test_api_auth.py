@@ -81,3 +81,17 @@ def test_the_python_client_sends_the_token(server):
             anon.set_mode(4.0)
         assert err.value.status_code == 401
         assert anon.state()["gamma"] == 3.0
+
+
+def test_cors_allows_only_the_configured_origins(tmp_path):
+    srv = ServerThread(history_path=tmp_path / "h.sqlite3", cors_origins=["http://console.example"]).start()
+    try:
+        preflight = {"Access-Control-Request-Method": "POST"}
+        ok = httpx.options(f"{srv.base_url}/api/command",
+                           headers={"Origin": "http://console.example", **preflight})
+        other = httpx.options(f"{srv.base_url}/api/command",
+                              headers={"Origin": "http://evil.example", **preflight})
+    finally:
+        srv.stop()
+    assert ok.headers.get("access-control-allow-origin") == "http://console.example"
+    assert "access-control-allow-origin" not in other.headers
