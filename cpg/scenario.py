@@ -52,6 +52,8 @@ class TimelineEntry(_Strict):
     t: Number = Field(ge=0)
     motion: str
     period: Optional[Number] = Field(default=None, gt=0)
+    # ours: blend the right-hand side into the new motion over this time (s) so ddy is continuous
+    blend: Number = Field(default=0.0, ge=0)
 
 
 class Scenario(_Strict):
@@ -224,7 +226,7 @@ def simulate(scenario: Union[LoadedScenario, str, Path, dict]) -> SimulationResu
     for i, entry in enumerate(spec.timeline):
         start, stop = sc.switch_steps[i], max(bounds[i], sc.switch_steps[i])
         if i:
-            osc.set_motion(sc.motions[entry.motion], entry.period, spec.phase_on_switch)
+            osc.set_motion(sc.motions[entry.motion], entry.period, spec.phase_on_switch, blend=entry.blend)
         psi_modes.append(getattr(osc, "psi_mode", None))
         count = min(stop, sc.steps) - start
         if count <= 0:

@@ -161,3 +161,16 @@ def test_exact_psi_meeting_u_ge_1_stops_with_a_clear_error():
     sc["timeline"] = [{"t": 0, "motion": "edge"}]
     with pytest.raises(cpg.CPGError, match=r"\|u\| reached .* >= 1 at joint 1"):
         simulate(sc)
+
+
+def test_timeline_blend_makes_ddq_continuous():
+    sc = copy.deepcopy(EXAMPLE)
+    sc["sample_every"] = 1
+    plain = simulate(sc)
+    sc["timeline"][1]["blend"] = 0.5
+    blended = simulate(sc)
+    i = 10000                                  # the switch
+    jump_plain = np.abs(plain.ddq[i + 1] - plain.ddq[i]).max()
+    jump_blend = np.abs(np.diff(blended.ddq[i - 5:i + 600], axis=0)).max()
+    assert jump_plain > 1.0 and jump_blend < 0.05 * jump_plain
+    assert np.allclose(blended.q[-1], [0.2, -0.3], atol=1e-6)
