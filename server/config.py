@@ -39,6 +39,10 @@ class Settings(BaseSettings):
         "keep", description="phase after a motion switch or resume: keep it running (the paper), "
                             "or re-anchor at the nearest point of the new cycle (costs ~25 ms of "
                             "loop time per switch)")
+    switch_blend_s: float = Field(
+        0.0, ge=0, le=10,
+        description="blend time of a motion/period switch, hold or resume, s: 0 switches at once "
+                    "(the paper; ddq jumps), > 0 blends with a C2 weight so ddq is continuous too")
     converged_threshold: float = Field(
         1e-4, gt=0, description="`converged` is true when the Lyapunov value is below this")
     token: str | None = Field(

@@ -399,7 +399,8 @@ class Controller:
                 if previous.held:
                     return self._accepted("hold", client, request, previous, previous,
                                           "already holding")
-                self._osc.set_motion(posture, None, phase_on_switch="keep")
+                self._osc.set_motion(posture, None, phase_on_switch="keep",
+                                     blend=self.settings.switch_blend_s)
                 self._resume_to = previous
                 self._setpoint = Setpoint(motion=HOLD_MOTION, period=None, gamma=previous.gamma,
                                           held=True)
@@ -622,12 +623,13 @@ class Controller:
                       motion: MotionInfo, period: float | None) -> dict[str, Any]:
         """Loop thread: switch the oscillator (y, dy stay continuous) and record it."""
         previous = self._setpoint
+        blend = self.settings.switch_blend_s
         if not previous.held and previous.motion == motion.name:
             if period != previous.period:
-                self._osc.set_period(period)
+                self._osc.set_motion(motion.motion, period, phase_on_switch="keep", blend=blend)
         else:
             self._osc.set_motion(motion.motion, period,
-                                 phase_on_switch=self.settings.phase_on_switch)
+                                 phase_on_switch=self.settings.phase_on_switch, blend=blend)
         self._setpoint = Setpoint(motion=motion.name, period=period, gamma=previous.gamma)
         self._resume_to = None
         what = f"{motion.name}" + (f" at {period:g} s" if period is not None else "")

@@ -241,3 +241,27 @@ def test_converged_turns_true_once_the_lyapunov_value_is_below_the_threshold(tmp
         assert state["time"] == pytest.approx(15.0, abs=0.01)
     finally:
         ctl.stop()
+
+
+@pytest.mark.parametrize("blend", [0.0, 0.5])
+def test_a_blended_switch_keeps_the_acceleration_reference_continuous(tmp_path, blend):
+    ctl = Controller(Settings(history_path=tmp_path / "h.sqlite3", console=False, simulate=False,
+                              switch_blend_s=blend))
+    try:
+        names = periodic(ctl)
+        ctl.command(names[0], client="test")
+        ctl._tick(3000)                                   # 3 s on the first motion
+        ddq = []
+        for k in range(200):
+            if k == 100:
+                ctl.command(names[1], ctl.motions[names[1]].t_min * 1.2, client="test")
+            ctl._tick(1)
+            ddq.append(ctl.latest().ddq)
+        jumps = np.abs(np.diff(np.array(ddq), axis=0)).max(axis=1)
+        at_switch, elsewhere = jumps[98:102].max(), np.delete(jumps, range(98, 102)).max()
+        if blend:
+            assert at_switch < 3 * elsewhere + 1e-3       # no jump in ddq
+        else:
+            assert at_switch > 10 * elsewhere             # the paper's switch: ddq jumps
+    finally:
+        ctl.stop()
