@@ -33,47 +33,98 @@ def test_phase_offset_settles_to_a_constant(start_walk):
     assert np.linalg.norm(start_walk.e1[-1]) < 1e-3
 
 
-def test_zmp_inside_the_support_polygon_after_the_switch_instant(start_walk):
-    """Inside everywhere except the first milliseconds after the switch from standing, where the
-    acceleration reference steps (the CPG keeps y and dy continuous, not ddy)."""
+def test_zmp_inside_at_every_sample_including_the_switch(start_walk):
+    """The switch from standing is blended (ddy continuous): the ZMP stays inside throughout."""
     r = start_walk
     rep = r.replay
-    outside = rep.zmp_margin <= 0
-    assert r.t[outside].max(initial=0.0) < 0.03
-    assert rep.zmp_margin[r.t > 0.03].min() > 0.01
+    assert rep.zmp_margin.min() > 0.05
     assert len(rep.switches) >= 2                       # it steps
     assert rep.root_x[-1] > 0.4
 
 
-@pytest.mark.xfail(strict=True, reason="the ZMP leaves the polygon for ~12 ms right after the switch "
-                                       "from standing (acceleration step of the CPG output)")
-def test_zmp_inside_at_every_sample_including_the_switch(start_walk):
-    assert start_walk.replay.zmp_margin.min() > 0
+def test_the_blend_keeps_the_acceleration_reference_continuous(start_walk):
+    """Without the blend ddy steps at the switch (~27 rad/s^2 at once) and the ZMP leaves the
+    polygon for ~12 ms; with it ddy changes by < 1 rad/s^2 per 1 ms step."""
+    assert np.abs(np.diff(start_walk.ddy, axis=0)).max() < 1.0
+    plain = run.run_timeline(((0.0, "walk_L50_T2"),), t_end=0.5, blend_posture=0.0)
+    assert np.abs(np.diff(plain.ddy, axis=0)).max() > 10.0
+    assert plain.replay.zmp_margin.min() < 0
+
+
+def _step_share(r, k: int, i: int) -> float:
+    """Share of a step (0 .. 2 over the stride) of window k's gait at sample i."""
+    return (r.phase[i] / r.library[r.names[k]].step_time) % 2.0
 
 
 @pytest.fixture(scope="module")
 def speed_up():
-    """50 cm / 2 s -> 50 cm / 1 s at 4 s (the cadence doubles), 3 s after."""
-    return run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1")), t_end=7.0)
+    """50 cm / 2 s -> 50 cm / 1 s asked at 4 s (the cadence doubles), run to 8 s."""
+    return run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1")), t_end=8.0)
 
 
-def _since_switch(r):
-    times = np.array(r.switch_times)
-    return r.t - times[np.searchsorted(times, r.t, side="right") - 1]
-
-
-def test_zmp_inside_through_the_switch_to_the_fast_gait_after_the_step(speed_up):
+def test_switch_takes_effect_early_in_the_next_single_support(speed_up):
     r = speed_up
-    assert r.replay.zmp_margin[_since_switch(r) > 0.05].min() > 0.0
+    t_eff = r.switch_times[1]
+    assert 4.0 <= t_eff <= 4.0 + 2.0                    # within one step of the old gait
+    i = int(np.searchsorted(r.t, t_eff))
+    assert _step_share(r, 0, i) % 1.0 == pytest.approx(0.7, abs=0.01)
+    # the new gait is entered at the same share of the stride: no jump in the gait's phase
+    assert _step_share(r, 1, i + 1) == pytest.approx(_step_share(r, 0, i), abs=0.01)
+
+
+def test_zmp_inside_through_the_switch_to_the_fast_gait_at_every_sample(speed_up):
+    r = speed_up
+    assert r.replay.zmp_margin.min() > 0.03
     assert len(r.replay.switches) >= 4
     (first, second) = r.phase_offsets(tail=0.5)
     assert second["spread"] < 0.005
 
 
-@pytest.mark.xfail(strict=True, reason="the acceleration reference steps at a switch: the ZMP is "
-                                       "outside for ~45 ms after 50/2 -> 50/1 (see README)")
-def test_zmp_inside_through_the_switch_to_the_fast_gait_at_every_sample(speed_up):
-    assert speed_up.replay.zmp_margin.min() > 0.0
+@pytest.fixture(scope="module")
+def paper():
+    """The paper's whole 70 s timeline at the default settings (~3 s at dt = 1 ms)."""
+    return run.run_timeline()
+
+
+def test_paper_timeline_keeps_the_zmp_inside_at_every_sample(paper):
+    r = paper
+    assert r.names == [n for _, n in run.PAPER_TIMELINE]          # every entry took effect
+    for k in range(len(r.names)):
+        assert r.replay.zmp_margin[r.window(k)].min() > 0.02, r.names[k]
+    assert r.replay.zmp_margin.min() > 0.02
+
+
+def test_paper_timeline_bounds_speed_phase_offsets_and_delays(paper):
+    r = paper
+    lo, hi = np.radians(M.LOWER_DEG), np.radians(M.UPPER_DEG)
+    assert np.all(r.y > lo + np.radians(5)) and np.all(r.y < hi - np.radians(5))
+    assert np.abs(r.dy).max() < math.radians(M.MAX_VELOCITY_DEG) * 0.9
+    assert np.abs(np.diff(r.y, axis=0)).max() < math.radians(1.0)
+    assert np.abs(np.diff(r.ddy, axis=0)).max() < 2.0          # no acceleration steps anywhere
+    offsets = r.phase_offsets(tail=1.0)
+    assert len(offsets) == 6
+    assert all(o["spread"] < 0.005 for o in offsets)
+    for k in range(1, len(r.names)):
+        old_step = r.library[r.names[k - 1]].step_time
+        assert 0.0 <= r.switch_times[k] - r.requested_times[k] <= old_step + 1e-9
+
+
+def test_switch_to_the_long_step_in_b_stance_keeps_the_zmp_inside():
+    """50/1 -> 80/1.7 entered early in B's single support (asked at 9 s)."""
+    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (9.0, "walk_L80_T1.7")), t_end=12.5)
+    i = int(np.searchsorted(r.t, r.switch_times[2]))
+    assert _step_share(r, 1, i) == pytest.approx(0.7, abs=0.01)
+    assert r.replay.zmp_margin.min() > 0.02
+
+
+@pytest.mark.xfail(strict=True, reason="50/1 -> 80/1.7 entered early in A's single support: B lands "
+                                       "early (CPG error after the morph), the lower-foot rule hands the "
+                                       "support to B while the gait's ZMP is still over A: ~240 ms outside")
+def test_switch_to_the_long_step_in_a_stance_keeps_the_zmp_inside():
+    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (8.0, "walk_L80_T1.7")), t_end=11.5)
+    i = int(np.searchsorted(r.t, r.switch_times[2]))
+    assert _step_share(r, 1, i) == pytest.approx(1.7, abs=0.01)
+    assert r.replay.zmp_margin.min() > 0
 
 
 def test_csv_and_figures(tmp_path):
@@ -101,6 +152,10 @@ def test_bad_arguments_get_one_clear_error(capsys):
     assert "--until is -1.0" in capsys.readouterr().err
     with pytest.raises(KeyError, match="valid: walk_L50_T2"):
         run.run_timeline(((0.0, "walk_fast"),), t_end=0.1)
+    with pytest.raises(ValueError, match="switch_at is 'soon'; allowed: 'time'"):
+        run.run_timeline(((0.0, "walk_L50_T2"),), t_end=0.1, switch_at="soon")
+    with pytest.raises(ValueError, match="phase_on_switch is 'x'; allowed: 'support'"):
+        run.run_timeline(((0.0, "walk_L50_T2"),), t_end=0.1, phase_on_switch="x")
 
 
 def test_aos_converges_faster_than_as_with_no_more_effort():

@@ -23,11 +23,11 @@ PAPER_TIMELINE: tuple[tuple[float, str], ...] = (
 )
 PAPER_T_END = 70.0
 PAPER_GAINS = {"B": 40.0, "K": 30.0, "D": 60.0, "gamma": 10.0}
-#: RK4 step (s). With the paper's gains and gamma = 10 the phase equation of the fast gaits
-#: (50 cm / 1 s, 80 cm / 1.7 s) is stiff: at dt >= 0.1 ms RK4 leaves the cycle and the phase
-#: freezes (phi stops, V3 stays ~2); at 50 us it converges (see README).
-DT = 2e-5
-SAMPLE_EVERY = 25          # keep every 25th step: 0.5 ms samples for the ZMP replay
+#: RK4 step (s). With the paper's gains and gamma = 10 the fast gaits are stiff near the joint
+#: bounds; the kernel covers a step beyond RK4's stability region by stable sub-steps, so 1 ms
+#: runs (before that fallback the phase froze at >= 0.1 ms and the scenario needed 20 us).
+DT = 1e-3
+SAMPLE_EVERY = 1           # every 1 ms step is a sample of the ZMP replay
 
 
 @dataclass
@@ -37,7 +37,9 @@ class TimelineResult:
     Attributes:
         t (N,) s; phase (N,) phi in s; motion (N,) index into `names`;
         y, dy, ddy (N, 6) rad, rad/s, rad/s^2; e1 (N, 6) s1 - g_p (shape space, 1);
-        names: motion names in timeline order; switch_times: (s) per timeline entry;
+        names: motion names in timeline order (the entries that took effect before the end);
+        switch_times: (s) when each entry took effect; requested_times: (s) its timeline time;
+        blends: (s) blend length of each switch; switch_at: the scheduling rule (run_timeline);
         replay: the support replay (ZMP, polygon) of every sample.
     """
 
@@ -53,6 +55,9 @@ class TimelineResult:
     replay: contact.SupportReplay
     library: catalog.GaitLibrary
     phase_on_switch: str
+    requested_times: list
+    blends: list
+    switch_at: str
 
     def window(self, k: int) -> np.ndarray:
         """bool mask (N,) of the samples of timeline entry k (its switch up to the next)."""
@@ -80,19 +85,91 @@ class TimelineResult:
         return out
 
 
+#: when a timeline entry takes effect: "time" (at its time, the paper) or the first sample after
+#: it at which the walking gait in use is at this share of a step. Phase 0 is the middle of A's
+#: single support, double support spans shares 0.45-0.55 of every step (B lands at 0.45, A at
+#: 1.45): 0.7 = early single support, 0.15 T after a landing (of B: its stance; 1.7: A's stance),
+#: 0.0 = mid-stance, 0.5 = the middle of a double support.
+#: name -> (share of a step, counted modulo this many steps: 1 = either leg, 2 = one leg)
+SWITCH_FRACTIONS = {"early-single-support": (0.7, 1), "early-single-support-a": (1.7, 2),
+                    "early-single-support-b": (0.7, 2), "mid-stance": (0.0, 1), "double-support": (0.5, 1)}
+SWITCH_AT = "early-single-support"
+PHASE_ON_SWITCH = "support"
+#: blend of the right-hand side at a switch: this share of the shorter step time (s) of the two gaits
+BLEND_STEP_SHARE = 0.2
+BLEND_POSTURE = 0.2       # s, when one side is the standing posture
+#: gait -> gait: the desired motion morphs from the old gait to the new one over this many steps
+#: (of the faster gait), through MORPH_PIECES intermediate gaits, each blended in over its piece
+MORPH_STEPS = 0.7
+MORPH_PIECES = 7
+
+
+def interpolate(old, old_period: float, new, new_period: float, alpha: float):
+    """The gait (1 - alpha) old + alpha new, both as functions of the stride share, played at the
+    stride (1 - alpha) old_period + alpha new_period; returns (FourierMotion, period s)."""
+    from cpg import FourierMotion
+
+    m = max(old.harmonics, new.harmonics)
+    def padded(x):
+        return np.pad(x, ((0, 0), (0, m - x.shape[1])))
+    period = (1.0 - alpha) * old_period + alpha * new_period
+    mix = lambda a, b: (1.0 - alpha) * a + alpha * b  # noqa: E731
+    return FourierMotion(mix(old.offset, new.offset), mix(padded(old.cos), padded(new.cos)),
+                         mix(padded(old.sin), padded(new.sin)), period, name=new.name), period
+
+
+def shifted(motion, shift: float):
+    """The FourierMotion g(phi) = motion(phi + shift) (shift in s): the same cycle entered
+    `shift` s further on, so the oscillator's phi can run on ('keep') while the gait is entered
+    at a chosen point of its cycle."""
+    from cpg import FourierMotion
+
+    w = 2.0 * math.pi / motion.period * np.arange(1, motion.harmonics + 1)
+    c, s = np.cos(w * shift), np.sin(w * shift)
+    a, b = motion.cos, motion.sin
+    return FourierMotion(motion.offset, a * c + b * s, b * c - a * s, motion.period, name=motion.name)
+
+
+def blend_time(old, new, share: float = BLEND_STEP_SHARE, posture: float = BLEND_POSTURE) -> float:
+    """Blend length (s) of a switch from gait entry `old` to `new`: `share` of the shorter step
+    time, or `posture` s when either is a posture."""
+    steps = [e.step_time for e in (old, new) if e.kind == "periodic"]
+    if len(steps) < 2:
+        return float(posture)
+    return float(share * min(steps))
+
+
 def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: dict | None = None,
-                 dt: float = DT, sample_every: int = SAMPLE_EVERY, phase_on_switch: str = "nearest",
+                 dt: float = DT, sample_every: int = SAMPLE_EVERY, phase_on_switch: str = PHASE_ON_SWITCH,
+                 switch_at: str = SWITCH_AT, blend_share: float | None = BLEND_STEP_SHARE,
+                 blend_posture: float = BLEND_POSTURE, morph_steps: float = MORPH_STEPS,
+                 morph_pieces: int = MORPH_PIECES,
                  library: catalog.GaitLibrary | None = None, start: str = "standing") -> TimelineResult:
-    """Start at rest in the `start` posture, switch the desired motion at each timeline time, and
+    """Start at rest in the `start` posture, switch the desired motion as the timeline asks, and
     integrate the bounded CPG (RK4, dt) up to t_end; then replay the support from leg A.
 
     Args:
         timeline: [(time s, motion name)], times increasing, the first >= 0.
         gains: keywords of cpg.Gains (default the paper's B=40, K=30, D=60, gamma=10).
-        dt: RK4 step (s); sample_every: keep one sample every so many steps (switch times
+        dt: RK4 step (s); sample_every: keep one sample every so many steps (timeline times
             must fall on kept samples).
-        phase_on_switch: 'nearest' (default: the new cycle is entered at its point closest to
-            the current state, so the same leg keeps the support) or 'keep' (phi runs on).
+        phase_on_switch: 'support' (default): gait -> gait keeps the share of the stride (the
+            same leg stands in the same part of its step) and morphs the desired motion from
+            the old gait to the new one (see morph_steps); from or to a posture as 'nearest'.
+            'nearest': the new cycle's point closest to the current state in the CPG's metric,
+            switched at once (with a blend); 'keep': phi runs on (the paper).
+        switch_at: 'time' (an entry takes effect at its time, the paper) or a key of
+            SWITCH_FRACTIONS (default 'early-single-support'): it takes effect at the first
+            sample from its time on at which the walking gait in use has crossed that share of
+            a step, so at most one step time T of the old gait later; from a posture at its time.
+        blend_share: 'nearest' / 'keep' switches between gaits blend the CPG's right-hand side
+            over this share of the shorter step time (C2 weight: ddy continuous); None = no
+            blends at all (ddy jumps at every switch, the paper).
+        blend_posture: blend length (s) of a switch from or to a posture.
+        morph_steps, morph_pieces: a 'support' switch between gaits installs morph_pieces
+            intermediate gaits (Fourier coefficients and stride mixed linearly, weight j / pieces)
+            one after the other over morph_steps steps of the faster gait, each blended in over
+            its piece, the last one being the new gait.
     """
     from cpg import BoundedOscillator, Gains
 
@@ -103,38 +180,92 @@ def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: 
     names = [str(n) for _, n in timeline]
     if any(b <= a for a, b in zip(times, times[1:])) or times[0] < 0:
         raise ValueError(f"timeline times must increase from >= 0; got {times}")
+    if phase_on_switch not in ("support", "nearest", "keep"):
+        raise ValueError(f"phase_on_switch is {phase_on_switch!r}; allowed: 'support', 'nearest', 'keep'")
+    if switch_at != "time" and switch_at not in SWITCH_FRACTIONS:
+        raise ValueError(f"switch_at is {switch_at!r}; allowed: 'time', " + ", ".join(repr(k) for k in SWITCH_FRACTIONS))
     for n in names:
         lib[n]  # KeyError listing the valid names
     start_pos = lib[start].motion.offset.copy()
     osc = BoundedOscillator(limits, g, lib[start].motion, dt=dt, position=start_pos, velocity=np.zeros(6))
     h = dt * sample_every                                 # sample spacing (s)
     rows = int(round(t_end / h))
-    cols = 3 * 6 + 2
-    samples = np.empty((rows + 1, cols))
+    samples = np.empty((rows + 1, 3 * 6 + 2))
     samples[0, 0] = osc.phase
     samples[0, 1:7], samples[0, 7:13], samples[0, 13:19] = osc.y, osc.dy, osc.ddy
     motion_idx = np.full(rows + 1, -1, dtype=int)
-    bounds = [int(round(t / h)) for t in times] + [rows]
-    done = 0
-    for k in range(len(names)):
-        first, last = bounds[k], min(bounds[k + 1], rows)
-        if first >= rows:
+    requested = [int(round(t / h)) for t in times]
+    effective: list[float] = []
+    blends: list[float] = []
+    current = lib[start]
+    cur_motion = lib[start].motion        # unshifted motion in use (library phase)
+    cur_period, cur_shift = None, 0.0     # stride played now (s, None = posture); phase shift (s)
+    segments = [(0, 0.0, 1.0)]            # (first row, shift, scale): library phase = (phi + shift) scale
+    done = 0                              # samples written after row 0
+    for k, name in enumerate(names):
+        if requested[k] >= rows:
             break
-        if done < first:  # before the first switch: still the start posture
-            _advance(osc, first - done, sample_every, samples, done)
-            done = first
-        osc.set_motion(lib[names[k]].motion, phase_on_switch=phase_on_switch)
-        motion_idx[done + 1:last + 1] = k
-        _advance(osc, last - done, sample_every, samples, done)
-        done = last
+        if done < requested[k]:
+            _advance(osc, requested[k] - done, sample_every, samples, done)
+            done = requested[k]
+        if switch_at != "time" and cur_period is not None:
+            # run on up to the next instant of the gait in use at the chosen share of a step
+            share, modulo = SWITCH_FRACTIONS[switch_at]
+            T = modulo * cur_period / 2.0
+            target = share * cur_period / 2.0 - cur_shift
+            before = (osc.phase - target) % T
+            while done < rows:
+                _advance(osc, 1, sample_every, samples, done)
+                done += 1
+                after = (osc.phase - target) % T
+                if after < before:                        # crossed a multiple of T (+ target)
+                    break
+                before = after
+            if done >= rows:
+                break
+        new = lib[name]
+        effective.append(done * h)
+        motion_idx[done + 1:] = k
+        if phase_on_switch == "support" and cur_period is not None and new.kind == "periodic":
+            # morph: intermediate gaits at the same stride share, each blended in over its piece
+            old_motion = cur_motion
+            pieces = max(1, int(morph_pieces))
+            span = morph_steps * min(cur_period, new.nominal_period) / 2.0
+            piece_rows = max(1, int(round(span / pieces / h)))
+            blends.append(piece_rows * h if blend_share is not None else 0.0)
+            for j in range(1, pieces + 1):
+                alpha = j / pieces
+                motion, period = interpolate(old_motion, cur_period, new.motion, new.nominal_period, alpha)
+                share = ((osc.phase + cur_shift) % cur_period) / cur_period
+                cur_shift = share * period - osc.phase
+                osc.set_motion(shifted(motion, cur_shift), phase_on_switch="keep", blend=blends[-1])
+                cur_period, cur_motion = period, motion
+                segments.append((done, cur_shift, new.nominal_period / period))
+                if j < pieces:
+                    n_adv = min(piece_rows, rows - done)
+                    _advance(osc, n_adv, sample_every, samples, done)
+                    done += n_adv
+                    if done >= rows:
+                        break
+        else:
+            b = 0.0 if blend_share is None else blend_time(current, new, blend_share, blend_posture)
+            blends.append(b)
+            osc.set_motion(new.motion, phase_on_switch="keep" if phase_on_switch == "keep" else "nearest", blend=b)
+            cur_period, cur_motion = new.nominal_period, new.motion
+            cur_shift = 0.0
+            segments.append((done, 0.0, 1.0))
+        current = new
     if done < rows:
         _advance(osc, rows - done, sample_every, samples, done)
     t = np.arange(rows + 1) * h
-    phase, y, dy, ddy = samples[:, 0], samples[:, 1:7], samples[:, 7:13], samples[:, 13:19]
-    e1 = _shape_error(lib, names, motion_idx, phase, y, limits, start)
-    start_root_x = 0.0
-    rep = contact.replay(y, dy, ddy, root="a", root_x=start_root_x)
-    return TimelineResult(t, phase, motion_idx, y, dy, ddy, e1, names, times, rep, lib, phase_on_switch)
+    phase, y, dy, ddy = samples[:, 0].copy(), samples[:, 1:7], samples[:, 7:13], samples[:, 13:19]
+    for (first, shift, scale), nxt in zip(segments, [s[0] for s in segments[1:]] + [rows]):
+        phase[first + 1:nxt + 1] = (phase[first + 1:nxt + 1] + shift) * scale   # the library gait's phase
+    names_run = names[:len(effective)]
+    e1 = _shape_error(lib, names_run, motion_idx, phase, y, limits, start)
+    rep = contact.replay(y, dy, ddy, root="a", root_x=0.0)
+    return TimelineResult(t, phase, motion_idx, y, dy, ddy, e1, names_run, effective, rep, lib, phase_on_switch,
+                          times[:len(effective)], blends, switch_at)
 
 
 def _advance(osc, rows: int, every: int, samples: np.ndarray, row: int) -> None:

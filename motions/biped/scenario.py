@@ -1,6 +1,7 @@
 """`icpg scenario biped` and `icpg scenario biped-modes`.
 
-    icpg scenario biped -o DIR [--until T] [--phase-on-switch nearest|keep] [--no-figures]
+    icpg scenario biped -o DIR [--until T] [--phase-on-switch support|nearest|keep]
+                               [--switch-at early-single-support|mid-stance|double-support|time] [--no-figures]
         the paper's timeline from standing (B=40, K=30, D=60, gamma=10); writes DIR/biped.csv
         (100 rows/s: t, phase, motion, q1..q6, dq1..dq6, zmp_x, support_min, support_max; joint
         order theta1..theta5, theta0, rad) and the figures, and prints the checks.
@@ -58,7 +59,8 @@ def checks(result) -> dict:
         if not m.any():
             continue
         out = m & (margin <= 0)
-        windows.append({"motion": name, "start": result.switch_times[k], "zmp_margin_min": float(margin[m].min()),
+        windows.append({"motion": name, "start": result.switch_times[k], "requested": result.requested_times[k],
+                        "blend": result.blends[k], "zmp_margin_min": float(margin[m].min()),
                         "zmp_outside_s": float(out.sum() * h),
                         "foot_below_ground_max": float(max(0.0, -rep.other_height[m].min()))})
     lim = run.limit_margins(result)
@@ -80,7 +82,12 @@ def biped_main(argv: list[str]) -> int:
                                             "prints the checks")
     p.add_argument("-o", "--out", required=True, help="output folder")
     p.add_argument("--until", type=float, default=run.PAPER_T_END, help="stop at this time (s), default 70")
-    p.add_argument("--phase-on-switch", choices=["nearest", "keep"], default="nearest")
+    p.add_argument("--phase-on-switch", choices=["support", "nearest", "keep"], default=run.PHASE_ON_SWITCH,
+                   help="support (default): keep the stride share and morph old -> new gait; nearest / keep: "
+                        "the CPG's own switch (with a blend)")
+    p.add_argument("--switch-at", choices=[*run.SWITCH_FRACTIONS, "time"], default=run.SWITCH_AT,
+                   help="when a timeline entry takes effect: at the next such instant of the gait in use "
+                        "(default early-single-support: 0.15 T after a landing) or at its time")
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
     if not (0 < args.until <= 200):
@@ -88,13 +95,14 @@ def biped_main(argv: list[str]) -> int:
         return 2
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
-    result = run.run_timeline(_timeline_until(args.until), t_end=args.until, phase_on_switch=args.phase_on_switch)
+    result = run.run_timeline(_timeline_until(args.until), t_end=args.until, phase_on_switch=args.phase_on_switch,
+                              switch_at=args.switch_at)
     rows = write_csv(result, os.path.join(args.out, "biped.csv"))
     c = checks(result)
     print(f"biped: {args.until:g} s simulated in {time.perf_counter() - t0:.1f} s (RK4 dt {run.DT * 1e6:g} us, "
-          f"phase on switch: {args.phase_on_switch}); {rows} CSV rows -> {os.path.join(args.out, 'biped.csv')}")
+          f"phase on switch: {args.phase_on_switch}, switch at: {args.switch_at}); {rows} CSV rows -> {os.path.join(args.out, 'biped.csv')}")
     for w in c["windows"]:
-        print(f"  from {w['start']:5.1f} s {w['motion']:<14} ZMP margin min {w['zmp_margin_min'] * 100:8.1f} cm, "
+        print(f"  asked {w['requested']:5.1f} s, from {w['start']:6.3f} s (blend {w['blend']:.2f} s) {w['motion']:<14} ZMP margin min {w['zmp_margin_min'] * 100:8.1f} cm, "
               f"outside {w['zmp_outside_s'] * 1000:7.1f} ms, swing foot below ground up to {w['foot_below_ground_max'] * 1000:5.1f} mm")
     print("  phi - t settled per gait window: " + ", ".join(
         f"{o['motion']}@{o['start']:g}s {o['offset']:+.3f} s (spread {o['spread'] * 1000:.1f} ms)" for o in c["phase_offsets"]))
@@ -129,7 +137,7 @@ def mode_run(gamma: float, scale: float, t_end: float = MODES_T_END, library=Non
     gains = {"B": 40.0 * scale, "K": 30.0 * scale, "D": 60.0 * scale, "gamma": gamma}
     every = max(1, int(round(0.0005 / dt)))
     r = run.run_timeline(((0.0, MODES_GAIT),), t_end=t_end, gains=gains, library=library, dt=dt,
-                         sample_every=every)
+                         sample_every=every, blend_share=None, blend_posture=0.0)   # the paper's switch
     e1n = np.linalg.norm(r.e1, axis=1)
     sel = slice(None, None, MODES_TORQUE_EVERY)
     roots = r.replay.root[sel]
