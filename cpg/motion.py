@@ -185,7 +185,10 @@ class FourierMotion:
         key = _limits_key(limits, T)
         if key in self._passed_checks:
             return
-        tmax, fmax, tmin, fmin = self._extreme(0, T)
+        # the path does not depend on the period: find its extremes at the nominal one (no
+        # overflow for absurd periods) and state the time at the requested one
+        tmax, fmax, tmin, fmin = self._extreme(0, self.period)
+        tmax, tmin = tmax * (T / self.period), tmin * (T / self.period)
         for j in range(self.n):
             if not fmax[j] < limits.upper[j]:
                 raise InfeasibleMotionError(
@@ -204,7 +207,8 @@ class FourierMotion:
         j = int(np.argmax(nominal_ratio))
         t_min = float(self.period * nominal_ratio[j])
         if not T > t_min:
-            speed = nominal_ratio[j] * limits.max_velocity[j] * self.period / T
+            with np.errstate(over="ignore"):
+                speed = nominal_ratio[j] * limits.max_velocity[j] * (self.period / T)
             raise PeriodTooShortError(
                 f"motion '{self.name}': period {T:g} s is too short: joint {j + 1} would move at "
                 f"{speed:.4g} rad/s, limit {limits.max_velocity[j]:.4g} rad/s; "
@@ -220,12 +224,13 @@ class FourierMotion:
         """
         self._check_size(limits)
         T = self.play_period(period)
-        phis = np.arange(_GRID) * (T / _GRID)
-        f, f1, _, _ = self.evaluate_many(phis, T)
+        P = self.period
+        phis = np.arange(_GRID) * (P / _GRID)
+        f, f1, _, _ = self.evaluate_many(phis, P)      # at the nominal period; |f'| scales with P / T
         a = (f - limits.center) / limits.half_range
         b = f1 / limits.max_velocity
         with np.errstate(divide="ignore"):
-            return float(np.max(np.abs(b) / (1.0 - a**2)))
+            return float(np.max(np.abs(b) / (1.0 - a**2))) * (P / T)
 
     def theorem2_holds(self, limits: JointLimits, period: float | None = None) -> bool:
         """True when Theorem 2's condition holds with a 1 % margin (sampling safety) at `period`."""

@@ -121,3 +121,13 @@ def test_a_period_equal_to_t_min_is_refused(data):
     t_min = motion.t_min(lim)
     with pytest.raises(cpg.PeriodTooShortError):
         motion.check(lim, t_min)
+
+
+@pytest.mark.parametrize("period", [1e-300, 5e-324, 1e-12])
+def test_absurd_periods_get_the_t_min_message_not_nan(period):
+    lim = cpg.JointLimits([-1.0], [1.0], [1.0])
+    motion = cpg.FourierMotion([0.0], [[0.3]], [[0.1]], period=5.0)
+    with pytest.raises(cpg.PeriodTooShortError, match="shortest allowed period is") as err:
+        motion.check(lim, period)
+    assert "nan" not in str(err.value)
+    assert np.isfinite(motion.theorem2_margin(lim, 1e-300)) or motion.theorem2_margin(lim, 1e-300) == np.inf
