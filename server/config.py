@@ -37,8 +37,8 @@ class Settings(BaseSettings):
     simulate: bool = Field(True, description="run the simulated robot (motions.sim) every loop tick")
     phase_on_switch: Literal["keep", "nearest"] = Field(
         "keep", description="phase after a motion switch or resume: keep it running (the paper), "
-                            "or re-anchor at the nearest point of the new cycle (costs ~25 ms of "
-                            "loop time per switch)")
+                            "or re-anchor at the nearest point of the new cycle (about 1.5 ms of "
+                            "loop time per switch for the iiwa)")
     switch_blend_s: float = Field(
         0.0, ge=0, le=10,
         description="blend time of a motion/period switch, hold or resume, s: 0 switches at once "
