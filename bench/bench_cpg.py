@@ -102,15 +102,19 @@ inp.current_acceleration = [0.0] * n
 inp.max_velocity = [0.698] * n
 inp.max_acceleration = [3.0] * n
 inp.max_jerk = [30.0] * n
-t0 = time.perf_counter()
+clock = time.perf_counter
+t0 = clock()
+in_update = 0.0
 for i in range(steps):
     t = i * 0.001
     # a new target every cycle: a point moving on a cyclic path, as a CPG reference would
     inp.target_position = [0.3 * math.sin(0.628 * t + j) for j in range(n)]
     inp.target_velocity = [0.3 * 0.628 * math.cos(0.628 * t + j) for j in range(n)]
+    u0 = clock()
     otg.update(inp, out)
+    in_update += clock() - u0
     out.pass_to_input(inp)
-print(f"{(time.perf_counter() - t0) / steps * 1e6:.3f}")
+print(f"{(clock() - t0) / steps * 1e6:.3f} {in_update / steps * 1e6:.3f}")
 """
 
 
@@ -119,11 +123,12 @@ def bench_ruckig() -> dict[str, float]:
         import ruckig  # noqa: F401
     except ImportError:
         return {}
-    per_update = [float(subprocess.run([sys.executable, "-c", RUCKIG_LOOP, "5000"], capture_output=True,
-                                       text=True, check=True).stdout) for _ in range(5)]
+    runs = [subprocess.run([sys.executable, "-c", RUCKIG_LOOP, "5000"], capture_output=True,
+                           text=True, check=True).stdout.split() for _ in range(5)]
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", RUCKIG_LOOP, "120000"], capture_output=True, check=True)
-    return {"ruckig_update_us": statistics.median(per_update),
+    return {"ruckig_cycle_us": statistics.median(float(r[0]) for r in runs),
+            "ruckig_update_us": statistics.median(float(r[1]) for r in runs),
             "ruckig_120k_updates_process_s": time.perf_counter() - start}
 
 
@@ -160,7 +165,8 @@ def main() -> int:
     print(f"  batch of 1000 oscillators (step_batch)     : {res['cpg_batch1000_per_oscillator_us']:8.2f} us/oscillator-step")
     print(f"  plain-numpy reference step                 : {res['numpy_reference_step_us']:8.1f} us/step")
     if "ruckig_update_us" in res:
-        print(f"  peer: Ruckig 0.19 update, new target/cycle : {res['ruckig_update_us']:8.2f} us/update (median)")
+        print(f"  peer: Ruckig 0.19 update(), new target     : {res['ruckig_update_us']:8.2f} us/update (median)")
+        print(f"  peer: Ruckig cycle incl. making the target : {res['ruckig_cycle_us']:8.2f} us/cycle")
         print(f"  icpg simulate, 120 s at 1 kHz (process)    : {res['icpg_simulate_120s_process_s']:8.3f} s")
         print(f"  peer: 120,000 Ruckig updates (process)     : {res['ruckig_120k_updates_process_s']:8.3f} s")
         ok_step = res["cpg_step_python_us"] <= res["ruckig_update_us"]
