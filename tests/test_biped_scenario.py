@@ -82,7 +82,7 @@ def test_zmp_inside_through_the_switch_to_the_fast_gait_at_every_sample(speed_up
 
 @pytest.fixture(scope="module")
 def paper():
-    """The paper's whole 70 s timeline at the default settings (~3 s at dt = 1 ms)."""
+    """The paper's whole 70 s timeline at the default settings (~5 s at dt = 0.5 ms)."""
     return run.run_timeline()
 
 
@@ -105,23 +105,29 @@ def test_paper_timeline_bounds_speed_phase_offsets_and_delays(paper):
     assert len(offsets) == 6
     assert all(o["spread"] < 0.005 for o in offsets)
     for k in range(1, len(r.names)):
-        old_step = r.library[r.names[k - 1]].step_time
-        assert 0.0 <= r.switch_times[k] - r.requested_times[k] <= old_step + 1e-9
+        old, new = r.library[r.names[k - 1]], r.library[r.names[k]]
+        longer = new.kind == "periodic" and new.step_length > old.step_length
+        wait = r.switch_times[k] - r.requested_times[k]
+        assert 0.0 <= wait <= (2 if longer else 1) * old.step_time + 1e-9
 
 
-def test_switch_to_the_long_step_in_b_stance_keeps_the_zmp_inside():
-    """50/1 -> 80/1.7 entered early in B's single support (asked at 9 s)."""
-    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (9.0, "walk_L80_T1.7")), t_end=12.5)
+def test_switch_to_a_longer_step_waits_for_b_stance_and_keeps_the_zmp_inside():
+    """50/1 -> 80/1.7 asked at 8 s, when the next early single support is A's: it takes effect
+    one step later, in B's."""
+    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (8.0, "walk_L80_T1.7")), t_end=12.5)
     i = int(np.searchsorted(r.t, r.switch_times[2]))
     assert _step_share(r, 1, i) == pytest.approx(0.7, abs=0.01)
+    assert 8.0 + 1.0 <= r.switch_times[2] <= 8.0 + 2.0
     assert r.replay.zmp_margin.min() > 0.02
 
 
 @pytest.mark.xfail(strict=True, reason="50/1 -> 80/1.7 entered early in A's single support: B lands "
                                        "early (CPG error after the morph), the lower-foot rule hands the "
                                        "support to B while the gait's ZMP is still over A: ~240 ms outside")
-def test_switch_to_the_long_step_in_a_stance_keeps_the_zmp_inside():
-    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (8.0, "walk_L80_T1.7")), t_end=11.5)
+def test_switch_to_a_longer_step_in_a_stance_keeps_the_zmp_inside():
+    """Why the rule above: the same switch forced into A's stance."""
+    r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (8.0, "walk_L80_T1.7")), t_end=11.5,
+                         switch_at="early-single-support-a")
     i = int(np.searchsorted(r.t, r.switch_times[2]))
     assert _step_share(r, 1, i) == pytest.approx(1.7, abs=0.01)
     assert r.replay.zmp_margin.min() > 0

@@ -16,8 +16,11 @@ SNAPSHOT_TIMES = ((0.0, 0.9), (12.0, 12.9), (23.0, 23.9), (68.0, 68.5))
 
 
 def _switch_lines(ax, result):
+    """Blue: where each switch took effect; grey dotted: the timeline time that asked for it."""
     for t in result.switch_times[1:]:
         ax.axvline(t, color="tab:blue", lw=0.6, alpha=0.6)
+    for t in getattr(result, "requested_times", [])[1:]:
+        ax.axvline(t, color="0.5", lw=0.6, ls=":")
 
 
 def joints(result, path: str) -> str:
@@ -30,7 +33,7 @@ def joints(result, path: str) -> str:
         ax.set_ylabel(f"{M.JOINT_NAMES[j]} (deg)")
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle("Biped joint references from the CPG (dashed: the paper's bounds; blue: motion switches)")
+    fig.suptitle("Biped joint references from the CPG (dashed: the paper's bounds; blue: switches, grey dotted: asked)")
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)

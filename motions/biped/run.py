@@ -25,9 +25,11 @@ PAPER_T_END = 70.0
 PAPER_GAINS = {"B": 40.0, "K": 30.0, "D": 60.0, "gamma": 10.0}
 #: RK4 step (s). With the paper's gains and gamma = 10 the fast gaits are stiff near the joint
 #: bounds; the kernel covers a step beyond RK4's stability region by stable sub-steps, so 1 ms
-#: runs (before that fallback the phase froze at >= 0.1 ms and the scenario needed 20 us).
-DT = 1e-3
-SAMPLE_EVERY = 1           # every 1 ms step is a sample of the ZMP replay
+#: runs (before that fallback the phase froze at >= 0.1 ms and the scenario needed 20 us), but
+#: at 1 ms the 80 cm / 1.7 s gait can show a one-step spike of ddy (~140 rad/s^2, seen 6.5 s
+#: into steady walking after some switch times); at 0.5 ms none was seen (see README).
+DT = 5e-4
+SAMPLE_EVERY = 1           # every 0.5 ms step is a sample of the ZMP replay
 
 
 @dataclass
@@ -211,6 +213,10 @@ def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: 
         if switch_at != "time" and cur_period is not None:
             # run on up to the next instant of the gait in use at the chosen share of a step
             share, modulo = SWITCH_FRACTIONS[switch_at]
+            if lib[name].kind != "periodic":              # to a posture: either leg's stance
+                share, modulo = share % 1.0, 1
+            elif switch_at == "early-single-support" and lib[name].step_length > current.step_length:
+                share, modulo = share % 1.0, 2            # a longer step: in B's stance (see README)
             T = modulo * cur_period / 2.0
             target = share * cur_period / 2.0 - cur_shift
             before = (osc.phase - target) % T
