@@ -60,7 +60,7 @@ def phase_portraits(result, path: str) -> str:
                 else:
                     ax.plot(np.degrees(motion.offset[j]), 0.0, "o", color=color, ms=6, label=label)
             lo, hi = result.switch_times[k], (result.switch_times[k + 1] if k + 1 < k_count else result.t[-1])
-            ax.set_title(f"{M.JOINT_NAMES[j]}, t in ({lo:g}, {hi:g}) s: {name}", fontsize=8)
+            ax.set_title(f"{M.JOINT_NAMES[j]}, t in ({lo:.2f}, {hi:.2f}) s: {name}", fontsize=8)
             ax.set_xlabel("deg", fontsize=7)
             ax.set_ylabel("deg/s", fontsize=7)
             ax.tick_params(labelsize=7)
@@ -112,7 +112,7 @@ def zmp(result, path: str) -> str:
     _switch_lines(ax, result)
     ax.set_ylim(-1.2, 1.4)
     ax.set_ylabel("x - support ankle x (m)")
-    ax.set_title("ZMP along the walking direction against the support polygon (blue: motion switches)")
+    ax.set_title("ZMP along the walking direction against the support polygon (blue: switches, grey dotted: asked)")
     ax.legend(fontsize=8, loc="upper right")
     margin = 100 * rep.zmp_margin
     ax2.plot(result.t, np.clip(margin, -20, 30), color="k", lw=0.6)
@@ -141,13 +141,30 @@ def _stick(ax, points, color):
         ax.plot(c[:, 0], c[:, 1], color=color, lw=1.2)
 
 
-def snapshots(result, path: str, windows=SNAPSHOT_TIMES) -> str:
+def switch_windows(result, windows=SNAPSHOT_TIMES) -> list[tuple[float, float, float]]:
+    """The paper's snapshot windows (lo, hi) moved to where the switch asked at lo took effect:
+    [(start s, end s, asked s)], same lengths; a window at no timeline time stays."""
+    out = []
+    for lo, hi in windows:
+        start = lo
+        for asked, took in zip(getattr(result, "requested_times", []), result.switch_times):
+            if abs(asked - lo) < 1e-9:
+                start = took
+        out.append((start, start + (hi - lo), lo))
+    return out
+
+
+def snapshots(result, path: str, windows=None) -> str:
+    """Stick figures 0.1 s apart in each window; default: the paper's instants (0.0-0.9, 12.0-12.9,
+    23.0-23.9, 68.0-68.5 s) moved to where those switches took effect (`switch_windows`)."""
     rep = result.replay
-    windows = [w for w in windows if w[0] <= result.t[-1]]
+    if windows is None:
+        windows = switch_windows(result)
+    windows = [(w[0], w[1], w[2] if len(w) > 2 else w[0]) for w in windows if w[0] <= result.t[-1]]
     fig, axes = plt.subplots(len(windows), 1, figsize=(11, 2.6 * len(windows)))
     axes = np.atleast_1d(axes)
     h = result.t[1] - result.t[0]
-    for ax, (lo, hi) in zip(axes, windows):
+    for ax, (lo, hi, asked) in zip(axes, windows):
         times = np.arange(lo, hi + 1e-9, 0.1)
         base = rep.root_x[int(round(lo / h))]
         for n, tt in enumerate(times):
@@ -155,13 +172,15 @@ def snapshots(result, path: str, windows=SNAPSHOT_TIMES) -> str:
             pts = rep.points[i].copy()
             pts[:, 0] += -base + 0.9 * n           # spread the frames along x, like a film strip
             _stick(ax, pts, plt.cm.viridis(n / max(len(times) - 1, 1)))
-            ax.text(pts[M.POINT_NAMES.index("head"), 0], 1.75, f"{tt:.1f}", fontsize=7, ha="center")
+            ax.text(pts[M.POINT_NAMES.index("head"), 0], 1.75, f"{tt:.2f}", fontsize=7, ha="center")
             zx = rep.zmp_x[i] - base + 0.9 * n
             ax.plot([zx], [0.0], "r^", ms=4)
         ax.axhline(0.0, color="0.5", lw=0.8)
         ax.set_aspect("equal")
         ax.set_ylim(-0.1, 1.85)
-        ax.set_title(f"t = {lo:g} .. {hi:g} s (frames 0.1 s apart, shifted 0.9 m each; red: ZMP)", fontsize=9)
+        when = f"from the switch asked at {asked:g} s, " if abs(asked - lo) > 1e-9 else ""
+        ax.set_title(f"t = {lo:.2f} .. {hi:.2f} s ({when}frames 0.1 s apart, shifted 0.9 m each; red: ZMP)",
+                     fontsize=9)
         ax.set_yticks([])
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
