@@ -173,3 +173,22 @@ def test_aos_converges_faster_than_as_with_no_more_effort():
         assert as_["effort"] > aos["effort"]
         assert aos["t_conv"] < as_["t_conv"]
     assert aos["t_conv"] < 1.0
+
+
+def test_shifted_and_interpolated_gaits():
+    """shifted(f, s)(phi) = f(phi + s); interpolate at alpha 0 / 1 is the old / new gait as a
+    function of the stride share, and in between the mix at the mixed stride."""
+    from motions.biped import catalog
+
+    lib = catalog.load_gaits()
+    old, new = lib["walk_L50_T2"], lib["walk_L80_T1.7"]
+    phis = np.linspace(-3.0, 9.0, 101)
+    g = run.shifted(new.motion, 0.83)
+    np.testing.assert_allclose(g.evaluate_many(phis)[0], new.motion.evaluate_many(phis + 0.83)[0], atol=1e-12)
+    share = np.linspace(0.0, 1.0, 57)
+    P0, P1 = old.nominal_period, new.nominal_period
+    for alpha in (0.0, 0.3, 1.0):
+        mix, period = run.interpolate(old.motion, P0, new.motion, P1, alpha)
+        assert period == pytest.approx((1 - alpha) * P0 + alpha * P1)
+        want = (1 - alpha) * old.motion.evaluate_many(share * P0)[0] + alpha * new.motion.evaluate_many(share * P1)[0]
+        np.testing.assert_allclose(mix.evaluate_many(share * period)[0], want, atol=1e-12)

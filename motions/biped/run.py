@@ -37,7 +37,9 @@ class TimelineResult:
     """Every CPG step of a run (N = steps + 1 samples, the first at t = 0).
 
     Attributes:
-        t (N,) s; phase (N,) phi in s; motion (N,) index into `names`;
+        t (N,) s; phase (N,) s: the phase of the entry's gait (the CPG's phi plus the shift a
+            'support' switch put on it; during a morph the stride share times the new stride);
+        motion (N,) index into `names` (-1: the start posture);
         y, dy, ddy (N, 6) rad, rad/s, rad/s^2; e1 (N, 6) s1 - g_p (shape space, 1);
         names: motion names in timeline order (the entries that took effect before the end);
         switch_times: (s) when each entry took effect; requested_times: (s) its timeline time;
@@ -92,7 +94,9 @@ class TimelineResult:
 #: single support, double support spans shares 0.45-0.55 of every step (B lands at 0.45, A at
 #: 1.45): 0.7 = early single support, 0.15 T after a landing (of B: its stance; 1.7: A's stance),
 #: 0.0 = mid-stance, 0.5 = the middle of a double support.
-#: name -> (share of a step, counted modulo this many steps: 1 = either leg, 2 = one leg)
+#: name -> (share of a step, counted modulo this many steps: 1 = either leg, 2 = one leg). With
+#: "early-single-support" a switch to a longer step waits for B's stance (0.7 modulo 2): entered
+#: in A's, 50/1 -> 80/1.7 leaves the ZMP outside (README).
 SWITCH_FRACTIONS = {"early-single-support": (0.7, 1), "early-single-support-a": (1.7, 2),
                     "early-single-support-b": (0.7, 2), "mid-stance": (0.0, 1), "double-support": (0.5, 1)}
 SWITCH_AT = "early-single-support"
@@ -107,17 +111,19 @@ MORPH_PIECES = 7
 
 
 def interpolate(old, old_period: float, new, new_period: float, alpha: float):
-    """The gait (1 - alpha) old + alpha new, both as functions of the stride share, played at the
-    stride (1 - alpha) old_period + alpha new_period; returns (FourierMotion, period s)."""
+    """The gait (1 - alpha) old + alpha new, both taken as functions of the stride share (their
+    k-th harmonics mixed), played at the stride (1 - alpha) old_period + alpha new_period (s).
+    Returns (cpg.FourierMotion, its period s)."""
     from cpg import FourierMotion
 
     m = max(old.harmonics, new.harmonics)
-    def padded(x):
-        return np.pad(x, ((0, 0), (0, m - x.shape[1])))
+    old_cos, new_cos = (np.pad(x.cos, ((0, 0), (0, m - x.harmonics))) for x in (old, new))
+    old_sin, new_sin = (np.pad(x.sin, ((0, 0), (0, m - x.harmonics))) for x in (old, new))
     period = (1.0 - alpha) * old_period + alpha * new_period
-    mix = lambda a, b: (1.0 - alpha) * a + alpha * b  # noqa: E731
-    return FourierMotion(mix(old.offset, new.offset), mix(padded(old.cos), padded(new.cos)),
-                         mix(padded(old.sin), padded(new.sin)), period, name=new.name), period
+    motion = FourierMotion((1.0 - alpha) * old.offset + alpha * new.offset,
+                           (1.0 - alpha) * old_cos + alpha * new_cos,
+                           (1.0 - alpha) * old_sin + alpha * new_sin, period, name=new.name)
+    return motion, period
 
 
 def shifted(motion, shift: float):
