@@ -303,6 +303,11 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work, check_stiff=False):
     return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
+#: Most a step may advance the highest harmonic's angle (rad). At 1 ms a 60-harmonic, 2 s gait moves
+#: it 0.19 rad per step; in an AOS transient the phase can run hundreds of times faster than t.
+MAX_HARMONIC_ADVANCE = 0.3
+#: Smallest RK4 sub-step tried (as a fraction of dt) before the implicit fallback.
+MIN_RK4_FRACTION = 1.0 / 64.0
 #: Give up (and keep the state) after this many sub-steps within one step.
 MAX_SUBSTEPS = 4000
 
@@ -348,9 +353,12 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (math.md section 5): from 1e-9 rad
     off a limit, moving towards it, s2 has a mode with a time constant below a nanosecond while the
     motion itself stays O(1); with many harmonics and gamma >> 1 the phase equation can be as stiff.
-    When the plain RK4 step fails or is beyond RK4's stability region (detected from its stages), dt
+    When the plain RK4 step fails, is beyond RK4's stability region (detected from its stages), or
+    would move the highest harmonic's angle by more than MAX_HARMONIC_ADVANCE (the phase running
+    fast in an AOS transient: accuracy, not stability), dt
     is covered by sub-steps sized so that no state component moves by more than MAX_SUBSTEP_CHANGE,
-    each by RK4 where that is stable and by implicit Euler where it is not. The same happens, without
+    each by RK4 at the largest stable fraction of it (down to dt * MIN_RK4_FRACTION) and by implicit
+    Euler only where even that is unstable. The same happens, without
     trying RK4 first, whenever dt times the fast rate (aux[2]) is beyond RK4's stability region. backup: (3, 2n+1) and
     jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
     """
@@ -368,11 +376,15 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
-    if aux[2] * dt < RK4_STABLE:
+    N = x.shape[0]
+    # the highest harmonic's angular rate (rad/s of phase) of the motions in use
+    wmax = scal[0, 0] * scal[0, 4]
+    if scal[2, 0] != 0.0 and scal[1, 0] * scal[1, 4] > wmax:
+        wmax = scal[1, 0] * scal[1, 4]
+    if aux[2] * dt < RK4_STABLE and wmax * abs(k[N - 1]) * dt < MAX_HARMONIC_ADVANCE:
         st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work, True)
         if st != NONFINITE and st != STIFF:
             return st
-    N = x.shape[0]
     for i in range(N):
         backup[0, i] = x[i]
         backup[1, i] = k[i]
@@ -390,10 +402,21 @@ def _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
         h = remaining
         if kmax * h > MAX_SUBSTEP_CHANGE * shrink:
             h = MAX_SUBSTEP_CHANGE * shrink / kmax
-        # a sub-step that RK4 can take stably is taken by RK4 (4th order); the rest implicitly
-        st = rk4_step(x, k, aux, h, params, coef, scal, trig, work, True)
+        if wmax * abs(k[N - 1]) * h > MAX_HARMONIC_ADVANCE * shrink:
+            h = MAX_HARMONIC_ADVANCE * shrink / (wmax * abs(k[N - 1]))
+        # RK4 (4th order) at h, or at h/2, h/4, ... down to dt/64 where that is stable; only a mode
+        # faster than that (~1e5/s at 1 ms, e.g. next to a position limit) takes implicit Euler
+        st = STIFF
+        h_rk = h
+        if aux[2] * min(h, dt * MIN_RK4_FRACTION) < RK4_STABLE:   # else no RK4 fraction can be stable
+            st = rk4_step(x, k, aux, h_rk, params, coef, scal, trig, work, True)
+            while (st == STIFF or st == NONFINITE) and h_rk > dt * MIN_RK4_FRACTION:
+                h_rk *= 0.5
+                st = rk4_step(x, k, aux, h_rk, params, coef, scal, trig, work, True)
         if st == STIFF or st == NONFINITE:
             st = implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac)
+        else:
+            h = h_rk
         count += 1
         if st == OK:
             remaining -= h

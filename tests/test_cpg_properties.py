@@ -238,3 +238,4 @@ def test_blend_weight_runs_from_0_to_1_over_the_blend_time():
     assert np.all(np.diff(weights) >= 0)
     with pytest.raises(cpg.CPGError, match="blend"):
         osc.set_motion(a, blend=-1.0)
+
