@@ -18,7 +18,7 @@ import numpy as np
 
 from cpg import kernel, reference
 from cpg.errors import CPGError
-from cpg.motion import ConstantMotion, FourierMotion
+from cpg.motion import FourierMotion
 from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits, as_vector
 
 PhaseOnSwitch = Literal["keep", "nearest"]

@@ -214,22 +214,35 @@ def load_library(robot: str = "iiwa", directory: str | None = None) -> Library:
         ValueError: a malformed file (names the file and the key), or a file for another robot.
     """
     directory = default_directory(robot) if directory is None else directory
-    if not os.path.isdir(directory):
-        raise FileNotFoundError(f"no motion library for robot {robot!r} at {directory}; run `icpg motions build --robot {robot}`")
     entries = []
+    for path, record in read_json_records(directory, robot):
+        entry = entry_from_record(record, path)
+        if entry.robot != robot:
+            raise ValueError(f"{path}: motion {entry.name!r} is for robot {entry.robot!r}, not {robot!r}")
+        entries.append(entry)
+    return Library(robot, entries, directory)
+
+
+def read_json_records(directory: str, robot: str) -> list[tuple[str, dict]]:
+    """(path, parsed JSON) of every *.json in a generated library folder, in file-name order.
+
+    Raises:
+        FileNotFoundError: no such folder, or no *.json in it (naming the build command to run).
+        ValueError: a file that is not valid JSON (naming the file).
+    """
+    hint = f"run `icpg motions build --robot {robot}`"
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"no motion library for robot {robot!r} at {directory}; {hint}")
+    records = []
     for fname in sorted(os.listdir(directory)):
         if not fname.endswith(".json"):
             continue
         path = os.path.join(directory, fname)
         with open(path) as fh:
             try:
-                record = json.load(fh)
+                records.append((path, json.load(fh)))
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}: not valid JSON ({exc})") from None
-        entry = entry_from_record(record, path)
-        if entry.robot != robot:
-            raise ValueError(f"{path}: motion {entry.name!r} is for robot {entry.robot!r}, not {robot!r}")
-        entries.append(entry)
-    if not entries:
-        raise FileNotFoundError(f"motion library folder {directory} has no *.json files; run `icpg motions build --robot {robot}`")
-    return Library(robot, entries, directory)
+    if not records:
+        raise FileNotFoundError(f"motion library folder {directory} has no *.json files; {hint}")
+    return records

@@ -10,7 +10,6 @@ Files are written by `icpg motions build --robot biped` (motions.biped.build).
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from typing import Literal
@@ -107,20 +106,9 @@ def entry_of(record: dict, source: str = "record") -> GaitEntry:
 def load_gaits(directory: str | None = None) -> GaitLibrary:
     """Read every *.json of the biped library (default motions/biped/library), ordered by
     the `order` key of each design (timeline order), the posture last."""
+    from motions.library import read_json_records
+
     directory = DEFAULT_DIRECTORY if directory is None else directory
-    if not os.path.isdir(directory):
-        raise FileNotFoundError(f"no biped gait library at {directory}; run `icpg motions build --robot biped`")
-    entries = []
-    for fname in sorted(os.listdir(directory)):
-        if fname.endswith(".json"):
-            path = os.path.join(directory, fname)
-            with open(path) as fh:
-                try:
-                    record = json.load(fh)
-                except json.JSONDecodeError as exc:
-                    raise ValueError(f"{path}: not valid JSON ({exc})") from None
-            entries.append(entry_of(record, path))
-    if not entries:
-        raise FileNotFoundError(f"{directory} has no *.json files; run `icpg motions build --robot biped`")
+    entries = [entry_of(record, path) for path, record in read_json_records(directory, "biped")]
     entries.sort(key=lambda e: (e.kind == "posture", e.design.get("order", 0), e.name))
     return GaitLibrary((e.name, e) for e in entries)
