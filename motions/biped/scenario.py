@@ -182,7 +182,7 @@ def modes_main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     aos = mode_run(10.0, 1.0, args.until)
     as_ = match_effort(aos["effort"], t_end=args.until)
-    runs = {f"AOS gamma=10, gains x1": aos, f"AS gamma=0, gains x{as_['scale']:.3f}": as_}
+    runs = {"AOS gamma=10, gains x1": aos, f"AS gamma=0, gains x{as_['scale']:.3f}": as_}
     with open(os.path.join(args.out, "biped_modes.csv"), "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t", "e1_aos", "e1_as", "tau_aos", "tau_as"])
