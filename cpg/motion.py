@@ -217,6 +217,14 @@ class FourierMotion:
             )
         self._passed_checks.add(key)
 
+    def is_feasible(self, limits: JointLimits, period: float | None = None) -> bool:
+        """True when `check` passes: strictly inside the position limits and faster than T_min."""
+        try:
+            self.check(limits, period)
+        except CPGError:
+            return False
+        return True
+
     def theorem2_margin(self, limits: JointLimits, period: float | None = None) -> float:
         """max over phi, joints of d_y^2 |f'| / ((d_y^2 - (f - y_avg)^2) v_max); < 1 means Theorem 2 holds.
 

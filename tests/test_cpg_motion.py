@@ -55,6 +55,7 @@ def test_t_min_is_the_feasibility_edge(data):
     motion, _ = data.draw(feasible_motion(lim))
     t_min = motion.t_min(lim)
     motion.check(lim, t_min * 1.001)                     # just above: accepted
+    assert motion.is_feasible(lim, t_min * 1.001) and not motion.is_feasible(lim, t_min * 0.999)
     with pytest.raises(cpg.PeriodTooShortError) as err:
         motion.check(lim, t_min * 0.999)
     assert err.value.t_min == pytest.approx(t_min)
