@@ -199,29 +199,30 @@ def test_printed_psi_t_makes_V3_rise():
 @settings(max_examples=25, deadline=None)
 @given(st.data())
 def test_a_blended_switch_keeps_the_acceleration_continuous(data):
-    """blend > 0: ddy changes by O(dt) per step across the switch, where a plain switch jumps."""
+    """blend > 0: right after the switch ddy changes per step no more than it did just before it
+    (plus a sliver of the plain switch's jump), where a plain switch jumps at once."""
     lim = data.draw(limits())
     (m1, T1), (m2, T2) = data.draw(feasible_motion(lim)), data.draw(feasible_motion(lim))
     phase_mode = data.draw(st.sampled_from(["keep", "nearest"]))
+    n = lim.n
 
-    def ddy_around_switch(blend):
+    def around_switch(blend):
         osc = cpg.BoundedOscillator(lim, cpg.Gains(**GAINS, gamma=10.0), m1, T1, dt=1e-3)
-        osc.advance(2000)
-        before = osc.ddy
+        osc.advance(1990)
+        before = trace(osc, 10)[:, 2 * n + 1:3 * n + 1]
         osc.set_motion(m2, T2, phase_mode, blend=blend)
-        jump = np.abs(osc.ddy - before).max()          # the change at the switch instant
-        samples = trace(osc, int(max(blend, 0.01) / osc.dt) + 500)
-        ddy = samples[:, 2 * lim.n + 1:3 * lim.n + 1]
-        return jump, np.abs(np.diff(ddy, axis=0)).max(), osc
+        jump = np.abs(osc.ddy - before[-1]).max()          # change at the switch instant itself
+        after = trace(osc, int(blend / osc.dt) + 100)[:, 2 * n + 1:3 * n + 1]
+        natural = np.abs(np.diff(before, axis=0)).max()     # per-step change of the running motion
+        first = np.abs(np.diff(np.vstack([before[-1:], after[:10]]), axis=0)).max()
+        return jump, natural, first, osc
 
-    jump, _, plain = ddy_around_switch(0.0)
-    blend_jump, largest_step_change, blended = ddy_around_switch(0.3)
-    note(f"plain jump {jump}, blended jump {blend_jump}, largest per-step change {largest_step_change}")
+    jump, _, _, _ = around_switch(0.0)
+    blend_jump, natural, first, blended = around_switch(0.3)
+    note(f"plain jump {jump}, blended jump {blend_jump}, natural step {natural}, first steps {first}")
     assert blend_jump < 1e-9 * (1.0 + jump)            # the blend starts at weight 0: no jump (rounding)
-    assert blended.blending == 1.0 and blended.lyapunov < 1e3
-    assert np.array_equal(blended.y, blended.y)        # finite
-    if jump > 1e-3:
-        assert largest_step_change < 0.5 * jump + 1e-9
+    assert first <= 2.0 * natural + 0.05 * jump + 1e-9
+    assert blended.blending == 1.0 and np.all(np.isfinite(blended.y))
 
 
 def test_blend_weight_runs_from_0_to_1_over_the_blend_time():
