@@ -65,8 +65,18 @@ class _Oscillator:
         self._empty_samples = np.zeros((0, 3 * n + 2))
 
     # -- model ---------------------------------------------------------------------------------
-    def _psi_p(self, motion: FourierMotion, period: float) -> float:
-        return 0.0
+    def _initial_output(self, motion: FourierMotion, phase: float, position, velocity):
+        """(y(0), dy(0)), each (n,): as given (velocity default 0), or on the desired trajectory at
+        `phase` when no position is given."""
+        n = motion.n
+        f, f1, _, _ = motion.evaluate(phase, self._period)
+        if position is None:
+            pos, vel = f, f1
+        else:
+            pos, vel = as_vector(position, n, "initial.position"), np.zeros(n)
+        if velocity is not None:
+            vel = as_vector(velocity, n, "initial.velocity")
+        return pos, vel
 
     def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
         raise NotImplementedError
@@ -105,24 +115,19 @@ class _Oscillator:
 
     def advance(self, steps: int) -> StepStatus:
         """Up to `steps` RK4 steps in one compiled loop; stops at (and returns) the first bad status."""
-        done, _, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._params,
-                                     self._coef, self._scal, self._trig, self._work, 0, 0,
-                                     self._empty_samples, 0)
-        self._steps += done
-        self._out_valid = False
-        if st != kernel.OK:
-            self.fault_count += 1
-        self.status = StepStatus(st)
-        return self.status
+        return self.advance_sampled(steps, 0, self._empty_samples, 0)[2]
 
     def advance_sampled(self, steps: int, sample_every: int, samples: np.ndarray, row0: int):
         """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
-        step whose global index is a multiple of sample_every. Returns (steps done, rows, status)."""
+        step whose global index is a multiple of sample_every (0: none). Returns (steps done, rows,
+        status)."""
         done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._params,
                                         self._coef, self._scal, self._trig, self._work,
                                         int(sample_every), self._steps, samples, int(row0))
         self._steps += done
         self._out_valid = False
+        if st != kernel.OK:
+            self.fault_count += 1
         self.status = StepStatus(st)
         return done, rows, self.status
 
@@ -285,23 +290,21 @@ class BoundedOscillator(_Oscillator):
         super().__init__(gains, motion, period, dt, phase, t)
         self._validate_motion(motion, self._period)
         n = limits.n
-        f, f1, _, _ = motion.evaluate(phase, self._period)
-        pos = f if position is None else as_vector(position, n, "initial.position")
-        vel = (f1 if position is None else np.zeros(n)) if velocity is None else as_vector(velocity, n, "initial.velocity")
+        pos, vel = self._initial_output(motion, phase, position, velocity)
         limits.check_state(pos, vel)
         self._x[:n] = np.arctanh((pos - limits.center) / limits.half_range)
         self._x[n: 2 * n] = np.arctanh(vel / limits.max_velocity)
         self._install(motion, self._period, gains.gamma)
 
     def _validate_motion(self, motion: FourierMotion, period: float) -> None:
-        _checked(motion, self.limits, period)
+        motion.check(self.limits, period)  # memoised on the motion: free after the first call
 
     def _psi_p(self, motion: FourierMotion, period: float) -> float:
         p = self._gains.p
         if p is None:
             return 0.0
         if p == "auto":
-            return 0.0 if _theorem2(motion, self.limits, period) else DEFAULT_SATURATION_P
+            return 0.0 if motion.theorem2_holds(self.limits, period) else DEFAULT_SATURATION_P
         return float(p)
 
     @property
@@ -340,10 +343,7 @@ class UnboundedOscillator(_Oscillator):
         self._gain_arrays = gains.broadcast(motion.n, bounded=False)
         super().__init__(gains, motion, period, dt, phase, t)
         n = motion.n
-        f, f1, _, _ = motion.evaluate(phase, self._period)
-        self._x[:n] = f if position is None else as_vector(position, n, "initial.position")
-        self._x[n: 2 * n] = (f1 if position is None else np.zeros(n)) if velocity is None else as_vector(
-            velocity, n, "initial.velocity")
+        self._x[:n], self._x[n: 2 * n] = self._initial_output(motion, phase, position, velocity)
         self._install(motion, self._period, gains.gamma)
 
     psi_mode = None
@@ -356,18 +356,10 @@ class UnboundedOscillator(_Oscillator):
                                B, K, D, float(gamma), 0.0)
 
 
-def _checked(motion: FourierMotion, limits: JointLimits, period: float) -> None:
-    motion.check(limits, period)  # memoised on the motion: free after the first call
-
-
-def _theorem2(motion: FourierMotion, limits: JointLimits, period: float) -> bool:
-    return motion.theorem2_holds(limits, period)
-
-
 def prepare(motion: FourierMotion, limits: JointLimits, period: float | None = None) -> float:
     """Validate (raising a clear error) and cache everything a switch to (motion, period) needs, so
     `set_motion` in a real-time loop is cheap. Returns the period that will be played (s)."""
     period = motion.play_period(period)
-    _checked(motion, limits, period)
-    _theorem2(motion, limits, period)
+    motion.check(limits, period)          # both memoised on the motion
+    motion.theorem2_holds(limits, period)
     return period

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from cpg.errors import CPGError
-
-ArrayLike = "np.ndarray | list[float] | tuple[float, ...] | float"
 
 #: Saturation exponent used when the exact psi is not safe (math.md section 3): the larger p, the
 #: smaller the residual of V3; p = 8 leaves about 1e-5 on the paper's 3-joint test.
@@ -100,9 +97,6 @@ class JointLimits:
 
     def to_dict(self) -> dict:
         return {"lower": self.lower.tolist(), "upper": self.upper.tolist(), "max_velocity": self.max_velocity.tolist()}
-
-
-PMode = Literal["auto"] | None | float
 
 
 @dataclass(frozen=True)
