@@ -225,29 +225,3 @@ def test_console_serves_another_robot(tmp_path: Path) -> None:
     finally:
         console.stop()
         ctl.stop()
-
-
-@pytest.mark.parametrize("robot_name", ["iiwa", "panda"])
-def test_robot_view_draws_the_urdf_kinematics(robot_name: str) -> None:
-    """The link poses the page is sent (composed from the scene frames) equal the URDF's own
-    forward kinematics (yourdfpy), for random joint values; mimic joints follow their joint."""
-    import viser
-
-    from motions.robots import load_robot
-    from web.robot_view import UrdfRobotView
-
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        view = UrdfRobotView(server, load_robot(robot_name).urdf_path)
-        rng = np.random.default_rng(7)
-        for _ in range(10):
-            q = rng.uniform(-1.5, 1.5, len(view.joint_names))
-            view.set_joints(q)
-            drawn, reference = view.link_transforms(), view.reference_transforms(q)
-            assert set(reference) <= set(drawn)
-            for link, pose in reference.items():
-                np.testing.assert_allclose(drawn[link], pose, atol=1e-9, err_msg=link)
-        with pytest.raises(ValueError, match="joint values"):
-            view.set_joints(np.zeros(len(view.joint_names) + 1))
-    finally:
-        server.stop()

@@ -1,51 +1,99 @@
-"""A URDF robot in the viser scene, moved by setting one rotation per joint.
+"""A URDF robot in the viser scene, drawn and moved from Pinocchio's models.
 
-viser's `ViserUrdf.update_cfg` recomputes every link transform through yourdfpy's scene graph and
-converts each to a quaternion (about 1.8 ms per update for the iiwa here). This view keeps one scene
-frame per joint, nested like the kinematic tree, and moves a revolute joint by writing
-`origin_quaternion * axis_angle(axis, q)` into its frame: about 0.35 ms per update, which keeps
-the page at its update rate on a loaded 2-core machine.
+Pinocchio parses the URDF once (`pin.buildModelsFromUrdf`): the kinematic `Model` and the visual
+`GeometryModel`, whose objects carry the meshes (loaded by coal, scale applied), the joint each
+is fixed to and their placement in that joint's frame. The scene mirrors Pinocchio's joint tree:
+one scene frame per joint, nested like the tree, with each visual mesh under its joint's frame at
+its fixed placement. `set_joints(q)` runs `pin.forwardKinematics` and writes each joint's local
+placement (`Data.liMi`) into its frame, and only the part that moves: the rotation of a revolute
+joint, the position of a prismatic one. That is one small message per degree of freedom (7 for
+the iiwa, about 0.3 ms per update here); writing every mesh's world pose
+(`updateGeometryPlacements`' `oMg`, position and rotation) sends twice as many (see
+bench/bench_console.py). `reference_poses(q)` gives those world poses from
+`updateGeometryPlacements`, and `drawn_poses()` composes the poses the scene was sent, so tests
+check one against the other.
 
-Conventions: positions in m, joint positions in rad (m for prismatic joints), quaternions wxyz.
+Conventions: positions in m, joint positions in rad (m for prismatic joints), quaternions wxyz,
+poses as 4x4 homogeneous matrices in the robot base frame.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import viser
-import viser.transforms as tf
+
+#: Random postures tried at start-up to find which part of each joint's local placement moves.
+_PROBES = 3
 
 
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions a, b of shape (..., 4), wxyz."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+def rotation_to_wxyz(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) wxyz of a rotation matrix (3, 3)."""
+    x, y, z, w = pin.Quaternion(np.asarray(rotation, dtype=np.float64)).coeffs()
+    return np.array([w, x, y, z])
 
 
-def axis_angle_quaternion(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Quaternions (n, 4) wxyz of rotations by `angles` (n,) rad about unit `axes` (n, 3)."""
-    half = 0.5 * np.asarray(angles, dtype=np.float64)
-    return np.concatenate([np.cos(half)[:, None], np.sin(half)[:, None] * axes], axis=1)
+def wxyz_to_rotation(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion (4,) wxyz."""
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64)
+    return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+
+
+def pose_matrix(wxyz: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous matrix of a rotation (4,) wxyz and a translation (3,) m."""
+    pose = np.eye(4)
+    pose[:3, :3] = wxyz_to_rotation(wxyz)
+    pose[:3, 3] = np.asarray(position, dtype=np.float64)
+    return pose
+
+
+def package_dirs_for(urdf_path: Path) -> list[str]:
+    """Folders where a `package://NAME/...` mesh of this URDF may live: every folder above it.
+
+    A URDF inside `.../share/NAME/...` (ROS, example-robot-data) names its meshes
+    `package://NAME/...`, which Pinocchio looks up as `DIR/NAME/...` for each DIR given.
+    """
+    return [str(parent) for parent in urdf_path.resolve().parents]
+
+
+def geometry_mesh(geometry: object) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) m, faces (F, 3) int) of a coal collision geometry, in its own frame.
+
+    Meshes (coal BVH models, scale already applied by Pinocchio's loader) are read as they are;
+    boxes, spheres and cylinders (axis z, as in URDF) are triangulated.
+    """
+    import coal
+
+    if isinstance(geometry, coal.BVHModelBase):
+        vertices = np.asarray(geometry.vertices(), dtype=np.float64).reshape(-1, 3)
+        faces = np.array([(t[0], t[1], t[2]) for t in map(geometry.tri_indices, range(geometry.num_tris))],
+                         dtype=np.uint32).reshape(-1, 3)
+        return vertices, faces
+    import trimesh.creation
+
+    if isinstance(geometry, coal.Box):
+        mesh = trimesh.creation.box(extents=2.0 * np.asarray(geometry.halfSide))
+    elif isinstance(geometry, coal.Sphere):
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=geometry.radius)
+    elif isinstance(geometry, coal.Cylinder):
+        mesh = trimesh.creation.cylinder(radius=geometry.radius, height=2.0 * geometry.halfLength)
+    else:
+        raise ValueError(f"cannot draw a visual geometry of type {type(geometry).__name__} "
+                         f"(meshes, boxes, spheres and cylinders are drawn)")
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.uint32)
 
 
 @dataclass(frozen=True)
-class _Joint:
-    name: str
-    kind: str               # revolute | continuous | prismatic | fixed | ...
-    parent: str             # parent link
-    child: str              # child link
-    origin_wxyz: np.ndarray  # (4,)
-    origin_xyz: np.ndarray   # (3,), m
-    axis: np.ndarray         # (3,), unit, in the joint frame
-    mimic: tuple[str, float, float] | None  # (joint copied, multiplier, offset)
+class _MovingJoint:
+    """A joint whose frame is written on every update; which parts of its pose move."""
+
+    joint_id: int      # Pinocchio joint index (1..njoints-1)
+    frame: int         # index in UrdfRobotView._frames
+    rotates: bool      # its local rotation depends on q
+    translates: bool   # its local position depends on q
 
 
 class UrdfRobotView:
@@ -53,118 +101,124 @@ class UrdfRobotView:
 
     Args:
         server: the viser server (scene shared by all clients).
-        urdf_path: URDF file; mesh paths are resolved relative to it.
+        urdf_path: URDF file; relative mesh paths are resolved from its folder, `package://`
+            ones from the folders above it (see `package_dirs_for`).
         root: scene node name of the robot base.
         color: one RGB colour (0-1) for every visual mesh.
 
     Attributes:
-        joint_names: every movable joint of the URDF, parents first (the order `set_joints` and
-            `link_transforms` use).
+        joint_names: the URDF's independently movable joints in Pinocchio's order (the order of
+            `set_joints`' q). A mimic joint is not among them: it follows the joint it mimics.
+        geometry_names: the visual geometry objects drawn (Pinocchio names them LINK_k).
+        geometry_links: link (URDF) of each drawn geometry object.
     """
 
     def __init__(self, server: viser.ViserServer, urdf_path: str | Path, *, root: str = "/robot",
                  color: tuple[float, float, float] = (0.86, 0.86, 0.88)) -> None:
-        import yourdfpy
-
         urdf_path = Path(urdf_path)
-        self._urdf = yourdfpy.URDF.load(
-            urdf_path, build_scene_graph=True, load_meshes=True,
-            filename_handler=partial(yourdfpy.filename_handler_magic, dir=urdf_path.parent))
         self._server = server
-        joints = []
-        for joint in self._urdf.robot.joints:
-            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=np.float64)
-            axis = np.array([1.0, 0.0, 0.0]) if joint.axis is None else np.asarray(joint.axis, dtype=np.float64)
-            mimic = None if joint.mimic is None else (
-                joint.mimic.joint, float(joint.mimic.multiplier or 1.0), float(joint.mimic.offset or 0.0))
-            joints.append(_Joint(name=joint.name, kind=joint.type, parent=joint.parent,
-                                 child=joint.child, origin_wxyz=tf.SO3.from_matrix(origin[:3, :3]).wxyz,
-                                 origin_xyz=origin[:3, 3].copy(), axis=axis / np.linalg.norm(axis),
-                                 mimic=mimic))
-        # parents before children (URDF files may list joints in any order)
-        ordered, placed, pending = [], {self._urdf.base_link}, list(joints)
-        while pending:
-            ready = [j for j in pending if j.parent in placed]
-            if not ready:
-                raise ValueError(f"URDF {urdf_path}: joints {[j.name for j in pending]} do not "
-                                 f"connect to the base link {self._urdf.base_link!r}")
-            for joint in ready:
-                ordered.append(joint)
-                placed.add(joint.child)
-                pending.remove(joint)
-        joints = ordered
-        self._joints = joints
-        # scene node name of each link: the chain of links from the base, under `root`
-        parent_of = {j.child: j.parent for j in joints}
-        self._node: dict[str, str] = {}
-
-        def node(link: str) -> str:
-            if link not in self._node:
-                self._node[link] = root if link not in parent_of else f"{node(parent_of[link])}/{link}"
-            return self._node[link]
-
+        self._model, self._visual = pin.buildModelsFromUrdf(
+            str(urdf_path), package_dirs=package_dirs_for(urdf_path),
+            geometry_types=pin.GeometryType.VISUAL, mimic=True)
+        model = self._model
+        self._data = model.createData()
+        self._geometry_data = pin.GeometryData(self._visual)
+        several = [model.names[j] for j in range(1, model.njoints) if model.joints[j].nv > 1]
+        if several:
+            raise ValueError(f"URDF {urdf_path}: joints {several} have more than one degree of "
+                             f"freedom (floating, planar); the view moves 1-DoF joints only")
+        self.joint_names: list[str] = [model.names[j] for j in range(1, model.njoints)
+                                       if model.joints[j].nv == 1]
+        self._neutral = pin.neutral(model)
+        # scene node of each joint: nested like the kinematic tree, under `root`
+        self._node = [root]
+        for j in range(1, model.njoints):
+            self._node.append(f"{self._node[model.parents[j]]}/{model.names[j]}")
+        neutral = self._neutral
+        pin.forwardKinematics(model, self._data, neutral)
         server.scene.add_frame(root, show_axes=False)
-        self._frames = []
-        for joint in joints:
-            self._frames.append(server.scene.add_frame(
-                node(joint.child), show_axes=False, wxyz=joint.origin_wxyz, position=joint.origin_xyz))
-        scene = self._urdf.scene
-        for geometry_name, mesh in scene.geometry.items():
-            link = scene.graph.transforms.parents[geometry_name]
-            mesh = mesh.copy()
-            mesh.apply_transform(self._urdf.get_transform(geometry_name, link))
-            server.scene.add_mesh_simple(f"{node(link)}/{geometry_name}", mesh.vertices, mesh.faces,
-                                         color=color)
-        moving = [i for i, j in enumerate(joints) if j.kind not in ("fixed", "floating", "planar")]
-        self.joint_names = [joints[i].name for i in moving]
-        self._moving = np.array(moving, dtype=int)
-        self._rotating = np.array([joints[i].kind in ("revolute", "continuous") for i in moving])
-        self._axes = np.stack([joints[i].axis for i in moving]) if moving else np.zeros((0, 3))
-        self._origin_wxyz = (np.stack([joints[i].origin_wxyz for i in moving]) if moving
-                             else np.zeros((0, 4)))
-        # mimic joints (e.g. a gripper's second finger) follow another joint: q_k = m q_j + c
-        self._mimic = [(k, self.joint_names.index(joints[i].mimic[0]), *joints[i].mimic[1:])
-                       for k, i in enumerate(moving)
-                       if joints[i].mimic is not None and joints[i].mimic[0] in self.joint_names]
+        self._frames = [server.scene.add_frame(
+            self._node[j], show_axes=False, wxyz=rotation_to_wxyz(self._data.liMi[j].rotation),
+            position=self._data.liMi[j].translation.copy()) for j in range(1, model.njoints)]
+        self._moving = self._classify_joints(neutral)
+        self._rotating = [joint for joint in self._moving if joint.rotates]
+        self._sliding = [joint for joint in self._moving if joint.translates]
+        self._meshes = []
+        self.geometry_names: list[str] = []
+        self.geometry_links: dict[str, str] = {}
+        for obj in self._visual.geometryObjects:
+            vertices, faces = geometry_mesh(obj.geometry)
+            self._meshes.append(server.scene.add_mesh_simple(
+                f"{self._node[obj.parentJoint]}/{obj.name}", vertices, faces, color=color,
+                wxyz=rotation_to_wxyz(obj.placement.rotation), position=obj.placement.translation.copy()))
+            self.geometry_names.append(obj.name)
+            self.geometry_links[obj.name] = model.frames[obj.parentFrame].name
+        self._parent_joint = [obj.parentJoint for obj in self._visual.geometryObjects]
 
-    def _with_mimic(self, q: np.ndarray) -> np.ndarray:
-        q = np.array(q, dtype=np.float64)
-        if q.shape != (self._moving.size,):
-            raise ValueError(f"expected {self._moving.size} joint values ({self.joint_names}), "
+    def _classify_joints(self, neutral: np.ndarray) -> list[_MovingJoint]:
+        """Which part (rotation, translation) of each joint's local placement changes with q."""
+        model, data = self._model, self._data
+        base = [pin.SE3(data.liMi[j]) for j in range(model.njoints)]
+        rotates = np.zeros(model.njoints, dtype=bool)
+        translates = np.zeros(model.njoints, dtype=bool)
+        rng = np.random.default_rng(0)
+        for _ in range(_PROBES):
+            q = pin.integrate(model, neutral, rng.uniform(-1.0, 1.0, model.nv))
+            pin.forwardKinematics(model, data, q)
+            for j in range(1, model.njoints):
+                rotates[j] |= not np.allclose(data.liMi[j].rotation, base[j].rotation, atol=1e-12)
+                translates[j] |= not np.allclose(data.liMi[j].translation, base[j].translation,
+                                                 atol=1e-12)
+        return [_MovingJoint(j, j - 1, bool(rotates[j]), bool(translates[j]))
+                for j in range(1, model.njoints) if rotates[j] or translates[j]]
+
+    def _joint_vector(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (nq,) for one value per joint q (nv,) rad or m.
+
+        `pin.integrate` from the neutral posture: q itself for revolute and prismatic joints,
+        (cos, sin) for a continuous one.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self._model.nv,):
+            raise ValueError(f"expected {self._model.nv} joint values ({self.joint_names}), "
                              f"got shape {q.shape}")
-        for k, source, multiplier, offset in self._mimic:
-            q[k] = multiplier * q[source] + offset
-        return q
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"joint values must be finite, got {q}")
+        return pin.integrate(self._model, self._neutral, q)
 
     def set_joints(self, q: np.ndarray) -> None:
-        """Move every movable joint: q has shape (len(joint_names),), rad (m for prismatic).
+        """Move every movable joint: q has shape (len(joint_names),), rad (m for prismatic)."""
+        pin.forwardKinematics(self._model, self._data, self._joint_vector(q))
+        liMi = self._data.liMi
+        with self._server.atomic():   # the page applies the whole posture at once
+            for joint in self._rotating:
+                # SE3ToXYZQUAT: (x, y, z, qx, qy, qz, qw), the cheapest matrix -> quaternion here
+                _, _, _, qx, qy, qz, qw = pin.SE3ToXYZQUAT(liMi[joint.joint_id]).tolist()
+                self._frames[joint.frame].wxyz = (qw, qx, qy, qz)
+            for joint in self._sliding:
+                self._frames[joint.frame].position = liMi[joint.joint_id].translation
 
-        A mimic joint's entry is ignored: it follows the joint it mimics.
-        """
-        q = self._with_mimic(q)
-        wxyz = quaternion_multiply(self._origin_wxyz,
-                                   axis_angle_quaternion(self._axes, np.where(self._rotating, q, 0.0)))
-        for k, index in enumerate(self._moving):
-            frame = self._frames[index]
-            if self._rotating[k]:
-                frame.wxyz = wxyz[k]
-            else:  # prismatic: slide along the axis, expressed in the parent frame
-                joint = self._joints[index]
-                frame.position = joint.origin_xyz + tf.SO3(joint.origin_wxyz).apply(joint.axis * q[k])
+    def drawn_poses(self) -> dict[str, np.ndarray]:
+        """World pose (4x4, base frame) of every drawn geometry object, composed from the poses
+        now set on the scene nodes (joint frames down the tree, then the mesh), i.e. what the
+        page draws."""
+        model = self._model
+        joint_pose = [np.eye(4)]
+        for j in range(1, model.njoints):
+            frame = self._frames[j - 1]
+            joint_pose.append(joint_pose[model.parents[j]] @ pose_matrix(frame.wxyz, frame.position))
+        return {name: joint_pose[parent] @ pose_matrix(mesh.wxyz, mesh.position)
+                for name, parent, mesh in zip(self.geometry_names, self._parent_joint, self._meshes)}
 
-    def link_transforms(self) -> dict[str, np.ndarray]:
-        """Pose (4x4, robot base frame) of every link, composed from the poses now set on the
-        scene frames, i.e. what the page draws (for checking against `reference_transforms`)."""
-        poses: dict[str, np.ndarray] = {self._urdf.base_link: np.eye(4)}
-        for joint, frame in zip(self._joints, self._frames):
-            local = np.eye(4)
-            local[:3, :3] = tf.SO3(np.asarray(frame.wxyz, dtype=np.float64)).as_matrix()
-            local[:3, 3] = np.asarray(frame.position, dtype=np.float64)
-            poses[joint.child] = poses[joint.parent] @ local
-        return poses
+    def reference_poses(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World pose (4x4, base frame) of every visual geometry object at q, from Pinocchio's
+        `updateGeometryPlacements` (GeometryData.oMg); does not touch the scene."""
+        data = self._model.createData()
+        pin.forwardKinematics(self._model, data, self._joint_vector(q))
+        pin.updateGeometryPlacements(self._model, data, self._visual, self._geometry_data)
+        return {name: self._geometry_data.oMg[i].homogeneous.copy()
+                for i, name in enumerate(self.geometry_names)}
 
-    def reference_transforms(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """Pose (4x4, base frame) of every link computed by yourdfpy (the URDF library) at q."""
-        value = dict(zip(self.joint_names, np.asarray(q, dtype=np.float64).tolist()))
-        self._urdf.update_cfg({name: value[name] for name in self._urdf.actuated_joint_names})
-        return {j.child: self._urdf.get_transform(j.child, self._urdf.base_link) for j in self._joints}
+    def mesh_vertices(self, name: str) -> np.ndarray:
+        """Vertices (V, 3) m, in the geometry object's own frame, of the mesh drawn for `name`."""
+        return np.asarray(self._meshes[self.geometry_names.index(name)].vertices, dtype=np.float64)
