@@ -70,11 +70,11 @@ def bench_cpg_steps(limits, motion) -> dict[str, float]:
     X = np.tile(osc._x, (batch, 1))
     X[:, :N_JOINTS] += np.random.default_rng(1).normal(0, 0.3, (batch, N_JOINTS))
     Kd = np.zeros_like(X)
-    A = np.zeros((batch, 3))
+    A = kernel.make_aux(batch)
     for i in range(batch):
-        kernel.rhs(X[i], osc._params, osc._coef, osc._scal, osc._trig, Kd[i], A[i])
+        kernel.rhs(X[i], osc._model_k, osc._data, Kd[i], A[i:i + 1])
     status = np.zeros(batch, dtype=np.int64)
-    args = (osc.dt, osc._params, osc._coef, osc._scal, osc._trig, osc._work, status)
+    args = (osc.dt, osc._model_k, osc._data, status)
     kernel.step_batch(X, Kd, A, *args)
 
     def batch_steps(count):

@@ -11,7 +11,6 @@ returns a `StepStatus`; on anything but OK the last good state is kept, so no Na
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 from typing import Literal
 
 import numpy as np
@@ -20,19 +19,12 @@ from cpg import kernel, reference
 from cpg.errors import CPGError
 from cpg.motion import FourierMotion
 from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits, as_vector
+from cpg.status import StepStatus
 
 PhaseOnSwitch = Literal["keep", "nearest"]
 
 #: Phase samples per period for the `nearest` re-anchoring search (then golden-section refined).
 _NEAREST_GRID = 512
-
-
-class StepStatus(IntEnum):
-    """Outcome of a step. Anything but OK means the state was left as it was before the step."""
-
-    OK = kernel.OK
-    NONFINITE = kernel.NONFINITE      # a stage produced NaN/inf (e.g. stiff start at a limit)
-    PSI_DOMAIN = kernel.PSI_DOMAIN    # exact psi asked for, but |u| >= 1 (use the saturation)
 
 
 class _Oscillator:
@@ -53,12 +45,11 @@ class _Oscillator:
         self.status = StepStatus.OK
         self.fault_count = 0
         n = motion.n
-        self._x = np.zeros(2 * n + 1)
-        self._k = np.zeros(2 * n + 1)
-        self._aux = np.zeros(3)
-        self._work = np.zeros((5, 2 * n + 1))
-        self._backup = np.zeros((3, 2 * n + 1))
-        self._jac = np.zeros((2 * n + 1, 2 * n + 1))
+        self._x = np.zeros(2 * n + 1)        # state [s1 (n), s2 (n), phi] (bounded) or [s, ds, phi]
+        self._k = np.zeros(2 * n + 1)        # its derivative at the current state
+        self._aux = kernel.make_aux()        # V, max |u|, fast rate at the current state
+        self._data = kernel.make_data(n, motion.harmonics)
+        self._model_k: kernel.Model | None = None
         self._out = np.zeros(3 * n + 1)
         self._out_valid = False
         self._x[2 * n] = phase
@@ -87,14 +78,15 @@ class _Oscillator:
         blend > 0 (s) the motion in use so far is blended out over that time."""
         model = self._model(motion, period, gamma)
         self._reference_model = model
-        previous = (self._params, self._coef, self._scal, self._trig) if blend > 0 else None
-        self._params, self._coef, self._scal, self._trig = kernel.pack_params(
-            model, self._kind, previous, blend, phase_offset)
+        previous = self._model_k if blend > 0 else None
+        self._model_k = kernel.pack(model, self._kind, previous, blend, phase_offset)
+        if self._data.trig_cos.shape[0] < kernel.harmonics_of(self._model_k):
+            self._data = kernel.make_data(self.n, kernel.harmonics_of(self._model_k))
         self._motion, self._period = motion, period
         self._refresh()
 
     def _refresh(self) -> StepStatus:
-        st = kernel.rhs(self._x, self._params, self._coef, self._scal, self._trig, self._k, self._aux)
+        st = kernel.rhs(self._x, self._model_k, self._data, self._k, self._aux)
         self._out_valid = False
         self.status = StepStatus(st)
         return self.status
@@ -102,8 +94,7 @@ class _Oscillator:
     # -- stepping ------------------------------------------------------------------------------
     def step(self) -> StepStatus:
         """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
-        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, self._params, self._coef,
-                                self._scal, self._trig, self._work, self._backup, self._jac)
+        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, self._model_k, self._data)
         if st == kernel.OK:
             self._steps += 1
             self._out_valid = False
@@ -121,9 +112,8 @@ class _Oscillator:
         """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
         step whose global index is a multiple of sample_every (0: none). Returns (steps done, rows,
         status)."""
-        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._params,
-                                        self._coef, self._scal, self._trig, self._work,
-                                        int(sample_every), self._steps, samples, int(row0))
+        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._model_k,
+                                        self._data, int(sample_every), self._steps, samples, int(row0))
         self._steps += done
         self._out_valid = False
         if st != kernel.OK:
@@ -163,7 +153,7 @@ class _Oscillator:
         """Change the phase coupling online: 0 = trajectory tracking (AS), >> 1 = limit cycle (AOS)."""
         self._gains = self._gains.replace(gamma=gamma)
         self._reference_model = self._reference_model._replace(gamma=self._gains.gamma)
-        self._scal[0, 1] = self._scal[1, 1] = self._gains.gamma   # in place: a blend in progress goes on
+        kernel.set_gamma(self._model_k, self._gains.gamma)   # in place: a blend in progress goes on
         self._refresh()
 
     def _validate_motion(self, motion: FourierMotion, period: float) -> None:
@@ -191,7 +181,7 @@ class _Oscillator:
     # -- outputs -------------------------------------------------------------------------------
     def _outputs(self) -> np.ndarray:
         if not self._out_valid:
-            kernel.outputs(self._x, self._k, self._aux, self._params, self._scal, self._out)
+            kernel.outputs(self._x, self._k, self._aux, self._model_k, self._out)
             self._out_valid = True
         return self._out
 
@@ -231,7 +221,7 @@ class _Oscillator:
     @property
     def lyapunov(self) -> float:
         """V3 (bounded) or V1 (unbounded) at the current state: 0 on the desired trajectory."""
-        return float(self._aux[0])
+        return kernel.lyapunov(self._aux)
 
     @property
     def state(self) -> np.ndarray:
@@ -254,7 +244,7 @@ class _Oscillator:
     @property
     def blending(self) -> float:
         """Weight of the new motion during a blended switch, in (0, 1); 1.0 when no blend is active."""
-        return float(self._scal[2, 1]) if self._scal[2, 0] else 1.0
+        return kernel.blend_weight(self._model_k)
 
     @property
     def gains(self) -> Gains:
@@ -310,11 +300,7 @@ class BoundedOscillator(_Oscillator):
     @property
     def psi_mode(self) -> Literal["exact", "saturated"]:
         """Which psi is in use for the active motion: the exact atanh(u) or the smooth saturation."""
-        return "exact" if self._scal[0, 2] == 0.0 else "saturated"
-
-    @property
-    def saturation_p(self) -> float | None:
-        return None if self._scal[0, 2] == 0.0 else float(self._scal[0, 2])
+        return "exact" if kernel.psi_exponent(self._model_k) == 0.0 else "saturated"
 
     def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:
         B, K, D = self._gain_arrays
@@ -324,7 +310,8 @@ class BoundedOscillator(_Oscillator):
                                self._psi_p(motion, period))
 
     def terms(self) -> dict[str, np.ndarray]:
-        """All intermediate quantities of math.md section 2 at the current state (reference code)."""
+        """All intermediate quantities of the bounded oscillator (docs/math.md) at the current state,
+        computed by the numpy reference."""
         return reference.bounded_terms(self._x, self._reference_model)
 
     def error_s1(self) -> np.ndarray:

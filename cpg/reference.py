@@ -1,6 +1,7 @@
 """The oscillators' right-hand sides in plain numpy: the readable reference for the compiled kernel.
 
-Every line follows ../shared/notes/math.md (sections 1-3) with its two errata applied. All gain
+Every line follows docs/math.md (the equations as implemented, with the two corrections to the
+printed paper). All gain
 matrices are diagonal, so every product is element-wise per joint. Shapes: n joints; the state of
 the bounded oscillator is x = [s1 (n), s2 (n), phi], of the unbounded one x = [s (n), ds (n), phi].
 
@@ -14,8 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-#: Status codes shared with the compiled kernel.
-OK, NONFINITE, PSI_DOMAIN = 0, 1, 2
+from cpg.status import NONFINITE, OK, PSI_DOMAIN
 
 
 class Model(NamedTuple):
@@ -61,7 +61,7 @@ def saturate(u: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bounded_terms(x: np.ndarray, model: Model) -> dict[str, np.ndarray]:
-    """All intermediate quantities of the bounded oscillator (math.md section 2) at state x."""
+    """All intermediate quantities of the bounded oscillator (docs/math.md, "Bounded-output oscillator") at state x."""
     n = model.offset.shape[0]
     s1, s2, phi = x[:n], x[n:2 * n], x[2 * n]
     f, f1, f2 = desired(phi, model)

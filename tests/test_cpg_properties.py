@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, note, settings, strategies as st
 
 import cpg
-from cpg import reference
+from cpg import kernel, reference
 from tests.cpg_strategies import feasible_motion, inside_state, limits
 
 GAINS = dict(B=15.0, K=10.0, D=25.0)
@@ -42,7 +42,7 @@ def test_V3_never_rises_with_exact_psi(case):
     assert osc.psi_mode == "exact"
     V0 = osc.lyapunov
     note(f"n={lim.n} gamma={gamma} period={period} y0/range={(pos - lim.center) / lim.half_range} "
-         f"dy0/vmax={vel / lim.max_velocity} fast*dt={osc._aux[2] * osc.dt}")
+         f"dy0/vmax={vel / lim.max_velocity} fast*dt={kernel.fast_rate(osc._aux) * osc.dt}")
     V = np.concatenate([[V0], trace(osc, 30000)[:, -1]])
     rise = np.diff(V)
     note(f"max rise {rise.max()} at t={np.argmax(rise) * osc.dt}")
