@@ -23,6 +23,17 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="API port (0 picks a free one)")
     console: bool = Field(True, description="start the therapist console (web.console)")
     console_port: int = Field(8080, ge=0, le=65535, description="console port")
+    console_host: str = Field(
+        "127.0.0.1", description="address the console binds (loopback by default, whatever "
+                                 "--host is)")
+    console_origins: list[str] = Field(
+        default_factory=list,
+        description="page origins allowed to open the console's websocket besides its own page "
+                    "(JSON list), e.g. https://console.clinic.example behind a proxy")
+    console_max_message_bytes: int = Field(
+        65536, ge=1024, le=16 * 2**20,
+        description="largest websocket message a browser may send to the console, bytes (a "
+                    "larger one closes that tab's connection)")
     robot: str = Field("iiwa", description="robot profile name (motions.robots)")
     library: str | None = Field(None, description="motion library name; default: the robot's name")
     motion: str | None = Field(
@@ -49,29 +60,82 @@ class Settings(BaseSettings):
         None, description="when set, state-changing calls need `Authorization: Bearer <token>`")
     cors_origins: list[str] = Field(
         default_factory=list, description="origins allowed by CORS (JSON list); empty = CORS off")
-    history_path: Path = Field(
-        Path("icpg-history.sqlite3"), description="SQLite file of accepted commands and refusals")
+    history_path: Path | None = Field(
+        None, description="SQLite file of the history (accepted commands and refusals); default: "
+                          "history.sqlite3 in the user's data folder (~/.local/share/icpg on "
+                          "Linux); unused when database_url is set")
+    database_url: str | None = Field(
+        None, description="database server for the history instead of the SQLite file, a "
+                          "SQLAlchemy URL such as postgresql+psycopg://icpg@db.clinic/icpg "
+                          "(several stations can share one)")
+    station: str | None = Field(
+        None, max_length=128,
+        description="station name written in every history row; default: the host name")
+    history_retention_days: float = Field(
+        365.0, ge=0, description="delete this station's history rows older than this many days "
+                                 "(at start, then hourly); 0 = keep them")
+    history_retention_rows: int = Field(
+        0, ge=0, description="keep at most this many history rows of this station; 0 = no limit")
+    storage_timeout_s: float = Field(
+        5.0, gt=0, le=60, description="longest wait of one history write (SQLite busy timeout, "
+                                      "PostgreSQL connect/statement timeouts), s")
     record_seconds: float = Field(300.0, gt=0, le=3600, description="length of /api/recording.csv, s")
     record_rate: float = Field(100.0, gt=0, le=10000, description="sample rate of the recording, Hz")
     timing_window_s: float = Field(
         10.0, gt=0, le=600, description="loop timing statistics cover the last this many seconds")
+    max_overrun_share: float = Field(
+        0.001, ge=0, le=1,
+        description="/api/health turns `degraded` when more than this share of the loop's "
+                    "periods over its timing window overran (0.001 = 1 in 1,000)")
     fault_hold_s: float = Field(
         10.0, ge=0, description="health stays `degraded` this long after the last loop fault, s")
     loop_priority: int = Field(
         0, ge=0, le=99,
-        description="SCHED_FIFO real-time priority of the loop thread (1-99; needs CAP_SYS_NICE); "
-                    "0 = normal scheduling")
+        description="SCHED_FIFO real-time priority of the runtime process (1-99; needs "
+                    "CAP_SYS_NICE), with its memory locked (mlockall) when allowed; 0 = normal "
+                    "scheduling")
+    loop_cpu: int | None = Field(
+        None, ge=0, description="pin the runtime process (the loop) to this CPU; default: any")
+    loop_spin_us: float = Field(
+        200.0, ge=0, le=1000,
+        description="the loop sleeps until this many microseconds before each deadline and "
+                    "busy-waits the rest (0 = sleep only)")
+    runtime_start_timeout_s: float = Field(
+        120.0, gt=0, description="how long the runtime process may take to start (the first "
+                                 "start may compile the CPG kernel), s")
     switch_interval_s: float = Field(
         0.0002, gt=0, le=0.005,
-        description="Python GIL switch interval; short so the loop thread wakes on time")
+        description="Python GIL switch interval in the runtime process; short so the loop "
+                    "wakes on time when a command is being prepared")
     send_buffer_bytes: int = Field(
         32768, ge=4096, le=16 * 2**20,
         description="kernel send buffer of each connection (SO_SNDBUF, fixed): bounds how many "
                     "stale frames can queue for a slow stream client")
     max_stream_clients: int = Field(
         256, ge=1, description="most websocket stream clients at once (more are refused, code 1013)")
+    max_body_bytes: int = Field(
+        2**20, ge=1024, le=64 * 2**20,
+        description="largest request body, bytes (more is refused with 413 before it is read whole)")
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="host names the API answers to besides loopback names and the bound address "
+                    "(JSON list; `*.example.org` for subdomains, `*` for any); other Host "
+                    "headers get 400 (against DNS rebinding)")
+    max_connections: int = Field(
+        1000, ge=1, description="most connections at once (HTTP and websocket): the one idle "
+                                "longest is closed to admit a new one, else the new one gets 503")
+    keep_alive_timeout_s: float = Field(
+        5.0, gt=0, le=300,
+        description="an HTTP connection with no request in flight is closed after this many s")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         "info", description="log level of the service and uvicorn")
+
+    @field_validator("token")
+    @classmethod
+    def _token_not_empty(cls, value: str | None) -> str | None:
+        if value is not None and not value.strip():
+            raise ValueError("must not be empty: unset ICPG_TOKEN to run without a token")
+        return value
 
     @field_validator("period", "gamma")
     @classmethod

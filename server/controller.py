@@ -1,19 +1,25 @@
-"""The controller: owns the CPG loop and is the only path by which anything changes it.
+"""The controller: the one command path of the service, in the API process.
 
 REST routes, the websocket stream and the therapist console all call these methods, so every
-client gets the same validation. Threads:
+client gets the same validation and the same record. The controller steps nothing: the CPG loop
+runs in its own process (`server.runtime`), and the controller
 
-- the loop thread (`server.loop.FixedRateLoop`) steps the oscillator and the simulated robot and
-  publishes a `Frame` every tick; it is the only thread that touches the oscillator. Commands are
-  validated in the caller's thread, then handed to the loop thread, which applies them at the
-  start of its next tick and answers through a future (at most one loop period of latency);
-- the history writer thread (`server.history.History`) writes the session record;
-- the event thread calls listeners (`add_listener`) with every accepted command and refusal,
-  so a slow listener never delays the loop or a request.
+1. validates a request once (`server.validation`: motion names, T_min through `cpg.prepare`,
+   finite numbers, bounds, program timelines);
+2. writes its history row and waits until the row is durable (`server.storage`); when the
+   history cannot be written the request is refused with 503 and nothing changes (fail-closed);
+3. sends a typed command (`server.runtime.commands`) to the runtime, which applies it at its
+   next tick and acknowledges it (applied at loop sequence number N, or refused with the reason);
+4. answers with a typed record (`server.records`) and tells the listeners.
 
-The loop never raises and never publishes a non-finite value: when the oscillator reports a
-non-OK status, or a step raises, the last valid (bounded) output is held, health turns
-`degraded` with the reason, and the error is logged.
+Reads (`latest`, `state`, `program_status`, `health`, the recording) come from the runtime's
+shared memory and never wait for the loop. If the runtime process dies, health turns `degraded`
+at once, commands answer 503, the stream frames say `dead`, and a new runtime starts that holds
+the last published posture; it never resumes a motion by itself.
+
+Threads: callers (uvicorn's worker threads, the console) run the command path, serialised by a
+lock; the supervisor's reader thread delivers the runtime's acknowledgements and events; the
+event thread calls listeners (`add_listener`), so a slow listener never delays a request.
 """
 
 from __future__ import annotations
@@ -24,182 +30,85 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
-from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from server.config import Settings
 from server.frame import Frame
-from server.history import Event, History
-from server.loop import FixedRateLoop
-from server.recording import Recording
+from server.records import (CommandResult, LoopTiming, MotionInfo, ProgramEntryResolved,
+                            ProgramStatus, ProgramSummary, Setpoint, State)
+from server.runtime.commands import (CancelProgram, Command, Hold, InitialState, ProgramEntry,
+                                     Resume, RuntimeEvent, SetGamma, StartProgram, SwitchMotion)
+from server.runtime.commands import Setpoint as RuntimeSetpoint
+from server.runtime.reader import HOLD_MOTION, FrameReader, SharedRecording, Snapshot, with_status
+from server.runtime.shared import HOLD_ID
+from server.runtime.supervisor import RuntimeSupervisor, RuntimeUnavailable
+from server.storage import Event, History, StorageError
+from server.validation import CommandError, LibraryMotion, ResolvedEntry, Validator
+
+__all__ = ["HOLD_MOTION", "CommandError", "Controller"]
 
 log = logging.getLogger(__name__)
 
-#: Frame.motion while `hold` is active.
-HOLD_MOTION = "hold"
-#: Largest number of entries in one program, and the latest entry time (s).
-MAX_PROGRAM_ENTRIES = 1000
-MAX_PROGRAM_SECONDS = 24 * 3600.0
-
-
-class CommandError(Exception):
-    """A refused request. `status_code` is the HTTP status the REST layer answers with
-    (401 unauthorised, 409 conflict with the current state, 422 invalid value, 503 loop not
-    answering); `message` is one line naming the key and what is allowed; `detail` carries
-    machine-readable facts (e.g. {"valid": [...]} or {"t_min": 4.1})."""
-
-    def __init__(self, status_code: int, message: str, detail: dict[str, Any] | None = None):
-        super().__init__(message)
-        self.status_code = int(status_code)
-        self.message = message
-        self.detail = dict(detail or {})
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """What the CPG is told to do: motion name, period (s, None for a posture), gamma, hold."""
-
-    motion: str
-    period: float | None
-    gamma: float
-    held: bool = False
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"motion": self.motion, "period": self.period, "gamma": self.gamma,
-                "held": self.held}
-
-
-@dataclass(frozen=True)
-class MotionInfo:
-    """A library entry as the server sees it; `t_min` is computed here from the robot's limits."""
-
-    name: str
-    kind: str                 # "periodic" | "posture"
-    nominal_period: float | None
-    t_min: float              # s; 0 for a posture
-    description: str
-    motion: Any               # cpg.FourierMotion | cpg.ConstantMotion
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "kind": self.kind, "nominal_period": self.nominal_period,
-                "t_min": self.t_min, "description": self.description}
-
-
-@dataclass
-class _Program:
-    client: str
-    entries: list[dict[str, Any]]        # validated: t, motion, period (resolved)
-    start_t: float                       # CPG time at start, s
-    next_index: int = 0
-    state: str = "running"               # running | finished | cancelled
-    ended_t: float | None = None
-
-
-def _finite(name: str, value: Any, *, low: float | None = None, high: float | None = None,
-            strict_low: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise CommandError(422, f"{name} must be a number, got {value!r}", {"key": name})
-    number = float(value)
-    if not math.isfinite(number):
-        raise CommandError(422, f"{name} must be a finite number, got {value!r}", {"key": name})
-    if low is not None and (number <= low if strict_low else number < low):
-        op = ">" if strict_low else ">="
-        raise CommandError(422, f"{name} must be {op} {low:g}, got {number:g}", {"key": name})
-    if high is not None and number > high:
-        raise CommandError(422, f"{name} must be <= {high:g}, got {number:g}", {"key": name})
-    return number
-
 
 class Controller:
-    """One per service. Build with `Controller(settings)`; `start()` runs the loop.
+    """One per service. Build with `Controller(settings)`; `start()` starts the runtime.
 
     Args:
         settings: service settings (robot, library, loop rate, limits on client values, ...).
-        robot, library: already loaded `motions` objects (default: loaded by name from settings).
-        history: the session record (default: `History(settings.history_path)`).
+        history: the session record (default: `History.from_settings(settings)`).
     """
 
-    def __init__(self, settings: Settings, *, robot: Any = None, library: Any = None,
-                 history: History | None = None) -> None:
-        import cpg
+    def __init__(self, settings: Settings, *, history: History | None = None) -> None:
         from motions.library import load_library
         from motions.robots import load_robot
 
-        self._cpg = cpg
         self.settings = settings
-        self.robot = robot if robot is not None else load_robot(settings.robot)
-        self.library = library if library is not None else load_library(settings.library or settings.robot)
+        self.robot = load_robot(settings.robot)
+        self.library = load_library(settings.library or settings.robot)
         self.limits = self.robot.limits
         self.dt = settings.dt
-        self.history = history if history is not None else History(settings.history_path)
-
-        self.motions: dict[str, MotionInfo] = {}
-        for name in self.library.names:
+        self.motions: dict[str, LibraryMotion] = {}
+        for index, name in enumerate(self.library.names):
             entry = self.library.get(name)
-            motion = entry.motion
             periodic = entry.kind == "periodic"
             # never trust the stored T_min: recompute it from the motion and our limits
-            t_min = float(motion.t_min(self.limits)) if periodic else 0.0
-            self.motions[name] = MotionInfo(
-                name=name, kind=entry.kind, nominal_period=float(entry.nominal_period) if periodic else None,
-                t_min=t_min, description=entry.description, motion=motion)
+            self.motions[name] = LibraryMotion(
+                id=index, name=name, kind=entry.kind,
+                nominal_period=float(entry.nominal_period) if periodic else None,
+                t_min=float(entry.motion.t_min(self.limits)) if periodic else 0.0,
+                description=entry.description, motion=entry.motion)
         if not self.motions:
             raise ValueError(f"motion library {settings.library or settings.robot!r} is empty")
-
+        self._names = list(self.motions)
+        self.validator = Validator(self.motions, self.limits, max_period=settings.max_period,
+                                   max_gamma=settings.max_gamma)
         start_name = settings.motion or next(
-            (m.name for m in self.motions.values() if m.kind == "periodic"), next(iter(self.motions)))
-        info = self._lookup(start_name)
-        start_period = self._resolve_period(info, settings.period)
-        gamma = float(settings.gamma if settings.gamma is not None else self.robot.gains.gamma)
-        self._check_gamma(gamma)
-        gains = self.robot.gains.replace(gamma=gamma)
-
+            (m.name for m in self.motions.values() if m.kind == "periodic"), self._names[0])
+        info = self.validator.lookup(start_name)
+        start_period = self.validator.resolve_period(info, settings.period)
+        gamma = self.validator.gamma(settings.gamma if settings.gamma is not None
+                                     else self.robot.gains.gamma)
+        self._initial = InitialState(position=None, velocity=None,
+                                     setpoint=RuntimeSetpoint(info.id, start_period, gamma))
         q0 = np.asarray(self.robot.rest_posture, dtype=np.float64)
-        self._osc = cpg.BoundedOscillator(self.limits, gains, info.motion, period=start_period,
-                                          dt=self.dt, position=q0, velocity=np.zeros_like(q0))
-        # compile (or load from numba's cache) every kernel the loop may call, here rather than
-        # inside the first late tick: a throwaway copy takes the steps
-        import copy
-        warm = copy.deepcopy(self._osc)
-        warm.step()
-        warm.advance(2)
-        self._setpoint = Setpoint(motion=info.name, period=start_period, gamma=gamma)
-        self._resume_to: Setpoint | None = None
-        self._program: _Program | None = None
-
-        self._sim = None
-        if settings.simulate:
-            from motions.sim import SimulatedRobot
-            self._sim = SimulatedRobot(self.robot, dt=self.dt, q0=q0)
-
-        # published outputs (written by the loop thread only; read by anyone)
-        self._seq = 0
-        self._lyapunov = float(self._osc.lyapunov)
-        self._mq = q0.copy()
-        self._mdq = np.zeros_like(q0)
-        self._latest = self._make_frame(self._osc.y, self._osc.dy, self._osc.ddy)
-        self.recording = Recording(self.robot.joint_names, seconds=settings.record_seconds,
-                                   rate=settings.record_rate)
-
-        # faults
-        self._faults = 0
+        self._initial_frame = Frame(
+            seq=0, t=0.0, phase=0.0, motion=info.name, period=start_period, q=q0.copy(),
+            dq=np.zeros_like(q0), ddq=np.zeros_like(q0),
+            ee=np.asarray(self.robot.forward_kinematics(q0), dtype=np.float64), mq=q0.copy(),
+            mdq=np.zeros_like(q0), status="stale")
+        self.history = history if history is not None else History.from_settings(settings)
+        self._supervisor: RuntimeSupervisor | None = None
+        self._reader: FrameReader | None = None
+        self.recording: SharedRecording | None = None
+        self._command_lock = threading.RLock()
+        self._program_entries: list[ProgramEntryResolved] = []
+        self._program_client: str | None = None
         self._last_fault: dict[str, Any] | None = None
         self._last_fault_mono = -math.inf
-        self._fault_log_mono = -math.inf
-
-        # command path
-        self._command_lock = threading.RLock()     # serialises validate-then-apply
-        self._inbox: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
-        self._direct_lock = threading.Lock()       # used only while the loop is not running
-        window = max(2, int(settings.timing_window_s * settings.loop_rate))
-        self.loop = FixedRateLoop(self._tick, settings.loop_rate, window=window,
-                                  on_error=self._on_loop_error, priority=settings.loop_priority)
-
-        # listeners
+        self._console: dict[str, Any] = {"requested": False, "running": False, "reason": None,
+                                         "url": None}
         self._listeners: list[Callable[[dict[str, Any]], None]] = []
         self._events: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
         self._event_thread: threading.Thread | None = None
@@ -208,39 +117,60 @@ class Controller:
 
     # ================================================================ lifecycle
     def start(self) -> None:
-        """Start the history writer, the event thread and the loop thread."""
+        """Start the event thread and the runtime process (returns once it publishes frames)."""
         if self._started:
             return
         self._started = True
-        self.history.start()
         self._event_thread = threading.Thread(target=self._dispatch_events, name="icpg-events",
                                               daemon=True)
         self._event_thread.start()
-        self.loop.start()
-        self._emit(Event(kind="start", accepted=True, client="server",
-                         message=f"service started: robot {self.robot.name}, "
-                                 f"{self.settings.loop_rate:g} Hz",
-                         new=self._setpoint.as_dict()))
+        supervisor = RuntimeSupervisor(self.settings, self._names, self.limits.n,
+                                       on_event=self._on_runtime_event, on_death=self._on_death)
+        self._supervisor = supervisor
+        self._reader = FrameReader(supervisor.shared, self._names)
+        self.recording = SharedRecording(supervisor.shared, list(self.robot.joint_names),
+                                         self._names, self.settings.record_rate)
+        try:
+            supervisor.start(self._initial)
+        except Exception:
+            supervisor.stop()
+            raise
+        self._record_quietly(Event(
+            kind="start", accepted=True, client="server",
+            message=f"service started: robot {self.robot.name}, {self.settings.loop_rate:g} Hz, "
+                    f"runtime process {supervisor.pid}", new=self._setpoint().model_dump()))
 
     def stop(self) -> None:
-        """Stop the loop, flush the history and stop the event thread. Idempotent."""
+        """Stop the runtime, record the stop, stop the event thread, close the history."""
         if self._stopped:
             return
         self._stopped = True
-        self.loop.stop()
-        if self._started:
-            self._emit(Event(kind="stop", accepted=True, client="server",
-                             message="service stopped", previous=self._setpoint.as_dict()))
-            self._events.put(None)
-            if self._event_thread is not None:
-                self._event_thread.join(2.0)
+        if self._supervisor is not None:
+            previous = self._setpoint().model_dump()
+            self._supervisor.stop()
+            self._record_quietly(Event(kind="stop", accepted=True, client="server",
+                                       message="service stopped", previous=previous))
+        self._events.put(None)
+        if self._event_thread is not None:
+            self._event_thread.join(2.0)
         self.history.close()
+
+    @property
+    def supervisor(self) -> RuntimeSupervisor | None:
+        """The runtime's supervisor (after `start()`): pid, deaths, `kill()` for drills."""
+        return self._supervisor
+
+    def set_console_status(self, requested: bool, running: bool, reason: str | None,
+                           url: str | None = None) -> None:
+        """What /api/health reports about the console."""
+        self._console = {"requested": bool(requested), "running": bool(running),
+                         "reason": reason, "url": url}
 
     # ================================================================ listeners
     def add_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
-        """Call `listener(event)` (from the event thread) for every accepted command and refusal.
-        `event` is a dict with kind, accepted, status_code, client, message, request, changed,
-        previous, new, ts."""
+        """Call `listener(event)` (from the event thread) for every accepted command and every
+        refusal, from any client. `event` has kind, accepted, status_code, client, message,
+        request, changed, previous, new, ts."""
         self._listeners.append(listener)
 
     def remove_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
@@ -248,10 +178,6 @@ class Controller:
             self._listeners.remove(listener)
         except ValueError:
             pass
-
-    def _emit(self, event: Event) -> None:
-        self.history.record(event)
-        self._events.put(event.as_dict())
 
     def _dispatch_events(self) -> None:
         while True:
@@ -264,23 +190,94 @@ class Controller:
                 except Exception:  # noqa: BLE001 - a listener must not break the others
                     log.exception("event listener %r raised", listener)
 
+    def _notify(self, event: Event) -> None:
+        self._events.put(event.as_dict())
+
+    def _record_quietly(self, event: Event) -> None:
+        """Record and notify an event whose loss would not change the robot (start, stop,
+        runtime events, refusals): a history failure is logged, not raised."""
+        try:
+            self.history.record(event)
+        except StorageError as exc:
+            log.error("history: %s event not recorded: %s", event.kind, exc)
+        self._notify(event)
+
     def refuse(self, kind: str, *, client: str, status_code: int, message: str,
                request: dict[str, Any] | None = None) -> None:
-        """Record a refusal that happened outside the controller (bad auth, malformed body)."""
-        self._emit(Event(kind=kind, accepted=False, client=client, status_code=status_code,
-                         message=message, request=dict(request or {}),
-                         previous=self._setpoint.as_dict()))
+        """Record a refusal that happened outside the controller (bad auth, malformed body).
+        Unauthenticated refusals are counted and sampled, not stored one row each."""
+        event = Event(kind=kind, accepted=False, client=client, status_code=status_code,
+                      message=message, request=dict(request or {}),
+                      previous=self._setpoint().model_dump())
+        if status_code == 401:
+            try:
+                self.history.record_refusal(event)
+            except StorageError as exc:
+                log.error("history: refusal not recorded: %s", exc)
+            self._notify(event)
+        else:
+            self._record_quietly(event)
+
+    def _refused(self, kind: str, client: str, request: dict[str, Any], exc: CommandError) -> None:
+        self._record_quietly(Event(kind=kind, accepted=False, client=client,
+                                   status_code=exc.status_code, message=exc.message,
+                                   request=request, previous=self._setpoint().model_dump()))
 
     # ================================================================ reading
-    def latest(self) -> Frame:
-        """The newest loop sample (never blocks)."""
-        return self._latest
+    def _snapshot(self) -> Snapshot | None:
+        return self._reader.latest() if self._reader is not None else None
 
-    def motion_list(self) -> list[dict[str, Any]]:
-        return [m.as_dict() for m in self.motions.values()]
+    def _status(self) -> str | None:
+        """"dead" / "stale" when the runtime is down or its frames stopped; None when fine."""
+        supervisor = self._supervisor
+        if supervisor is None:
+            return "stale"
+        if not supervisor.alive:
+            return "dead"
+        if self._reader is not None and self._reader.stale():
+            return "stale"
+        return None
+
+    def latest(self) -> Frame:
+        """The newest loop frame (never blocks); its `status` says dead/stale when so."""
+        snapshot = self._snapshot()
+        if snapshot is None:
+            return self._initial_frame
+        status = self._status()
+        return snapshot.frame if status is None else with_status(snapshot.frame, status)
+
+    def latest_seq(self) -> int:
+        """Sequence number of the newest frame (a cheap read: decides whether to re-send)."""
+        return self._reader.head() if self._reader is not None else 0
+
+    def source_alive(self) -> bool:
+        """False while the runtime process is dead (streams close with a dead-source code)."""
+        return self._supervisor is not None and self._supervisor.alive
+
+    def _setpoint(self) -> Setpoint:
+        snapshot = self._snapshot()
+        if snapshot is None:
+            initial = self._initial.setpoint
+            return Setpoint(motion=self._names[initial.motion], period=initial.period,
+                            gamma=initial.gamma, held=initial.held)
+        frame = snapshot.frame
+        return Setpoint(motion=frame.motion, period=frame.period, gamma=snapshot.gamma,
+                        held=snapshot.held)
+
+    def _runtime_setpoint(self, setpoint: RuntimeSetpoint | None) -> Setpoint | None:
+        if setpoint is None:
+            return None
+        return Setpoint(motion=HOLD_MOTION if setpoint.held or setpoint.motion == HOLD_ID
+                        else self._names[setpoint.motion], period=setpoint.period,
+                        gamma=setpoint.gamma, held=setpoint.held)
+
+    def motion_list(self) -> list[MotionInfo]:
+        return [MotionInfo(name=m.name, kind=m.kind, nominal_period=m.nominal_period,
+                           t_min=m.t_min, description=m.description)
+                for m in self.motions.values()]
 
     def robot_info(self) -> dict[str, Any]:
-        lim, gains = self.limits, self._osc.gains
+        lim, gains = self.limits, self.robot.gains
         B, K, D = gains.broadcast(lim.n)
         return {
             "name": self.robot.name, "joints": list(self.robot.joint_names), "n": lim.n,
@@ -288,487 +285,293 @@ class Controller:
             "limits": {"lower": lim.lower.tolist(), "upper": lim.upper.tolist(),
                        "max_velocity": lim.max_velocity.tolist()},
             "gains": {"B": B.tolist(), "K": K.tolist(), "D": D.tolist(),
-                      "gamma": self._setpoint.gamma, "p": gains.p},
+                      "gamma": self._setpoint().gamma, "p": gains.p},
             "rest_posture": np.asarray(self.robot.rest_posture).tolist(),
             "dt": self.dt, "loop_rate": self.settings.loop_rate,
             "max_gamma": self.settings.max_gamma, "max_period": self.settings.max_period,
         }
 
-    def state(self) -> dict[str, Any]:
-        """Everything GET /api/state returns (see server.routes.schemas.State)."""
-        frame = self._latest
-        lyapunov = self._lyapunov
-        setpoint = self._setpoint
-        resume = self._resume_to
-        timing = self.loop.timing().as_dict()
-        return {
-            "time": frame.t, "seq": frame.seq, "phase": frame.phase, "motion": frame.motion,
-            "period": frame.period, "gamma": setpoint.gamma,
-            "mode": "AS" if setpoint.gamma == 0 else "AOS", "held": setpoint.held,
-            "resume_motion": resume.motion if resume else None,
-            "resume_period": resume.period if resume else None,
-            "q": frame.q.tolist(), "dq": frame.dq.tolist(), "ddq": frame.ddq.tolist(),
-            "ee": frame.ee.tolist(), "mq": frame.mq.tolist(), "mdq": frame.mdq.tolist(),
-            "lyapunov": lyapunov, "converged": bool(lyapunov < self.settings.converged_threshold),
-            "converged_threshold": self.settings.converged_threshold,
-            "psi_mode": self._psi_mode, "program": self._program_summary(),
-            "loop": timing,
-        }
+    def loop_timing(self) -> LoopTiming:
+        if self._reader is None:
+            return LoopTiming(target_rate_hz=self.settings.loop_rate, rate_hz=0.0,
+                              mean_period_ms=0.0, p99_period_ms=0.0, max_period_ms=0.0,
+                              p99_period_error_ms=0.0, mean_work_ms=0.0, p99_work_ms=0.0,
+                              ticks=0, steps=0, overruns=0, skipped=0, errors=0, window=0,
+                              window_overruns=0, window_overrun_share=0.0)
+        return LoopTiming(**self._reader.timing(self.settings.loop_rate).as_dict())
+
+    def state(self) -> State:
+        """Everything GET /api/state returns."""
+        frame = self.latest()
+        snapshot = self._snapshot()
+        setpoint = self._setpoint()
+        lyapunov = frame.lyapunov if snapshot is not None else math.inf
+        return State(
+            time=frame.t, seq=frame.seq, phase=frame.phase, motion=frame.motion,
+            period=frame.period, gamma=setpoint.gamma,
+            mode="AS" if setpoint.gamma == 0 else "AOS", held=setpoint.held,
+            resume_motion=snapshot.resume_motion if snapshot else None,
+            resume_period=snapshot.resume_period if snapshot else None,
+            status=frame.status, q=frame.q.tolist(), dq=frame.dq.tolist(),
+            ddq=frame.ddq.tolist(), ee=frame.ee.tolist(), mq=frame.mq.tolist(),
+            mdq=frame.mdq.tolist(), lyapunov=lyapunov if math.isfinite(lyapunov) else 1e300,
+            converged=bool(lyapunov < self.settings.converged_threshold),
+            converged_threshold=self.settings.converged_threshold,
+            psi_mode=snapshot.psi_mode if snapshot else "unknown",
+            program=self._program_summary(snapshot), loop=self.loop_timing())
 
     def health(self) -> dict[str, Any]:
-        """{"status": "ok" | "degraded", "reasons": [...], ...}."""
+        """{"status": "ok" | "degraded", "reasons": [...], and each part's state}."""
         reasons = []
-        if self._started and not self._stopped and not self.loop.alive:
-            reasons.append("loop thread is not running")
+        supervisor = self._supervisor
+        runtime_alive = supervisor is not None and supervisor.alive
         if self._stopped:
             reasons.append("service stopped")
+        elif supervisor is None:
+            reasons.append("the runtime process has not been started")
+        elif not runtime_alive:
+            reasons.append(supervisor.down_reason())
+        elif self._reader is not None and self._reader.stale():
+            reasons.append(f"the loop published no frame for {self._reader.age_s() * 1e3:.0f} ms")
         since = time.monotonic() - self._last_fault_mono
         if self._last_fault is not None and since < self.settings.fault_hold_s:
             reasons.append(f"loop fault {since:.1f} s ago: {self._last_fault['message']}")
-        if self.history.write_errors:
-            reasons.append(f"history: {self.history.write_errors} event(s) could not be written")
+        timing = self.loop_timing()
+        share = timing.window_overrun_share
+        if timing.window and share > self.settings.max_overrun_share:
+            reasons.append(f"the loop missed {share:.2%} of its deadlines over the last "
+                           f"{timing.window} periods (more than {self.settings.max_overrun_share:.2%})")
+        writable, why = self.history.status()
+        if not writable:
+            reasons.append(f"history not writable: {why}; commands are refused")
+        console = dict(self._console)
+        if console["requested"] and not console["running"]:
+            reasons.append(f"console not running: {console['reason'] or 'unknown reason'}")
+        frame = self.latest()
         return {"status": "degraded" if reasons else "ok", "reasons": reasons,
-                "loop_alive": self.loop.alive, "faults": self._faults,
-                "last_fault": self._last_fault, "time": self._latest.t}
+                "loop_alive": runtime_alive and not (self._reader and self._reader.stale()),
+                "runtime": {"alive": runtime_alive,
+                            "pid": supervisor.pid if supervisor else None,
+                            "generation": supervisor.generation if supervisor else -1,
+                            "restarts": supervisor.deaths if supervisor else 0},
+                "history": {"writable": writable, "reason": why},
+                "console": console,
+                "faults": self._reader.faults() if self._reader else 0,
+                "last_fault": self._last_fault, "time": frame.t,
+                "loop_overrun_share": share}
 
     def history_page(self, **kwargs: Any) -> dict[str, Any]:
         return self.history.page(**kwargs)
 
-    # ================================================================ commands
+    # ================================================================ the command path
+    def _execute(self, kind: str, client: str, request: dict[str, Any],
+                 make: Callable[[int], Command]) -> CommandResult:
+        """Record durably, send to the runtime, wait for its acknowledgement (lock held)."""
+        supervisor = self._supervisor
+        if supervisor is None or not supervisor.alive:
+            reason = supervisor.down_reason() if supervisor else "the runtime has not started"
+            exc = CommandError(503, f"not applied: {reason}; try again in a few seconds",
+                               {"runtime": "down"})
+            self._refused(kind, client, request, exc)
+            raise exc
+        previous = self._setpoint()
+        event = Event(kind=kind, accepted=True, client=client, message=f"{kind} requested",
+                      request=request, previous=previous.model_dump())
+        try:
+            row = self.history.record(event)           # durable before anything changes
+        except StorageError as exc:
+            raise CommandError(503, f"not applied: the history cannot be written ({exc}); "
+                                    "nothing was changed", {"history": "unwritable"}) from None
+        try:
+            ack = supervisor.submit(make(supervisor.next_id()))
+        except RuntimeUnavailable as exc:
+            error = CommandError(503, f"not applied: {exc}", {"runtime": "down"})
+            self._refused(kind, client, request, error)
+            raise error from None
+        new = self._runtime_setpoint(ack.new) or previous
+        before = self._runtime_setpoint(ack.previous) or previous
+        if not ack.accepted:
+            error = CommandError(ack.status_code, ack.message, {})
+            self._refused(kind, client, request, error)
+            raise error
+        b, a = before.model_dump(), new.model_dump()
+        changed = [k for k in b if b[k] != a[k]]
+        self.history.mark_applied(row, ack.seq, ack.t, message=ack.message, new=a,
+                                  changed=changed)
+        self._notify(Event(kind=kind, accepted=True, client=client, message=ack.message,
+                           request=request, changed=changed, previous=b, new=a))
+        return CommandResult(accepted=True, kind=kind, message=ack.message, changed=changed,
+                             previous=before, new=new, t=ack.t, seq=ack.seq)
+
     def command(self, motion: str | None = None, period: float | None = None, *,
-                client: str) -> dict[str, Any]:
+                client: str) -> CommandResult:
         """Switch motion and/or period. A motion without a period plays at its nominal period;
-        a period alone applies to the current motion (or, while holding, to the motion held
-        from, which resumes). Ends a hold and cancels a running program."""
+        a period alone applies to the current motion. While held, nothing moves: the command
+        changes what Resume will play. Cancels a running program."""
         request = {"motion": motion, "period": period}
         with self._command_lock:
             try:
                 if motion is None and period is None:
                     raise CommandError(422, "a command needs `motion`, `period` or both", {})
                 if period is not None:
-                    period = _finite("period", period, low=0.0, strict_low=True,
-                                     high=self.settings.max_period)
-                current = self._resume_to if self._setpoint.held else self._setpoint
-                info = self._lookup(motion if motion is not None else current.motion)
+                    period = self.validator.period(period)
+                snapshot = self._snapshot()
+                current = self._setpoint().motion
+                if snapshot is not None and snapshot.held:
+                    current = snapshot.resume_motion or current
+                info = self.validator.lookup(motion if motion is not None else current)
                 if motion is None and info.kind != "periodic":
                     raise CommandError(
                         422, f"current motion {info.name!r} is a posture; a period needs a "
                              f"periodic motion", {"key": "period", "motion": info.name})
-                target_period = self._resolve_period(info, period)
+                target = self.validator.resolve_period(info, period)
             except CommandError as exc:
                 self._refused("command", client, request, exc)
                 raise
-            self._cancel_program_locked(client, reason="manual command")
-            return self._change(kind="command", client=client, request=request,
-                                motion=info, period=target_period)
+            return self._execute("command", client, request,
+                                 lambda i: SwitchMotion(id=i, motion=info.id, period=target))
 
-    def set_mode(self, gamma: float, *, client: str) -> dict[str, Any]:
+    def set_mode(self, gamma: float, *, client: str) -> CommandResult:
         """Set the phase gain online: 0 = AS (trajectory tracking), > 0 = AOS (limit cycle)."""
         request = {"gamma": gamma}
         with self._command_lock:
             try:
-                value = self._check_gamma(gamma)
+                value = self.validator.gamma(gamma)
             except CommandError as exc:
                 self._refused("mode", client, request, exc)
                 raise
+            return self._execute("mode", client, request, lambda i: SetGamma(id=i, gamma=value))
 
-            def apply() -> dict[str, Any]:
-                previous = self._setpoint
-                self._osc.set_gamma(value)
-                self._setpoint = replace(previous, gamma=value)
-                if self._resume_to is not None:
-                    self._resume_to = replace(self._resume_to, gamma=value)
-                return self._accepted("mode", client, request, previous, self._setpoint,
-                                      f"gamma {previous.gamma:g} -> {value:g}")
-
-            return self._submit(apply, "mode", client, request)
-
-    def hold(self, *, client: str) -> dict[str, Any]:
-        """Hold the current posture: track a constant at the current output (smooth stop).
-        Already holding: accepted, nothing changes. Cancels a running program."""
-        request: dict[str, Any] = {}
+    def hold(self, *, client: str) -> CommandResult:
+        """Smoothly hold the current posture; pauses a running program (Resume continues it)."""
         with self._command_lock:
-            self._cancel_program_locked(client, reason="hold")
-            # the posture to hold: the newest output (at most one loop period old), validated
-            # and prepared here so the switch inside the loop is cheap
-            posture = self._cpg.ConstantMotion(self._latest.q, name=HOLD_MOTION)
-            self._cpg.prepare(posture, self.limits, None)
+            return self._execute("hold", client, {}, lambda i: Hold(id=i))
 
-            def apply() -> dict[str, Any]:
-                previous = self._setpoint
-                if previous.held:
-                    return self._accepted("hold", client, request, previous, previous,
-                                          "already holding")
-                self._osc.set_motion(posture, None, phase_on_switch="keep",
-                                     blend=self.settings.switch_blend_s)
-                self._resume_to = previous
-                self._setpoint = Setpoint(motion=HOLD_MOTION, period=None, gamma=previous.gamma,
-                                          held=True)
-                return self._accepted("hold", client, request, previous, self._setpoint,
-                                      f"holding the posture at t = {self._osc.t:.3f} s")
-
-            return self._submit(apply, "hold", client, request)
-
-    def resume(self, *, client: str) -> dict[str, Any]:
-        """Return from a hold to the motion and period held from (409 when not holding)."""
-        request: dict[str, Any] = {}
+    def resume(self, *, client: str) -> CommandResult:
+        """Return from a hold to the motion and period held from, and continue a paused
+        program (409 when not holding)."""
         with self._command_lock:
-            if not self._setpoint.held or self._resume_to is None:
+            snapshot = self._snapshot()
+            if snapshot is None or not snapshot.held:
                 exc = CommandError(409, "not holding: nothing to resume", {"held": False})
-                self._refused("resume", client, request, exc)
+                self._refused("resume", client, {}, exc)
                 raise exc
-            target = self._resume_to
-            info = self._lookup(target.motion)
-            return self._change(kind="resume", client=client, request=request, motion=info,
-                                period=target.period)
+            if snapshot.resume_motion is None:
+                exc = CommandError(409, "nothing to resume: no motion was playing before the "
+                                        "hold; send a command", {"held": True})
+                self._refused("resume", client, {}, exc)
+                raise exc
+            return self._execute("resume", client, {}, lambda i: Resume(id=i))
 
     # ---------------------------------------------------------------- programs
     def start_program(self, entries: list[dict[str, Any]], *, client: str) -> dict[str, Any]:
         """Run a timeline from now: entries [{"t": s from now, "motion": name?, "period": s?}],
-        t non-decreasing. Every entry is validated before anything runs. Replaces a running
+        t non-decreasing, every entry validated before anything runs. Replaces a running
         program; ends a hold when the first entry is applied."""
         request = {"entries": entries}
         with self._command_lock:
+            snapshot = self._snapshot()
+            current = self._setpoint().motion
+            if snapshot is not None and snapshot.held:
+                current = snapshot.resume_motion or self._names[self._initial.setpoint.motion]
             try:
-                resolved = self._validate_program(entries)
+                resolved = self.validator.program(entries, current)
             except CommandError as exc:
                 self._refused("program", client, request, exc)
                 raise
-
-            def apply() -> dict[str, Any]:
-                previous = self._setpoint
-                old = self._program
-                if old is not None and old.state == "running":
-                    old.state, old.ended_t = "cancelled", self._osc.t
-                self._program = _Program(client=client, entries=resolved, start_t=self._osc.t)
-                self._run_program()
-                return self._accepted("program", client, request, previous, self._setpoint,
-                                      f"program of {len(resolved)} entries started")
-
-            result = self._submit(apply, "program", client, request)
-            result["program"] = self.program_status()
-            return result
+            commands = tuple(ProgramEntry(t=e.t, motion=e.motion.id, period=e.period)
+                             for e in resolved)
+            result = self._execute("program", client, request,
+                                   lambda i: StartProgram(id=i, entries=commands))
+            self._program_entries = [self._entry_record(e) for e in resolved]
+            self._program_client = client
+            return {"accepted": True, "message": result.message,
+                    "program": self.program_status().model_dump()}
 
     def cancel_program(self, *, client: str) -> dict[str, Any]:
-        """Cancel the running program (409 when none runs). The current motion keeps playing."""
+        """Cancel the running or paused program (409 when none); the current motion keeps
+        playing."""
         with self._command_lock:
-            if self._program is None or self._program.state != "running":
+            snapshot = self._snapshot()
+            if snapshot is None or snapshot.program_state not in ("running", "paused"):
                 exc = CommandError(409, "no program is running", {})
                 self._refused("program_cancel", client, {}, exc)
                 raise exc
-            result = self._cancel_program_locked(client, reason="cancelled by client")
-            result = result or {}
-            result["program"] = self.program_status()
-            return result
+            result = self._execute("program_cancel", client, {"reason": "cancelled by client"},
+                                   lambda i: CancelProgram(id=i, reason="cancelled by client"))
+            return {"accepted": True, "message": result.message,
+                    "program": self.program_status().model_dump()}
 
-    def program_status(self) -> dict[str, Any]:
-        """{"state": "none"|"running"|"finished"|"cancelled", "entries", "next_index", ...}."""
-        program = self._program
-        if program is None:
-            return {"state": "none", "entries": [], "next_index": 0, "elapsed": 0.0,
-                    "client": None, "next_t": None}
-        now = self._latest.t
-        end = program.ended_t if program.ended_t is not None else now
-        nxt = program.entries[program.next_index]["t"] if program.next_index < len(program.entries) else None
-        return {"state": program.state, "entries": [dict(e) for e in program.entries],
-                "next_index": program.next_index, "elapsed": max(0.0, end - program.start_t),
-                "client": program.client, "next_t": nxt}
+    @staticmethod
+    def _entry_record(entry: ResolvedEntry) -> ProgramEntryResolved:
+        return ProgramEntryResolved(t=entry.t, motion=entry.motion.name, period=entry.period)
 
-    def _program_summary(self) -> dict[str, Any]:
+    def program_status(self) -> ProgramStatus:
+        """The current (or last) program: state, entries, next index, program time elapsed."""
+        snapshot = self._snapshot()
+        if snapshot is None or snapshot.program_state == "none" or not self._program_entries:
+            return ProgramStatus(state="none", entries=[], next_index=0, elapsed=0.0,
+                                 client=None, next_t=None)
+        entries = self._program_entries
+        index = snapshot.program_index
+        return ProgramStatus(state=snapshot.program_state, entries=entries, next_index=index,
+                             elapsed=snapshot.program_elapsed, client=self._program_client,
+                             next_t=entries[index].t if index < len(entries) else None)
+
+    def _program_summary(self, snapshot: Snapshot | None) -> ProgramSummary:
         status = self.program_status()
-        return {k: status[k] for k in ("state", "next_index", "elapsed", "next_t")} | {
-            "length": len(status["entries"])}
+        return ProgramSummary(state=status.state, next_index=status.next_index,
+                              elapsed=status.elapsed, next_t=status.next_t,
+                              length=len(status.entries))
 
-    def _validate_program(self, entries: Any) -> list[dict[str, Any]]:
-        if not isinstance(entries, list) or not entries:
-            raise CommandError(422, "a program needs a non-empty list of entries", {"key": "entries"})
-        if len(entries) > MAX_PROGRAM_ENTRIES:
-            raise CommandError(422, f"a program has at most {MAX_PROGRAM_ENTRIES} entries, "
-                                    f"got {len(entries)}", {"key": "entries"})
-        current = self._resume_to if self._setpoint.held else self._setpoint
-        motion_name = current.motion
-        last_t = 0.0
-        resolved = []
-        for i, entry in enumerate(entries):
-            where = f"entries[{i}]"
-            if not isinstance(entry, dict):
-                raise CommandError(422, f"{where} must be an object with t, motion, period", {"index": i})
-            unknown = set(entry) - {"t", "motion", "period"}
-            if unknown:
-                raise CommandError(422, f"{where} has unknown key(s) {sorted(unknown)}; allowed: "
-                                        "t, motion, period", {"index": i})
-            try:
-                t = _finite(f"{where}.t", entry.get("t"), low=0.0, high=MAX_PROGRAM_SECONDS)
-                if t < last_t:
-                    raise CommandError(422, f"{where}.t = {t:g} s is before the previous entry's "
-                                            f"{last_t:g} s; times must not decrease", {"index": i})
-                motion, period = entry.get("motion"), entry.get("period")
-                if motion is None and period is None:
-                    raise CommandError(422, f"{where} needs motion, period or both", {"index": i})
-                if period is not None:
-                    period = _finite(f"{where}.period", period, low=0.0, strict_low=True,
-                                     high=self.settings.max_period)
-                if motion is not None and not isinstance(motion, str):
-                    raise CommandError(422, f"{where}.motion must be a string", {"index": i})
-                info = self._lookup(motion if motion is not None else motion_name)
-                if motion is None and info.kind != "periodic":
-                    raise CommandError(422, f"{where}: motion {info.name!r} is a posture; a "
-                                            "period needs a periodic motion", {"index": i})
-                target = self._resolve_period(info, period)
-            except CommandError as exc:
-                exc.detail.setdefault("index", i)
-                if not exc.message.startswith(where):
-                    exc.message = f"{where}: {exc.message}"
-                    exc.args = (exc.message,)
-                raise
-            resolved.append({"t": t, "motion": info.name, "period": target})
-            motion_name, last_t = info.name, t
-        return resolved
+    # ================================================================ from the runtime
+    def _on_runtime_event(self, event: RuntimeEvent) -> None:
+        """Supervisor's reader thread: record what the runtime did by itself."""
+        if event.kind == "fault":
+            self._last_fault_mono = time.monotonic()
+            self._last_fault = {"message": event.message, "t": event.t, "wall": time.time(),
+                                "count": int(event.request.get("count", 0))}
+            log.error("loop fault: %s", event.message)
+        previous = self._runtime_setpoint(event.previous)
+        new = self._runtime_setpoint(event.new)
+        b = previous.model_dump() if previous else {}
+        a = new.model_dump() if new else {}
+        client = "program" if event.kind.startswith("program") else "runtime"
+        if client == "program" and self._program_client:
+            client = f"program:{self._program_client}"
+        self._record_quietly(Event(kind=event.kind, accepted=event.accepted, client=client,
+                                   status_code=200 if event.accepted else 500,
+                                   message=event.message, request=dict(event.request),
+                                   changed=[k for k in b if b.get(k) != a.get(k)],
+                                   previous=b, new=a))
 
-    def _run_program(self) -> None:
-        """Loop thread: apply every program entry that is due."""
-        program = self._program
-        if program is None or program.state != "running":
-            return
-        elapsed = self._osc.t - program.start_t
-        while program.next_index < len(program.entries) and \
-                program.entries[program.next_index]["t"] <= elapsed + 1e-9:
-            entry = program.entries[program.next_index]
-            index = program.next_index
-            program.next_index += 1
-            info = self.motions[entry["motion"]]
-            try:
-                self._apply_motion(kind="program_step", client=f"program:{program.client}",
-                                   request={"index": index, **entry}, motion=info,
-                                   period=entry["period"])
-            except Exception as exc:  # noqa: BLE001 - validated already; refuse and go on
-                log.exception("program entry %d could not be applied", index)
-                self._emit(Event(kind="program_step", accepted=False,
-                                 client=f"program:{program.client}", status_code=422,
-                                 message=f"entries[{index}]: {exc}", request=dict(entry),
-                                 previous=self._setpoint.as_dict()))
-        if program.next_index >= len(program.entries):
-            program.state, program.ended_t = "finished", self._osc.t
-
-    def _cancel_program_locked(self, client: str, *, reason: str) -> dict[str, Any] | None:
-        if self._program is None or self._program.state != "running":
+    def _on_death(self, exitcode: int | None) -> InitialState | None:
+        """Watchdog thread: the runtime died. Record it and restart it holding the last
+        published posture (never resuming by itself)."""
+        snapshot = self._snapshot()
+        self._last_fault_mono = time.monotonic()
+        self._last_fault = {"message": f"the runtime process died (exit code {exitcode})",
+                            "t": snapshot.frame.t if snapshot else 0.0, "wall": time.time(),
+                            "count": 0}
+        self._record_quietly(Event(kind="runtime_died", accepted=False, client="server",
+                                   status_code=503,
+                                   message=f"the runtime process died (exit code {exitcode}); "
+                                           "starting a new one that holds the last posture",
+                                   previous=self._setpoint().model_dump()))
+        if self._stopped:
             return None
-
-        def apply() -> dict[str, Any]:
-            program = self._program
-            if program is None or program.state != "running":
-                return {}
-            program.state, program.ended_t = "cancelled", self._osc.t
-            return self._accepted("program_cancel", client, {"reason": reason}, self._setpoint,
-                                  self._setpoint, f"program cancelled ({reason}) after "
-                                                  f"{program.next_index} of {len(program.entries)} entries")
-
-        return self._submit(apply, "program_cancel", client, {"reason": reason})
-
-    # ---------------------------------------------------------------- helpers
-    def _lookup(self, name: Any) -> MotionInfo:
-        if not isinstance(name, str) or name not in self.motions:
-            valid = list(self.motions)
-            raise CommandError(422, f"unknown motion {name!r}; valid motions: {', '.join(valid)}",
-                               {"key": "motion", "valid": valid})
-        return self.motions[name]
-
-    def _resolve_period(self, info: MotionInfo, period: float | None) -> float | None:
-        """The period `info` will play at, checked with the CPG's own validation."""
-        cpg = self._cpg
-        if info.kind != "periodic":
-            if period is not None:
-                raise CommandError(422, f"motion {info.name!r} is a posture; it takes no period",
-                                   {"key": "period", "motion": info.name})
-            return None
-        target = float(period if period is not None else info.nominal_period)
-        if not math.isfinite(target) or target <= 0 or target > self.settings.max_period:
-            raise CommandError(422, f"period must be in (0, {self.settings.max_period:g}] s, "
-                                    f"got {target:g}", {"key": "period"})
-        if target <= info.t_min:      # T_min is the CPG's (motion.t_min); refuse tiny periods early
-            raise CommandError(
-                422, f"period {target:g} s is too short for motion {info.name!r}: T_min = "
-                     f"{info.t_min:.4g} s; choose a period above T_min",
-                {"key": "period", "t_min": info.t_min, "motion": info.name})
-        try:
-            # the CPG's own validation; also caches what set_motion needs, so the switch is
-            # cheap inside the loop (under 1 ms)
-            with np.errstate(all="ignore"):
-                cpg.prepare(info.motion, self.limits, target)
-        except cpg.PeriodTooShortError as exc:
-            raise CommandError(
-                422, f"period {target:g} s is too short for motion {info.name!r}: T_min = "
-                     f"{exc.t_min:.4g} s (the velocity limit of joint {exc.joint + 1}); choose a "
-                     f"period above T_min", {"key": "period", "t_min": exc.t_min,
-                                             "motion": info.name}) from None
-        except cpg.InfeasibleMotionError as exc:
-            raise CommandError(
-                422, f"motion {info.name!r} at period {target:g} s is infeasible: {exc}",
-                {"key": "motion", "joint": exc.joint, "time": exc.time, "value": exc.value,
-                 "bound": exc.bound}) from None
-        except cpg.CPGError as exc:
-            raise CommandError(422, f"motion {info.name!r}: {exc}", {"key": "motion"}) from None
-        return target
-
-    def _check_gamma(self, gamma: Any) -> float:
-        return _finite("gamma", gamma, low=0.0, high=self.settings.max_gamma)
-
-    def _change(self, *, kind: str, client: str, request: dict[str, Any], motion: MotionInfo,
-                period: float | None) -> dict[str, Any]:
-        return self._submit(lambda: self._apply_motion(kind=kind, client=client, request=request,
-                                                       motion=motion, period=period),
-                            kind, client, request)
-
-    def _apply_motion(self, *, kind: str, client: str, request: dict[str, Any],
-                      motion: MotionInfo, period: float | None) -> dict[str, Any]:
-        """Loop thread: switch the oscillator (y, dy stay continuous) and record it."""
-        previous = self._setpoint
-        blend = self.settings.switch_blend_s
-        if not previous.held and previous.motion == motion.name:
-            if period != previous.period:
-                self._osc.set_motion(motion.motion, period, phase_on_switch="keep", blend=blend)
+        if snapshot is None:
+            return self._initial
+        frame = snapshot.frame
+        gamma = snapshot.gamma
+        if snapshot.held:
+            resume = (RuntimeSetpoint(self.motions[snapshot.resume_motion].id,
+                                      snapshot.resume_period, gamma)
+                      if snapshot.resume_motion in self.motions else None)
         else:
-            self._osc.set_motion(motion.motion, period,
-                                 phase_on_switch=self.settings.phase_on_switch, blend=blend)
-        self._setpoint = Setpoint(motion=motion.name, period=period, gamma=previous.gamma)
-        self._resume_to = None
-        what = f"{motion.name}" + (f" at {period:g} s" if period is not None else "")
-        return self._accepted(kind, client, request, previous, self._setpoint, what)
-
-    def _accepted(self, kind: str, client: str, request: dict[str, Any], previous: Setpoint,
-                  new: Setpoint, message: str) -> dict[str, Any]:
-        before, after = previous.as_dict(), new.as_dict()
-        changed = [k for k in before if before[k] != after[k]]
-        self._emit(Event(kind=kind, accepted=True, client=client, message=message,
-                         request=_jsonable(request), changed=changed, previous=before, new=after))
-        self._publish_setpoint()
-        return {"accepted": True, "kind": kind, "message": message, "changed": changed,
-                "previous": before, "new": after, "t": self._osc.t, "seq": self._seq}
-
-    def _refused(self, kind: str, client: str, request: dict[str, Any], exc: CommandError) -> None:
-        self._emit(Event(kind=kind, accepted=False, client=client, status_code=exc.status_code,
-                         message=exc.message, request=_jsonable(request),
-                         previous=self._setpoint.as_dict()))
-
-    def _submit(self, apply: Callable[[], dict[str, Any]], kind: str, client: str,
-                request: dict[str, Any], timeout: float = 2.0) -> dict[str, Any]:
-        """Run `apply` in the loop thread (or here, under a lock, when the loop is not running)."""
-        if self.loop.in_loop_thread:
-            return apply()
-        if not self.loop.alive:
-            with self._direct_lock:
-                return apply()
-        future: Future = Future()
-        self._inbox.put((apply, future))
-        try:
-            return future.result(timeout)
-        except FutureTimeout:
-            exc = CommandError(503, f"the CPG loop did not answer within {timeout:g} s", {})
-            self._refused(kind, client, request, exc)
-            raise exc from None
-
-    # ================================================================ the loop tick
-    @property
-    def _psi_mode(self) -> str:
-        return str(getattr(self._osc, "psi_mode", "unknown"))
-
-    def _publish_setpoint(self) -> None:
-        """Refresh the latest frame's motion/period right after a change (loop thread)."""
-        frame = self._latest
-        self._latest = replace(frame, motion=self._setpoint.motion, period=self._setpoint.period)
-
-    def _drain_inbox(self) -> None:
-        while True:
-            try:
-                apply, future = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            if not future.set_running_or_notify_cancel():
-                continue
-            try:
-                future.set_result(apply())
-            except CommandError as exc:
-                future.set_exception(exc)
-            except Exception as exc:  # noqa: BLE001 - report, never kill the loop
-                log.exception("command failed inside the loop")
-                self._fault(f"command failed: {exc!r}")
-                future.set_exception(CommandError(422, f"the CPG refused the change: {exc}", {}))
-
-    def _tick(self, steps: int) -> None:
-        """One loop period (or `steps` of them, after a late wake). Never raises."""
-        self._drain_inbox()
-        try:
-            self._run_program()
-        except Exception as exc:  # noqa: BLE001
-            self._fault(f"program step raised {exc!r}")
-        osc = self._osc
-        status_ok = self._cpg.StepStatus.OK
-        try:
-            status = osc.step() if steps == 1 else osc.advance(steps)
-            if status != status_ok:
-                self._fault(f"CPG step returned {getattr(status, 'name', status)} at "
-                            f"t = {osc.t:.3f} s; holding the last valid output")
-            y, dy, ddy = osc.y, osc.dy, osc.ddy
-            if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy)) and np.all(np.isfinite(ddy))):
-                raise FloatingPointError("CPG output is not finite")
-            lyap = float(osc.lyapunov)
-            self._lyapunov = lyap if math.isfinite(lyap) else self._lyapunov
-        except Exception as exc:  # noqa: BLE001 - hold the last valid output
-            self._fault(f"CPG step raised {exc!r}; holding the last valid output")
-            last = self._latest
-            y, dy, ddy = last.q, np.zeros_like(last.dq), np.zeros_like(last.ddq)
-        if self._sim is not None:
-            try:
-                for _ in range(steps):
-                    mq, mdq = self._sim.step(y, dy, ddy)
-                if np.all(np.isfinite(mq)) and np.all(np.isfinite(mdq)):
-                    self._mq, self._mdq = np.array(mq, dtype=np.float64), np.array(mdq, dtype=np.float64)
-                else:
-                    self._fault("simulated robot returned a non-finite state; holding the last one")
-            except Exception as exc:  # noqa: BLE001
-                self._fault(f"simulated robot raised {exc!r}; holding its last state")
-        else:
-            self._mq, self._mdq = y, dy
-        self._seq += steps
-        try:
-            frame = self._make_frame(y, dy, ddy)
-        except Exception as exc:  # noqa: BLE001
-            self._fault(f"could not build the output frame: {exc!r}")
-            frame = replace(self._latest, seq=self._seq)
-        self._latest = frame
-        self.recording.maybe_append(frame)
-
-    def _make_frame(self, y: np.ndarray, dy: np.ndarray, ddy: np.ndarray) -> Frame:
-        ee = np.asarray(self.robot.forward_kinematics(y), dtype=np.float64)
-        osc = self._osc
-        return Frame(seq=self._seq, t=float(osc.t), phase=float(osc.phase),
-                     motion=self._setpoint.motion, period=self._setpoint.period,
-                     q=np.array(y, dtype=np.float64), dq=np.array(dy, dtype=np.float64),
-                     ddq=np.array(ddy, dtype=np.float64), ee=ee, mq=self._mq.copy(),
-                     mdq=self._mdq.copy())
-
-    def _fault(self, message: str) -> None:
-        self._faults += 1
-        now = time.monotonic()
-        self._last_fault_mono = now
-        self._last_fault = {"message": message, "t": float(self._latest.t), "wall": time.time(),
-                            "count": self._faults}
-        if now - self._fault_log_mono > 1.0:       # at most one log line a second
-            self._fault_log_mono = now
-            log.error("loop fault (%d so far): %s", self._faults, message)
-
-    def _on_loop_error(self, exc: BaseException) -> None:
-        self._fault(f"loop tick raised {exc!r}")
-
-
-def _jsonable(value: Any) -> Any:
-    """A copy of `value` that json.dumps accepts (non-finite floats and odd types as strings)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return repr(value)
+            resume = (RuntimeSetpoint(self.motions[frame.motion].id, frame.period, gamma)
+                      if frame.motion in self.motions else None)
+        self._program_entries = []
+        return InitialState(position=tuple(frame.q.tolist()), velocity=tuple(frame.dq.tolist()),
+                            setpoint=RuntimeSetpoint(HOLD_ID, None, gamma, held=True),
+                            resume=resume, recovered=True)

@@ -1,0 +1,17 @@
+"""The icpg data layer: the session history (accepted commands and refusals), on SQLAlchemy 2
+with Alembic migrations; SQLite by default, PostgreSQL for a clinic with several stations.
+
+    from server.storage import History, Event, StorageError
+    history = History.from_settings(settings)   # open, upgrade, lock (SQLite)
+    row_id = history.record(Event(kind="command", accepted=True, client="tablet"))  # durable
+    history.page(limit=50)                      # {"total", "offset", "limit", "items"}
+
+Modules: `events` (the record type, cleaning and size limits), `models` (tables), `store`
+(History), `migrate` (Alembic upgrades, SQLite backups), `lock` (one server per SQLite file),
+`export` (CSV/JSON of every table), `cli` (`icpg db ...`).
+"""
+
+from server.storage.events import Event
+from server.storage.store import History, StorageError, StoreOptions, default_sqlite_path
+
+__all__ = ["Event", "History", "StorageError", "StoreOptions", "default_sqlite_path"]

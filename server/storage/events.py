@@ -1,0 +1,145 @@
+"""The history's record type and the rules that make any value safe to store and to page.
+
+A stored row can never break a page: every string is cleaned (lone UTF-16 surrogates and NUL
+become U+FFFD, the replacement character) and cut to a documented length, and every JSON column
+is serialised from cleaned values and cut to `MAX_JSON_CHARS` characters. The same cleaning runs
+again when a row is read, so rows written by older code (the pre-Alembic `server/history.py`
+stored a lone surrogate escaped in JSON, which made every page holding it answer 500) page too.
+
+Limits (characters, not bytes; a character is at most 4 bytes of UTF-8):
+
+    kind     MAX_KIND_CHARS     64
+    client   MAX_CLIENT_CHARS   256
+    message  MAX_MESSAGE_CHARS  2,000
+    request, changed, previous, new: each at most MAX_JSON_CHARS = 8,192 characters of JSON
+
+A JSON value longer than that is replaced by a marker of the same JSON type: an object becomes
+`{"truncated": true, "chars": <original length>, "head": "<the first 1,024 characters>"}`, a list
+keeps its first items (each cut to MAX_ITEM_CHARS = 256) up to the limit. Nesting deeper than
+MAX_DEPTH = 16 levels is stored as the string "...".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+MAX_KIND_CHARS = 64
+MAX_CLIENT_CHARS = 256
+MAX_MESSAGE_CHARS = 2000
+MAX_JSON_CHARS = 8192
+MAX_ITEM_CHARS = 256
+MAX_DEPTH = 16
+#: characters of the original JSON kept in a truncated object's "head"
+HEAD_CHARS = 1024
+REPLACEMENT = "\ufffd"
+
+_UNSAFE = re.compile("[\x00\ud800-\udfff]")
+
+
+@dataclass
+class Event:
+    """One record of the session history.
+
+    kind: command, mode, hold, resume, program, program_step, start, stop, auth, ...;
+    accepted: whether it took effect; client: who and from where; message: one line;
+    status_code: HTTP-style (200 accepted, 401/409/422/503 refused); request: what the client
+    asked for (any JSON value); changed: names of the setpoint fields that changed;
+    previous/new: the setpoint (motion, period, gamma, held) before/after; ts: unix time, s.
+    """
+
+    kind: str
+    accepted: bool
+    client: str
+    message: str = ""
+    status_code: int = 200
+    request: Any = field(default_factory=dict)
+    changed: list[str] = field(default_factory=list)
+    previous: dict[str, Any] = field(default_factory=dict)
+    new: dict[str, Any] = field(default_factory=dict)
+    ts: float = field(default_factory=time.time)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def clean_text(value: Any, limit: int | None = None) -> str:
+    """`value` as a string without lone surrogates or NUL (each becomes U+FFFD), cut to `limit`
+    characters (an ellipsis marks a cut)."""
+    text = value if isinstance(value, str) else str(value)
+    if _UNSAFE.search(text):
+        # a well-formed surrogate pair (astral character given as two code units) is joined
+        text = text.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
+        text = _UNSAFE.sub(REPLACEMENT, text)
+    if limit is not None and len(text) > limit:
+        text = text[: max(0, limit - 1)] + "\u2026"
+    return text
+
+
+def clean_value(value: Any, depth: int = 0) -> Any:
+    """A JSON-safe copy of `value`: strings cleaned, dict keys made strings, tuples/sets made
+    lists, non-finite floats made strings ("nan", "inf"), anything else `str()`-ed, nesting
+    below MAX_DEPTH levels replaced by "..."."""
+    if value is None or isinstance(value, bool) or isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, str):
+        return clean_text(value)
+    if depth >= MAX_DEPTH:
+        return "..."
+    if isinstance(value, dict):
+        return {clean_text(k): clean_value(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [clean_value(v, depth + 1) for v in value]
+    if hasattr(value, "tolist"):                      # numpy scalars and arrays
+        return clean_value(value.tolist(), depth + 1)
+    return clean_text(value)
+
+
+def dump_json(value: Any, *, shape: type = object, limit: int = MAX_JSON_CHARS) -> str:
+    """Serialise `value` cleaned, at most `limit` characters, keeping its JSON type for
+    `shape` list or dict (see the module docstring for the markers)."""
+    cleaned = clean_value(value)
+    if shape is list and not isinstance(cleaned, list):
+        cleaned = [] if cleaned is None else [cleaned]
+    if shape is dict and not isinstance(cleaned, dict):
+        cleaned = {} if cleaned is None else {"value": cleaned}
+    text = json.dumps(cleaned, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+    if len(text) <= limit:
+        return text
+    if isinstance(cleaned, list):
+        kept: list[Any] = []
+        size = 2
+        for item in cleaned:
+            piece = json.dumps(clean_text(item if isinstance(item, str) else
+                                          json.dumps(item, ensure_ascii=False), MAX_ITEM_CHARS),
+                               ensure_ascii=False)
+            if size + len(piece) + 1 + 16 > limit:
+                break
+            kept.append(json.loads(piece))
+            size += len(piece) + 1
+        kept.append(f"... {len(cleaned) - len(kept)} more")
+        return json.dumps(kept, ensure_ascii=False, separators=(",", ":"))
+    marker = {"truncated": True, "chars": len(text), "head": text[:HEAD_CHARS]}
+    return json.dumps(marker, ensure_ascii=False, separators=(",", ":"))
+
+
+def load_json(text: str | None, *, shape: type = object) -> Any:
+    """Parse a stored JSON column back, cleaned; a value that does not parse (or has the wrong
+    type for `shape`) comes back as {"unreadable": "<its first 200 characters>"} (or [])."""
+    try:
+        value = clean_value(json.loads(text)) if text is not None else None
+    except (TypeError, ValueError, RecursionError):
+        if shape is list:
+            return []
+        return {"unreadable": clean_text(text or "", 200)}
+    if shape is list and not isinstance(value, list):
+        return [] if value is None else [value]
+    if shape is dict and not isinstance(value, dict):
+        return {} if value is None else {"value": value}
+    return value

@@ -1,0 +1,103 @@
+"""Every table of the icpg database out as JSON or CSV, and a JSON export back in.
+
+JSON: one object `{"format": "icpg-export", "revision": "<alembic revision>", "exported_at":
+<unix s>, "tables": {"<table>": [{column: value, ...}, ...], ...}}`, rows in primary-key order,
+values as stored (the JSON columns of `events` stay JSON text).
+CSV: one `<table>.csv` per table in a folder, a header row of column names.
+
+`import_json` adds the rows of an export to a database at the same revision (new ids, same
+order): it restores an export, or moves a station's SQLite history into a clinic's PostgreSQL.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from sqlalchemy import Connection, Engine, MetaData, insert, select
+
+from server.storage import migrate
+from server.storage.models import Base
+
+#: tables `import_json` fills, in this order (alembic_version is the target's own)
+IMPORTABLE = ("events", "refusal_windows")
+
+
+def _tables(conn: Connection) -> MetaData:
+    meta = MetaData()
+    meta.reflect(conn)
+    return meta
+
+
+def _rows(conn: Connection, table: Any) -> Iterator[dict[str, Any]]:
+    order = list(table.primary_key.columns) or list(table.columns)
+    result = conn.execution_options(stream_results=True, yield_per=1000).execute(
+        select(table).order_by(*order))
+    for row in result:
+        yield dict(row._mapping)
+
+
+def export_json(engine: Engine, out: IO[str]) -> dict[str, int]:
+    """Write the JSON export of every table to `out`; returns {table: rows}."""
+    counts: dict[str, int] = {}
+    with engine.connect() as conn:
+        revision = migrate.current_revision(conn)
+        meta = _tables(conn)
+        out.write('{"format": "icpg-export", "revision": %s, "exported_at": %s, "tables": {'
+                  % (json.dumps(revision), json.dumps(time.time())))
+        for t_index, table in enumerate(meta.sorted_tables):
+            out.write(("," if t_index else "") + "\n" + json.dumps(table.name) + ": [")
+            n = 0
+            for row in _rows(conn, table):
+                out.write(("," if n else "") + "\n" + json.dumps(row, ensure_ascii=False, default=str))
+                n += 1
+            out.write("\n]")
+            counts[table.name] = n
+        out.write("\n}}\n")
+    return counts
+
+
+def export_csv(engine: Engine, folder: Path) -> dict[str, int]:
+    """Write `<table>.csv` for every table into `folder` (created); returns {table: rows}."""
+    folder.mkdir(parents=True, exist_ok=True)
+    counts: dict[str, int] = {}
+    with engine.connect() as conn:
+        for table in _tables(conn).sorted_tables:
+            with open(folder / f"{table.name}.csv", "w", newline="", encoding="utf-8") as fh:
+                writer = csv.writer(fh)
+                columns = [c.name for c in table.columns]
+                writer.writerow(columns)
+                n = 0
+                for row in _rows(conn, table):
+                    writer.writerow(["" if row[c] is None else row[c] for c in columns])
+                    n += 1
+            counts[table.name] = n
+    return counts
+
+
+def import_json(engine: Engine, source: IO[str], *, batch: int = 1000) -> dict[str, int]:
+    """Add the rows of a JSON export (same revision as the database) to it; returns
+    {table: rows added}. Raises ValueError for a file that is not an export of this revision."""
+    data = json.load(source)
+    if not isinstance(data, dict) or data.get("format") != "icpg-export":
+        raise ValueError("not an icpg export (no \"format\": \"icpg-export\")")
+    head = migrate.head_revision()
+    if data.get("revision") != head:
+        raise ValueError(f"the export is of schema revision {data.get('revision')!r}, this "
+                         f"database is at {head!r}: upgrade the exported database first "
+                         f"(`icpg db upgrade`), then export it again")
+    tables = data.get("tables") or {}
+    counts: dict[str, int] = {}
+    with engine.begin() as conn:
+        for name in IMPORTABLE:
+            table = Base.metadata.tables[name]
+            columns = {c.name for c in table.columns} - {"id"}
+            rows = [{k: v for k, v in row.items() if k in columns} for row in tables.get(name, [])]
+            for start in range(0, len(rows), batch):
+                conn.execute(insert(table), rows[start:start + batch])
+            counts[name] = len(rows)
+    return counts

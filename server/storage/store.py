@@ -1,0 +1,520 @@
+"""The history store: durable, bounded, one per server; SQLite by default, PostgreSQL for a clinic.
+
+`History.record` returns only after the row is committed (SQLite: WAL, synchronous=FULL, so a
+returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and raises
+`StorageError` naming the database when it cannot write, within a bounded time:
+
+- SQLite: waits at most ICPG_STORAGE_TIMEOUT_S (default 5 s) for another process's write lock;
+- PostgreSQL: connect timeout, statement and lock timeouts and TCP user timeout of the same
+  ICPG_STORAGE_TIMEOUT_S; a dead connection is dropped and the next call reconnects.
+
+`status()` says whether the last write (or the background probe, once a second while not ok)
+succeeded, without touching the database itself, so `/api/health` never waits on it.
+
+Unauthenticated refusals (`record_refusal`) are counted, not stored one row each: per station,
+kind and status code, in windows of REFUSAL_WINDOW_S = 60 s, the first REFUSAL_SAMPLES = 5 of a
+window are stored as events and the window's total goes to `refusal_windows` when it ends (or
+at `close()`). A flood therefore adds at most 6 rows a minute per (kind, status code).
+
+Retention (ICPG_HISTORY_RETENTION_DAYS, default 365; ICPG_HISTORY_RETENTION_ROWS, default 0 = no
+row limit) deletes this station's oldest rows at start and then hourly, in batches, from a
+background thread; other stations' rows in a shared database are theirs to prune.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, delete, event, func, insert, select, update
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import SQLAlchemyError
+
+from server.storage import migrate
+from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event,
+                                   clean_text, dump_json, load_json)
+from server.storage.lock import FileLock, LockedError
+from server.storage.models import EventRow, RefusalWindow
+
+log = logging.getLogger(__name__)
+
+REFUSAL_WINDOW_S = 60.0
+REFUSAL_SAMPLES = 5
+RETENTION_INTERVAL_S = 3600.0
+RETENTION_BATCH = 5000
+#: seconds between write probes while the store is not writable
+PROBE_INTERVAL_S = 1.0
+
+
+class StorageError(Exception):
+    """The history cannot be opened or written. The message is one line naming the database
+    (file path or URL without password) and the reason."""
+
+
+def default_sqlite_path() -> Path:
+    """The SQLite file used when neither ICPG_DATABASE_URL nor ICPG_HISTORY_PATH is set:
+    `history.sqlite3` in the user's data folder (platformdirs; on Linux $XDG_DATA_HOME/icpg,
+    by default ~/.local/share/icpg)."""
+    import platformdirs
+
+    return Path(platformdirs.user_data_path("icpg", appauthor=False)) / "history.sqlite3"
+
+
+def default_station() -> str:
+    """This machine's host name (the station name when ICPG_STATION is not set)."""
+    return socket.gethostname() or "station"
+
+
+@dataclass
+class _Window:
+    start: float
+    count: int = 0
+    sampled: int = 0
+    may_sample: bool = True       # False for a window whose first part was already stored
+
+
+@dataclass(frozen=True)
+class StoreOptions:
+    """How a store behaves: station name, bounded waits (s), retention (days, rows; 0 = off)."""
+
+    station: str
+    timeout_s: float = 5.0
+    retention_days: float = 365.0
+    retention_rows: int = 0
+
+
+def _short(exc: BaseException) -> str:
+    """One line for an exception from the driver (without SQLAlchemy's SQL and links)."""
+    orig = getattr(exc, "orig", None) or exc
+    text = " ".join(str(orig).split())
+    return text[:300] or type(orig).__name__
+
+
+class History:
+    """The session record. Build with `History.from_settings(settings)` (or `History.open`)."""
+
+    def __init__(self, engine: Engine, *, where: str, options: StoreOptions,
+                 lock: FileLock | None = None, sqlite_path: Path | None = None) -> None:
+        self._engine = engine
+        self.where = where
+        self.options = options
+        self.station = options.station
+        self.sqlite_path = sqlite_path
+        self._lock = lock
+        self._status_lock = threading.Lock()
+        self._ok = True
+        self._reason: str | None = None
+        self._windows: dict[tuple[str, int], _Window] = {}
+        self._ended: list[tuple[tuple[str, int], _Window]] = []
+        # per (kind, status): the newest window start already stored (late refusals of it and
+        # of older windows are counted, never sampled again)
+        self._stored_until: dict[tuple[str, int], float] = {}
+        self._refusal_lock = threading.Lock()
+        self._closed = threading.Event()
+        self._wake = threading.Event()
+        self._last_prune = -math.inf
+        self._probe()
+        self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
+        self._thread.start()
+
+    # ================================================================ opening
+    @classmethod
+    def from_settings(cls, settings: Any) -> "History":
+        """Open the database the settings name (ICPG_DATABASE_URL, else the SQLite file
+        ICPG_HISTORY_PATH, else `default_sqlite_path()`), upgrade its schema (a SQLite file is
+        backed up first) and, for SQLite, take the one-server-per-file lock.
+
+        Raises StorageError (one line naming the path or URL) when it cannot."""
+        options = options_from_settings(settings)
+        url, path = database_target(settings)
+        if path is not None:
+            return cls.open_sqlite(path, options)
+        return cls.open_url(url, options)
+
+    @classmethod
+    def open_sqlite(cls, path: Path, options: StoreOptions) -> "History":
+        """Open (creating it and its folder when missing) the SQLite file at `path`."""
+        path = Path(os.path.abspath(os.path.expanduser(path)))
+        folder = path.parent
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StorageError(f"cannot create the history folder {folder}: "
+                               f"{exc.strerror or exc}") from None
+        if not path.exists():
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o640)
+                os.close(fd)
+            except OSError as exc:
+                raise StorageError(f"cannot create the history file {path}: folder {folder} is "
+                                   f"not writable ({exc.strerror or exc})") from None
+        try:
+            lock = FileLock(path)
+        except LockedError as exc:
+            raise StorageError(str(exc)) from None
+        except OSError as exc:
+            raise StorageError(f"cannot open the history file {path}: {exc.strerror or exc}") from None
+        try:
+            engine = sqlite_engine(path, options.timeout_s)
+            try:
+                result = migrate.upgrade(engine, station=options.station, sqlite_path=path)
+            except (SQLAlchemyError, OSError) as exc:
+                engine.dispose()
+                raise StorageError(f"cannot open or upgrade the history file {path}: "
+                                   f"{_short(exc)}") from None
+            if result.changed:
+                log.info("history %s upgraded %s -> %s%s", path, result.before, result.after,
+                         f" (backup: {result.backup})" if result.backup else "")
+            return cls(engine, where=str(path), options=options, lock=lock, sqlite_path=path)
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def open_url(cls, url: str | URL, options: StoreOptions) -> "History":
+        """Open the database server at a SQLAlchemy URL (postgresql+psycopg://user@host/db)."""
+        parsed, path = parse_url(url)
+        if path is not None:
+            return cls.open_sqlite(path, options)
+        where = where_of(parsed, None)
+        try:
+            engine = server_engine(parsed, options)
+        except Exception as exc:  # noqa: BLE001 - missing driver, bad option
+            raise StorageError(f"cannot use the database {where}: {_short(exc)}") from None
+        try:
+            result = migrate.upgrade(engine, station=options.station)
+        except (SQLAlchemyError, OSError) as exc:
+            engine.dispose()
+            raise StorageError(f"cannot open or upgrade the database {where}: {_short(exc)}") from None
+        if result.changed:
+            log.info("database %s upgraded %s -> %s", where, result.before, result.after)
+        return cls(engine, where=where, options=options)
+
+    # ================================================================ writing
+    def record(self, event: Event) -> int:
+        """Store `event` (cleaned and cut, see server.storage.events) and return its row id once
+        the row is committed. Safe from any thread. Raises StorageError naming the database
+        when it cannot be written within the storage timeout."""
+        values = self._values(event)
+        try:
+            with self._engine.begin() as conn:
+                row_id = conn.execute(insert(EventRow).values(**values)).inserted_primary_key[0]
+        except (SQLAlchemyError, OSError) as exc:
+            reason = self._describe(exc)
+            self._set_status(False, reason)
+            raise StorageError(reason) from None
+        self._set_status(True, None)
+        return int(row_id)
+
+    def mark_applied(self, row_id: int, seq: int, t: float, *, message: str | None = None,
+                     new: dict[str, Any] | None = None, changed: list[str] | None = None) -> None:
+        """Best effort: note the loop tick `seq` and loop time `t` (s) at which the command of
+        row `row_id` took effect, and optionally the runtime's own message, the setpoint after
+        it and the fields that changed. Never raises."""
+        values: dict[str, Any] = {"seq": int(seq), "t": float(t) if math.isfinite(t) else None}
+        if message is not None:
+            values["message"] = clean_text(message, MAX_MESSAGE_CHARS)
+        if new is not None:
+            values["new"] = dump_json(new, shape=dict)
+        if changed is not None:
+            values["changed"] = dump_json([str(c) for c in changed], shape=list)
+        try:
+            with self._engine.begin() as conn:
+                conn.execute(update(EventRow).where(EventRow.id == int(row_id)).values(**values))
+        except (SQLAlchemyError, OSError, ValueError, TypeError) as exc:
+            log.warning("history: could not mark row %s applied: %s", row_id, _short(exc))
+
+    def record_refusal(self, event: Event) -> None:
+        """Count an unauthenticated refusal; store it as an event only when it is among the
+        first REFUSAL_SAMPLES of its REFUSAL_WINDOW_S window (see the module docstring).
+        Never raises."""
+        key = (clean_text(event.kind, MAX_KIND_CHARS), int(event.status_code))
+        start = math.floor(event.ts / REFUSAL_WINDOW_S) * REFUSAL_WINDOW_S
+        with self._refusal_lock:
+            window = self._windows.get(key)
+            if window is None or window.start != start:
+                if window is not None:
+                    self._ended.append((key, window))
+                    self._stored_until[key] = max(self._stored_until.get(key, -math.inf),
+                                                  window.start)
+                window = self._windows[key] = _Window(
+                    start, may_sample=start > self._stored_until.get(key, -math.inf))
+            window.count += 1
+            sample = window.may_sample and window.sampled < REFUSAL_SAMPLES
+            if sample:
+                window.sampled += 1
+        if self._ended:
+            self._flush_windows(only_ended=True)
+        if sample:
+            try:
+                self.record(event)
+            except StorageError as exc:
+                log.warning("history: refusal not stored: %s", exc)
+
+    def _flush_windows(self, *, only_ended: bool) -> None:
+        now = time.time()
+        with self._refusal_lock:
+            for key, window in list(self._windows.items()):
+                if not only_ended or window.start + REFUSAL_WINDOW_S + 1.0 <= now:
+                    self._ended.append((key, window))
+                    self._stored_until[key] = max(self._stored_until.get(key, -math.inf),
+                                                  window.start)
+                    del self._windows[key]
+            ended, self._ended = self._ended, []
+        if not ended:
+            return
+        rows = [{"station": self.station, "kind": key[0], "status_code": key[1],
+                 "window_start": w.start, "window_s": REFUSAL_WINDOW_S, "count": w.count,
+                 "sampled": w.sampled} for key, w in ended]
+        try:
+            with self._engine.begin() as conn:
+                conn.execute(insert(RefusalWindow), rows)
+        except (SQLAlchemyError, OSError) as exc:
+            log.warning("history: %d refusal count(s) not stored: %s", len(rows), _short(exc))
+
+    # ================================================================ reading
+    def page(self, *, limit: int = 50, offset: int = 0, kind: str | None = None,
+             accepted: bool | None = None, all_stations: bool = False) -> dict[str, Any]:
+        """This station's events (every station's with `all_stations`), newest first:
+        {"total", "offset", "limit", "items": [{id, ts, station, kind, accepted, status_code,
+        client, message, request, changed, previous, new, seq, t}, ...]}. Raises StorageError
+        when the database cannot be read."""
+        where = []
+        if not all_stations:
+            where.append(EventRow.station == self.station)
+        if kind is not None:
+            where.append(EventRow.kind == kind)
+        if accepted is not None:
+            where.append(EventRow.accepted == bool(accepted))
+        try:
+            with self._engine.connect() as conn:
+                total = conn.execute(select(func.count()).select_from(EventRow).where(*where)).scalar_one()
+                rows = conn.execute(select(EventRow.__table__).where(*where)
+                                    .order_by(EventRow.id.desc()).limit(limit).offset(offset)).all()
+        except (SQLAlchemyError, OSError) as exc:
+            raise StorageError(f"cannot read the history from {self.where}: {_short(exc)}") from None
+        return {"total": int(total), "offset": offset, "limit": limit,
+                "items": [row_item(row._mapping) for row in rows]}
+
+    def status(self) -> tuple[bool, str | None]:
+        """(writable, reason when not). Never touches the database."""
+        with self._status_lock:
+            return self._ok, self._reason
+
+    # ================================================================ lifecycle
+    def prune(self) -> int:
+        """Apply retention to this station's rows now; returns how many events were deleted."""
+        deleted = 0
+        opts = self.options
+        try:
+            with self._engine.begin() as conn:
+                if opts.retention_days > 0:
+                    cutoff = time.time() - opts.retention_days * 86400.0
+                    conn.execute(delete(RefusalWindow).where(RefusalWindow.station == self.station,
+                                                             RefusalWindow.window_start < cutoff))
+            while not self._closed.is_set():
+                with self._engine.begin() as conn:
+                    ids = self._prune_ids(conn, opts)
+                    if not ids:
+                        break
+                    conn.execute(delete(EventRow).where(EventRow.id.in_(ids)))
+                    deleted += len(ids)
+        except (SQLAlchemyError, OSError) as exc:
+            log.warning("history: retention not applied: %s", _short(exc))
+        if deleted:
+            log.info("history: retention deleted %d event(s) of station %s", deleted, self.station)
+        return deleted
+
+    def _prune_ids(self, conn: Any, opts: StoreOptions) -> list[int]:
+        mine = EventRow.station == self.station
+        ids: list[int] = []
+        if opts.retention_days > 0:
+            cutoff = time.time() - opts.retention_days * 86400.0
+            ids = list(conn.execute(select(EventRow.id).where(mine, EventRow.ts < cutoff)
+                                    .order_by(EventRow.id).limit(RETENTION_BATCH)).scalars())
+        if not ids and opts.retention_rows > 0:
+            # the id of the oldest row to keep; everything of this station below it goes
+            keep_from = conn.execute(select(EventRow.id).where(mine).order_by(EventRow.id.desc())
+                                     .offset(opts.retention_rows - 1).limit(1)).scalar()
+            if keep_from is not None:
+                ids = list(conn.execute(select(EventRow.id).where(mine, EventRow.id < keep_from)
+                                        .order_by(EventRow.id).limit(RETENTION_BATCH)).scalars())
+        return ids
+
+    def close(self) -> None:
+        """Store the open refusal counts, stop the background thread, close the database and
+        release the SQLite lock. Idempotent."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._wake.set()
+        self._thread.join(10.0)
+        self._flush_windows(only_ended=False)
+        self._engine.dispose()
+        if self._lock is not None:
+            self._lock.release()
+
+    # ================================================================ internals
+    def _values(self, event: Event) -> dict[str, Any]:
+        ts = float(event.ts) if isinstance(event.ts, (int, float)) and math.isfinite(event.ts) \
+            else time.time()
+        return {"ts": ts, "station": self.station,
+                "kind": clean_text(event.kind, MAX_KIND_CHARS), "accepted": bool(event.accepted),
+                "status_code": int(event.status_code),
+                "client": clean_text(event.client, MAX_CLIENT_CHARS),
+                "message": clean_text(event.message, MAX_MESSAGE_CHARS),
+                "request": dump_json(event.request),
+                "changed": dump_json([str(c) for c in event.changed] if isinstance(
+                    event.changed, (list, tuple)) else event.changed, shape=list),
+                "previous": dump_json(event.previous, shape=dict),
+                "new": dump_json(event.new, shape=dict)}
+
+    def _describe(self, exc: BaseException) -> str:
+        text = _short(exc)
+        if "locked" in text or "busy" in text:
+            text += f" (waited {self.options.timeout_s:g} s for another process's write lock)"
+        elif self.sqlite_path is not None and ("readonly" in text or "read-only" in text
+                                               or "unable to open" in text):
+            folder = self.sqlite_path.parent
+            if not os.access(self.sqlite_path, os.W_OK):
+                text += " (the file is read-only)"
+            elif not os.access(folder, os.W_OK):
+                text += f" (folder {folder} is not writable: SQLite keeps its -wal and -shm files there)"
+        return f"cannot write the history to {self.where}: {text}"
+
+    def _set_status(self, ok: bool, reason: str | None) -> None:
+        with self._status_lock:
+            changed = ok != self._ok
+            self._ok, self._reason = ok, reason
+        if changed:
+            if ok:
+                log.warning("history writable again: %s", self.where)
+            else:
+                log.error("history not writable: %s", reason)
+                self._wake.set()
+
+    def _probe(self) -> None:
+        """A write that changes nothing (takes the write lock, then rolls back)."""
+        try:
+            with self._engine.connect() as conn:
+                conn.execute(update(EventRow).where(EventRow.id == -1).values(seq=None))
+                conn.rollback()
+        except (SQLAlchemyError, OSError) as exc:
+            self._set_status(False, self._describe(exc))
+            return
+        self._set_status(True, None)
+
+    def _maintain(self) -> None:
+        """Background: probe while not writable, store ended refusal windows, retention."""
+        while not self._closed.is_set():
+            ok, _ = self.status()
+            if not ok:
+                self._probe()
+            self._flush_windows(only_ended=True)
+            if time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S and self.status()[0]:
+                self._last_prune = time.monotonic()
+                self.prune()
+            self._wake.wait(PROBE_INTERVAL_S if not self.status()[0] else REFUSAL_WINDOW_S / 4)
+            self._wake.clear()
+
+
+def row_item(row: Any) -> dict[str, Any]:
+    """One stored row as a page item (every string cleaned, JSON parsed; see events)."""
+    return {"id": int(row["id"]), "ts": float(row["ts"]), "station": clean_text(row["station"]),
+            "kind": clean_text(row["kind"]), "accepted": bool(row["accepted"]),
+            "status_code": int(row["status_code"]), "client": clean_text(row["client"]),
+            "message": clean_text(row["message"]), "request": load_json(row["request"]),
+            "changed": [c if isinstance(c, str) else str(c)
+                        for c in load_json(row["changed"], shape=list)],
+            "previous": load_json(row["previous"], shape=dict),
+            "new": load_json(row["new"], shape=dict),
+            "seq": None if row["seq"] is None else int(row["seq"]),
+            "t": None if row["t"] is None else float(row["t"])}
+
+
+def options_from_settings(settings: Any) -> StoreOptions:
+    """The StoreOptions the settings give (station defaults to the host name)."""
+    return StoreOptions(
+        station=clean_text(getattr(settings, "station", None) or default_station(), 128),
+        timeout_s=float(getattr(settings, "storage_timeout_s", 5.0)),
+        retention_days=float(getattr(settings, "history_retention_days", 365.0)),
+        retention_rows=int(getattr(settings, "history_retention_rows", 0)))
+
+
+def database_target(settings: Any) -> tuple[URL, Path | None]:
+    """(URL, SQLite path or None) of the database the settings name: ICPG_DATABASE_URL, else the
+    SQLite file ICPG_HISTORY_PATH, else `default_sqlite_path()`. Raises StorageError for a URL
+    that does not parse."""
+    url = getattr(settings, "database_url", None)
+    if url:
+        return parse_url(url)
+    return _sqlite_target(Path(getattr(settings, "history_path", None) or default_sqlite_path()))
+
+
+def parse_url(url: str | URL) -> tuple[URL, Path | None]:
+    """(URL, SQLite path or None) for a SQLAlchemy URL; a sqlite:///FILE URL gives its file."""
+    try:
+        parsed = make_url(url)
+    except Exception as exc:  # noqa: BLE001 - any parse problem is the user's URL
+        raise StorageError(f"ICPG_DATABASE_URL is not a database URL: {exc}") from None
+    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
+        return _sqlite_target(Path(parsed.database))
+    return parsed, None
+
+
+def _sqlite_target(path: Path) -> tuple[URL, Path]:
+    path = Path(os.path.abspath(os.path.expanduser(path)))
+    return URL.create("sqlite+pysqlite", database=str(path)), path
+
+
+def where_of(url: URL, path: Path | None) -> str:
+    """How messages name the database: the file path, or the URL without its password."""
+    return str(path) if path is not None else url.render_as_string(hide_password=True)
+
+
+def sqlite_engine(path: Path, timeout_s: float) -> Engine:
+    """An engine for the SQLite file at `path`: WAL, synchronous=FULL, foreign keys on, busy
+    timeout `timeout_s` s (also the pool's wait for a free connection)."""
+    engine = create_engine(URL.create("sqlite+pysqlite", database=str(path)),
+                           connect_args={"timeout": timeout_s, "check_same_thread": False},
+                           pool_timeout=timeout_s)
+
+    @event.listens_for(engine, "connect")
+    def _pragmas(dbapi_conn: Any, _record: Any) -> None:
+        cur = dbapi_conn.cursor()
+        try:
+            cur.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
+            cur.execute("PRAGMA foreign_keys = ON")
+            try:
+                cur.execute("PRAGMA journal_mode = WAL")
+            except Exception:  # noqa: BLE001 - a read-only file keeps its mode; writes report it
+                pass
+            cur.execute("PRAGMA synchronous = FULL")
+        finally:
+            cur.close()
+
+    return engine
+
+
+def server_engine(url: URL, options: StoreOptions) -> Engine:
+    """An engine for a database server (PostgreSQL): every wait bounded by options.timeout_s,
+    connections checked before use (a restarted server is reconnected to)."""
+    timeout_ms = int(options.timeout_s * 1000)
+    connect_args: dict[str, Any] = {}
+    if url.get_backend_name() == "postgresql":
+        connect_args = {
+            "connect_timeout": max(2, math.ceil(options.timeout_s)),
+            "options": f"-c statement_timeout={timeout_ms} -c lock_timeout={timeout_ms} "
+                       f"-c idle_in_transaction_session_timeout={max(timeout_ms, 60000)}",
+            "tcp_user_timeout": timeout_ms,
+            "application_name": f"icpg {options.station}"[:63],
+        }
+    return create_engine(url, connect_args=connect_args, pool_pre_ping=True,
+                         pool_timeout=options.timeout_s)
