@@ -7,6 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: A frame older than this (s of wall time) is reported with status "stale".
+STALE_AFTER_S = 0.1
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -18,6 +21,10 @@ class Frame:
     q, dq, ddq: reference position (rad), velocity (rad/s), acceleration (rad/s^2).
     ee: end-effector position of the reference posture, shape (3,), m.
     mq, mdq: measured position (rad) and velocity (rad/s) of the (simulated) robot.
+    status: "ok" | "held" (holding a posture) | "fault" (the last tick held its output after a
+        fault) | "stale" (no new frame for STALE_AFTER_S) | "dead" (the runtime process died;
+        this is the last frame it published).
+    lyapunov: the oscillator's Lyapunov value (0 on the cycle).
     """
 
     seq: int
@@ -31,12 +38,14 @@ class Frame:
     ee: np.ndarray
     mq: np.ndarray
     mdq: np.ndarray
+    status: str = "ok"
+    lyapunov: float = 0.0
 
     def as_dict(self) -> dict:
         return {"seq": self.seq, "t": self.t, "phase": self.phase, "motion": self.motion,
                 "period": self.period, "q": self.q.tolist(), "dq": self.dq.tolist(),
                 "ddq": self.ddq.tolist(), "ee": self.ee.tolist(), "mq": self.mq.tolist(),
-                "mdq": self.mdq.tolist()}
+                "mdq": self.mdq.tolist(), "status": self.status, "lyapunov": self.lyapunov}
 
     def to_json(self) -> str:
         return json.dumps(self.as_dict(), separators=(",", ":"), allow_nan=False)

@@ -4,8 +4,12 @@ Each client gets its own sender task on the event loop, paced on absolute deadli
 it asked for (1 Hz to the loop rate). At each deadline the task sends the newest loop frame, if
 it has not sent that one already. A client that reads slowly (or not at all) only blocks its
 own task inside `send` (the transport's write buffer is bounded); when it drains, it gets the
-newest frame, not a backlog, and the gap shows in `seq`. The loop thread never waits for a
-client: it only replaces the controller's latest-frame reference.
+newest frame, not a backlog, and the gap shows in `seq`. The loop (in the runtime process)
+never waits for a client: frames come from shared memory.
+
+Every frame carries `status` ("ok", "held", "fault", "stale"). When the runtime process dies,
+each stream gets one last frame with status "dead" and is closed with code 1012 (service
+restart; CLOSE_SOURCE_DEAD): reconnect once /api/health reports the runtime alive again.
 
 A frame is serialised once per loop sequence number, however many clients send it.
 """
@@ -26,22 +30,23 @@ log = logging.getLogger(__name__)
 
 router = APIRouter()
 
-#: Close codes: 1008 policy violation (bad query), 1013 try again later (too many clients).
+#: Close codes: 1008 policy violation (bad query), 1013 try again later (too many clients),
+#: 1012 service restart (the runtime process died; the stream's source is gone).
 CLOSE_BAD_REQUEST = 1008
 CLOSE_TRY_LATER = 1013
+CLOSE_SOURCE_DEAD = 1012
 
 
 class FrameEncoder:
     """Caches the JSON text of the newest frame (used from the event-loop thread only)."""
 
     def __init__(self) -> None:
-        self._seq = -1
         self._frame: Frame | None = None
         self._text = ""
 
     def encode(self, frame: Frame) -> str:
         if frame is not self._frame:
-            self._frame, self._seq, self._text = frame, frame.seq, frame.to_json()
+            self._frame, self._text = frame, frame.to_json()
         return self._text
 
 
@@ -99,8 +104,14 @@ async def _send_frames(websocket: WebSocket, controller, encoder: FrameEncoder, 
     last_seq = -1
     try:
         while True:
-            frame = controller.latest()
-            if frame.seq != last_seq:
+            if not controller.source_alive() and controller.supervisor is not None:
+                frame = controller.latest()            # the last frame, status "dead"
+                await websocket.send_text(frame.to_json())
+                await websocket.close(code=CLOSE_SOURCE_DEAD,
+                                      reason="the runtime process died; reconnect shortly")
+                return
+            if controller.latest_seq() != last_seq:
+                frame = controller.latest()
                 last_seq = frame.seq
                 await websocket.send_text(encoder.encode(frame))
             deadline += period

@@ -1,0 +1,126 @@
+"""The service's typed records: what the controller returns, the routes serve and the console reads.
+
+One set of pydantic models, built once by the controller (`server.controller.Controller`) and
+served as they are by the REST routes (they make the OpenAPI schema at /docs). Units: s, rad,
+rad/s, rad/s^2, m, ms for loop timing.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+ProgramState = Literal["none", "running", "paused", "finished", "cancelled"]
+
+
+class Setpoint(BaseModel):
+    """What the CPG is told to do."""
+
+    motion: str = Field(description="motion name; 'hold' while a posture is held")
+    period: float | None = Field(description="s; None for a posture")
+    gamma: float
+    held: bool
+
+
+class CommandResult(BaseModel):
+    """An accepted command: what changed, and when the runtime applied it."""
+
+    accepted: bool
+    kind: str
+    message: str
+    changed: list[str]
+    previous: Setpoint
+    new: Setpoint
+    t: float = Field(description="CPG time at which the change was applied, s")
+    seq: int = Field(description="loop sequence number at which the change was applied")
+
+
+class MotionInfo(BaseModel):
+    """A library motion. `t_min` is computed by the server from the robot's velocity limit."""
+
+    name: str
+    kind: Literal["periodic", "posture"]
+    nominal_period: float | None
+    t_min: float = Field(description="shortest period allowed, s (0 for a posture)")
+    description: str
+
+
+class ProgramEntryResolved(BaseModel):
+    t: float = Field(description="program time of the entry, s")
+    motion: str
+    period: float | None
+
+
+class ProgramStatus(BaseModel):
+    """The current (or last) program. `elapsed` is program time, which stops while paused."""
+
+    state: ProgramState
+    entries: list[ProgramEntryResolved]
+    next_index: int
+    elapsed: float
+    client: str | None
+    next_t: float | None
+
+
+class ProgramSummary(BaseModel):
+    state: ProgramState
+    next_index: int
+    elapsed: float
+    next_t: float | None
+    length: int
+
+
+class ProgramResult(BaseModel):
+    accepted: bool = True
+    message: str = ""
+    program: ProgramStatus
+
+
+class LoopTiming(BaseModel):
+    """The loop's timing over its window (periods, work) and its counters since start."""
+
+    target_rate_hz: float
+    rate_hz: float
+    mean_period_ms: float
+    p99_period_ms: float
+    max_period_ms: float
+    p99_period_error_ms: float
+    mean_work_ms: float
+    p99_work_ms: float
+    ticks: int
+    steps: int
+    overruns: int
+    skipped: int
+    errors: int
+    window: int
+    window_overruns: int
+    window_overrun_share: float
+
+
+class State(BaseModel):
+    """The newest loop sample plus the mode, convergence, program and loop timing."""
+
+    time: float = Field(description="CPG time, s")
+    seq: int
+    phase: float = Field(description="CPG phase phi, s")
+    motion: str
+    period: float | None
+    gamma: float
+    mode: Literal["AS", "AOS"]
+    held: bool
+    resume_motion: str | None
+    resume_period: float | None
+    status: Literal["ok", "held", "fault", "stale", "dead"]
+    q: list[float] = Field(description="reference position, rad")
+    dq: list[float] = Field(description="reference velocity, rad/s")
+    ddq: list[float] = Field(description="reference acceleration, rad/s^2")
+    ee: list[float] = Field(description="end-effector position of the reference, m")
+    mq: list[float] = Field(description="measured (simulated) position, rad")
+    mdq: list[float] = Field(description="measured (simulated) velocity, rad/s")
+    lyapunov: float
+    converged: bool
+    converged_threshold: float
+    psi_mode: str
+    program: ProgramSummary
+    loop: LoopTiming

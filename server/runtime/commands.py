@@ -1,0 +1,169 @@
+"""What crosses the process boundary: typed commands in, acknowledgements and events out.
+
+The API process validates a request once (motion names, T_min through `cpg.prepare`, numbers),
+then sends one of the commands below to the runtime process over a pipe. The runtime applies it
+at its next tick and answers with an `Ack` carrying the same `id`: applied at loop sequence
+number `seq` (CPG time `t`), or refused with the reason. No closures cross the boundary: only
+these frozen dataclasses (small, pickled by the pipe; never on the per-tick path).
+
+Motions are named by their index in the library's name list, which both processes build from
+the same library (`RuntimeConfig.motion_names`); the hold posture has id `HOLD_ID` (-1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from server.runtime.shared import HOLD_ID
+
+__all__ = ["HOLD_ID", "Ack", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry",
+           "Ready", "Resume", "RuntimeConfig", "RuntimeEvent", "SetGamma", "Setpoint",
+           "Shutdown", "StartProgram", "SwitchMotion"]
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """What the CPG is told to do: motion id, period (s, None for a posture), gamma, held."""
+
+    motion: int
+    period: float | None
+    gamma: float
+    held: bool = False
+
+
+@dataclass(frozen=True)
+class SwitchMotion:
+    """Play library motion `motion` at `period` (s; None for a posture). While held, only the
+    motion `Resume` will play changes (the arm stays held). Cancels a running program when
+    `cancel_program`."""
+
+    id: int
+    motion: int
+    period: float | None
+    cancel_program: bool = True
+
+
+@dataclass(frozen=True)
+class SetGamma:
+    """Set the phase gain (0 = AS, > 0 = AOS)."""
+
+    id: int
+    gamma: float
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Smoothly hold the current output (a constant posture); pauses a running program."""
+
+    id: int
+
+
+@dataclass(frozen=True)
+class Resume:
+    """Return from a hold to the motion held from; continues a paused program."""
+
+    id: int
+
+
+@dataclass(frozen=True)
+class ProgramEntry:
+    """At `t` s of program time, switch to `motion` (id) at `period` (s or None)."""
+
+    t: float
+    motion: int
+    period: float | None
+
+
+@dataclass(frozen=True)
+class StartProgram:
+    """Run a timeline from now (replaces a running program; ends a hold at its first entry)."""
+
+    id: int
+    entries: tuple[ProgramEntry, ...]
+
+
+@dataclass(frozen=True)
+class CancelProgram:
+    """Cancel the running (or paused) program; the current motion keeps playing."""
+
+    id: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Shutdown:
+    """Stop the loop and exit (the API process is shutting down)."""
+
+    id: int = 0
+
+
+Command = SwitchMotion | SetGamma | Hold | Resume | StartProgram | CancelProgram | Shutdown
+
+
+@dataclass(frozen=True)
+class Ack:
+    """The runtime's answer to command `id`: applied at `seq` (CPG time `t`, s) or refused
+    (`accepted` False, `status_code` 409/422, `message` the reason)."""
+
+    id: int
+    accepted: bool
+    seq: int
+    t: float
+    message: str
+    previous: Setpoint | None = None
+    new: Setpoint | None = None
+    status_code: int = 200
+
+
+@dataclass(frozen=True)
+class RuntimeEvent:
+    """Something the runtime did by itself: a program step, a program's end, a fault."""
+
+    kind: str                # program_step | program_end | fault
+    accepted: bool
+    message: str
+    seq: int
+    t: float
+    previous: Setpoint | None = None
+    new: Setpoint | None = None
+    request: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Ready:
+    """Sent once the runtime has warmed up and published its first frame."""
+
+    pid: int
+    generation: int
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Where a runtime starts. A first start plays `motion` at `period`; after a crash the new
+    runtime holds `position` (rad), starting from `velocity` (rad/s), and never resumes by itself.
+    `resume` is what a later Resume plays (None: nothing)."""
+
+    position: tuple[float, ...] | None
+    velocity: tuple[float, ...] | None
+    setpoint: Setpoint
+    resume: Setpoint | None = None
+    recovered: bool = False
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Everything the runtime process needs to build itself (sent once, at spawn).
+
+    settings: the service settings as a plain mapping (`Settings.model_dump()`).
+    motion_names: the library's names in id order (both processes agree on the ids).
+    shm_name: the shared-memory segment to write (created by the API process).
+    generation: 0 for the first runtime, +1 for each restart.
+    parent_pid: the API process; the runtime exits when it goes away.
+    """
+
+    settings: dict
+    motion_names: tuple[str, ...]
+    shm_name: str
+    initial: InitialState
+    generation: int
+    parent_pid: int

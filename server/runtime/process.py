@@ -1,0 +1,560 @@
+"""The runtime process: everything on the real-time path, and nothing else.
+
+It owns the bounded oscillator, the program timeline, the simulated arm, the kinematics for `ee`,
+the recording ring and the fixed-rate loop on absolute deadlines. It shares no interpreter with
+uvicorn or the console, so their work never delays a tick through the GIL.
+
+Threads inside it:
+- the main thread runs the loop (`server.loop.FixedRateLoop`); each tick applies the commands
+  that are ready, runs the program, steps the oscillator and the simulated arm, and writes one
+  frame into the shared-memory ring (`server.runtime.shared`); it never blocks, never pickles and
+  never waits for the API process;
+- the receiver thread reads commands from the pipe, prepares them (`cpg.prepare`: the memoised
+  feasibility check and what a switch needs, so the switch inside the tick is cheap) and hands
+  them to the tick through a deque;
+- the sender thread writes acknowledgements and events (put on a queue by the tick) to the pipe.
+
+The process exits when told (`Shutdown`), on SIGTERM, or when the API process goes away (the pipe
+closes). SIGINT is ignored: a Ctrl-C in a terminal reaches the whole process group, and the API
+process decides the order of the shutdown.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import ctypes.util
+import gc
+import logging
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from server.runtime.commands import (Ack, CancelProgram, Command, Hold, ProgramEntry, Ready,
+                                     Resume, RuntimeConfig, RuntimeEvent, SetGamma, Setpoint,
+                                     Shutdown, StartProgram, SwitchMotion)
+from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_PROGRAM,
+                                   FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES, PSI_MODES, Header,
+                                   SharedState)
+
+log = logging.getLogger("icpg.runtime")
+
+#: A fault is reported to the API process at most this often (s); the count is always exact.
+FAULT_REPORT_INTERVAL_S = 1.0
+#: How often the receiver thread checks that the API process still exists (s).
+PARENT_CHECK_S = 0.1
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+@dataclass
+class _Program:
+    """A timeline being played: entries in program time, which advances only while running."""
+
+    entries: tuple[ProgramEntry, ...]
+    next_index: int = 0
+    elapsed: float = 0.0
+    state: str = "running"          # running | paused | finished | cancelled
+
+
+@dataclass(frozen=True)
+class _Ready:
+    """A command the receiver thread has prepared, waiting for the next tick."""
+
+    command: Command
+    posture: Any = None             # cpg.ConstantMotion for Hold
+
+
+class Runtime:
+    """The real-time side of the service, built inside the runtime process from `config`."""
+
+    def __init__(self, config: RuntimeConfig, shared: SharedState) -> None:
+        import cpg
+        from motions.library import load_library
+        from motions.robots import load_robot
+        from server.config import Settings
+
+        self._cpg = cpg
+        self.config = config
+        self.settings = settings = Settings(**config.settings)
+        self.shared = shared
+        self.layout = shared.layout
+        self.robot = load_robot(settings.robot)
+        library = load_library(settings.library or settings.robot)
+        self.motions = [library.get(name).motion for name in config.motion_names]
+        self.periodic = [library.get(name).kind == "periodic" for name in config.motion_names]
+        self.limits = self.robot.limits
+        self.dt = settings.dt
+        initial = config.initial
+        setpoint = initial.setpoint
+        gains = self.robot.gains.replace(gamma=setpoint.gamma)
+        q0 = np.asarray(initial.position if initial.position is not None
+                        else self.robot.rest_posture, dtype=np.float64)
+        dq0 = (np.asarray(initial.velocity, dtype=np.float64) if initial.velocity is not None
+               else np.zeros_like(q0))
+        # a recovered runtime holds where the last one was; it must start inside the bounds
+        q0 = np.clip(q0, self.limits.lower + 1e-6 * (self.limits.upper - self.limits.lower),
+                     self.limits.upper - 1e-6 * (self.limits.upper - self.limits.lower))
+        dq0 = np.clip(dq0, -0.999 * self.limits.max_velocity, 0.999 * self.limits.max_velocity)
+        if setpoint.held:
+            motion = cpg.ConstantMotion(q0, name="hold")
+            cpg.prepare(motion, self.limits, None)
+        else:
+            motion = self.motions[setpoint.motion]
+            cpg.prepare(motion, self.limits, setpoint.period)
+        self.osc = cpg.BoundedOscillator(self.limits, gains, motion, period=setpoint.period,
+                                         dt=self.dt, position=q0, velocity=dq0)
+        # compile (or load from numba's cache) every kernel the loop may call, before the loop:
+        # a throwaway copy takes the steps
+        import copy
+        warm = copy.deepcopy(self.osc)
+        warm.step()
+        warm.advance(2)
+        self.setpoint = setpoint
+        self.resume_to: Setpoint | None = initial.resume
+        self.program: _Program | None = None
+        self.recovered = initial.recovered
+        self.applied = -1
+        self.sim = None
+        if settings.simulate:
+            from motions.sim import SimulatedRobot
+            self.sim = SimulatedRobot(self.robot, dt=self.dt, q0=q0)
+        self.y = self.osc.y.copy()
+        self.dy = self.osc.dy.copy()
+        self.ddy = self.osc.ddy.copy()
+        self.mq, self.mdq = q0.copy(), np.zeros_like(q0)
+        self.lyapunov = float(self.osc.lyapunov)
+        self.seq = 0
+        self.fault = False
+        self._last_fault_report = -math.inf
+        self._record_every = 1.0 / settings.record_rate
+        self._next_record_t = -math.inf
+        self._status_ok = cpg.StepStatus.OK
+        self._psi_codes = {name: i for i, name in enumerate(PSI_MODES)}
+        self.inbox: collections.deque[_Ready] = collections.deque()
+        self.outbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self.stop_requested = False
+        self.write_frame()
+
+    # ================================================================ the tick
+    def tick(self, steps: int) -> None:
+        """One loop period (or `steps` of them after a late wake). Never raises."""
+        inbox = self.inbox
+        while inbox:
+            self._apply(inbox.popleft())
+        try:
+            self._run_program(steps)
+        except Exception as exc:  # noqa: BLE001
+            self._fault(f"program step raised {exc!r}")
+        osc = self.osc
+        self.fault = False
+        try:
+            status = osc.step() if steps == 1 else osc.advance(steps)
+            if status != self._status_ok:
+                self._fault(f"CPG step returned {getattr(status, 'name', status)} at "
+                            f"t = {osc.t:.3f} s; holding the last valid output")
+            y, dy, ddy = osc.y, osc.dy, osc.ddy
+            if np.isfinite(y).all() and np.isfinite(dy).all() and np.isfinite(ddy).all():
+                self.y[:], self.dy[:], self.ddy[:] = y, dy, ddy
+            else:
+                self._fault("CPG output is not finite; holding the last valid output")
+                self.dy[:] = 0.0
+                self.ddy[:] = 0.0
+            lyap = float(osc.lyapunov)
+            if math.isfinite(lyap):
+                self.lyapunov = lyap
+        except Exception as exc:  # noqa: BLE001 - hold the last valid output
+            self._fault(f"CPG step raised {exc!r}; holding the last valid output")
+            self.dy[:] = 0.0
+            self.ddy[:] = 0.0
+        if self.sim is not None:
+            try:
+                for _ in range(steps):
+                    mq, mdq = self.sim.step(self.y, self.dy, self.ddy)
+                if np.isfinite(mq).all() and np.isfinite(mdq).all():
+                    self.mq[:], self.mdq[:] = mq, mdq
+                else:
+                    self._fault("simulated robot returned a non-finite state; holding the last one")
+            except Exception as exc:  # noqa: BLE001
+                self._fault(f"simulated robot raised {exc!r}; holding its last state")
+        else:
+            self.mq[:], self.mdq[:] = self.y, self.dy
+        self.seq += steps
+        try:
+            self.write_frame()
+        except Exception as exc:  # noqa: BLE001
+            self._fault(f"could not write the output frame: {exc!r}")
+
+    def write_frame(self) -> None:
+        """Publish the current output as frame `seq` (seqlock-guarded slot), and record it."""
+        L, shared, osc = self.layout, self.shared, self.osc
+        ee = self.robot.forward_kinematics(self.y)
+        setpoint, resume, program = self.setpoint, self.resume_to, self.program
+        flags = 0
+        if setpoint.held:
+            flags |= FLAG_HELD
+        if self.fault:
+            flags |= FLAG_FAULT
+        if program is not None and program.state == "running":
+            flags |= FLAG_PROGRAM
+        if self.recovered:
+            flags |= FLAG_RECOVERED
+        if self.lyapunov < self.settings.converged_threshold:
+            flags |= FLAG_CONVERGED
+        t, phase = float(osc.t), float(osc.phase)
+        period = math.nan if setpoint.period is None else setpoint.period
+        row = shared.begin_frame(self.seq)
+        row[L.SEQ] = self.seq
+        row[L.T] = t
+        row[L.PHASE] = phase
+        row[L.MOTION] = HOLD_ID if setpoint.held else setpoint.motion
+        row[L.PERIOD] = period
+        row[L.GAMMA] = setpoint.gamma
+        row[L.LYAPUNOV] = self.lyapunov
+        row[L.FLAGS] = flags
+        row[L.PROGRAM_STATE] = PROGRAM_STATES.index(program.state) if program is not None else 0
+        row[L.PROGRAM_INDEX] = program.next_index if program is not None else 0
+        row[L.PROGRAM_ELAPSED] = program.elapsed if program is not None else 0.0
+        row[L.RESUME_MOTION] = math.nan if resume is None else resume.motion
+        row[L.RESUME_PERIOD] = math.nan if resume is None or resume.period is None else resume.period
+        row[L.PSI_MODE] = self._psi_codes.get(str(getattr(osc, "psi_mode", "unknown")), 2)
+        row[L.APPLIED] = self.applied
+        row[L.q] = self.y
+        row[L.dq] = self.dy
+        row[L.ddq] = self.ddy
+        row[L.ee] = ee
+        row[L.mq] = self.mq
+        row[L.mdq] = self.mdq
+        shared.commit_frame(self.seq, time.monotonic_ns())
+        if t + 1e-9 >= self._next_record_t:
+            # rows on a fixed grid of CPG time, so late ticks do not stretch the spacing
+            every = self._record_every
+            self._next_record_t = (math.floor(t / every + 1e-6) + 1) * every
+            self._record(t, phase, row[L.MOTION], period, ee)
+
+    def _record(self, t: float, phase: float, motion: float, period: float, ee: np.ndarray) -> None:
+        R, shared = self.shared.rec_layout, self.shared
+        header = shared.header
+        count = int(header[Header.REC_COUNT])
+        rec = shared.recording[count % shared.geometry.recording_rows]
+        rec[R.T], rec[R.PHASE], rec[R.MOTION], rec[R.PERIOD] = t, phase, motion, period
+        rec[R.q], rec[R.dq], rec[R.ddq] = self.y, self.dy, self.ddy
+        rec[R.ee], rec[R.mq], rec[R.mdq] = ee, self.mq, self.mdq
+        header[Header.REC_COUNT] = count + 1
+
+    # ================================================================ commands
+    def _ack(self, command: Command, accepted: bool, message: str, previous: Setpoint,
+             status_code: int = 200) -> None:
+        if accepted:
+            self.applied = command.id
+        self.outbox.put(Ack(id=command.id, accepted=accepted, seq=self.seq, t=float(self.osc.t),
+                            message=message, previous=previous, new=self.setpoint,
+                            status_code=status_code))
+
+    def _apply(self, ready: _Ready) -> None:
+        command = ready.command
+        previous = self.setpoint
+        try:
+            if isinstance(command, SwitchMotion):
+                self._switch(command, previous)
+            elif isinstance(command, SetGamma):
+                self.osc.set_gamma(command.gamma)
+                self.setpoint = replace(previous, gamma=command.gamma)
+                if self.resume_to is not None:
+                    self.resume_to = replace(self.resume_to, gamma=command.gamma)
+                self._ack(command, True, f"gamma {previous.gamma:g} -> {command.gamma:g}", previous)
+            elif isinstance(command, Hold):
+                self._hold(command, ready.posture, previous)
+            elif isinstance(command, Resume):
+                self._resume(command, previous)
+            elif isinstance(command, StartProgram):
+                old = self.program
+                if old is not None and old.state in ("running", "paused"):
+                    old.state = "cancelled"
+                self.program = _Program(entries=command.entries)
+                if previous.held:       # an explicit start ends a hold at the first entry
+                    self.resume_to = None
+                self._ack(command, True, f"program of {len(command.entries)} entries started",
+                          previous)
+                self._run_program(0)
+            elif isinstance(command, CancelProgram):
+                program = self.program
+                if program is None or program.state not in ("running", "paused"):
+                    self._ack(command, False, "no program is running", previous, 409)
+                else:
+                    program.state = "cancelled"
+                    self._ack(command, True, f"program cancelled ({command.reason}) after "
+                                             f"{program.next_index} of {len(program.entries)} "
+                                             "entries", previous)
+            elif isinstance(command, Shutdown):
+                self.stop_requested = True
+                self._ack(command, True, "runtime stopping", previous)
+        except Exception as exc:  # noqa: BLE001 - validated already: report, never kill the loop
+            self._fault(f"command {type(command).__name__} failed: {exc!r}")
+            self._ack(command, False, f"the CPG refused the change: {exc}", previous, 422)
+
+    def _cancel_program(self, reason: str) -> None:
+        program = self.program
+        if program is not None and program.state in ("running", "paused"):
+            program.state = "cancelled"
+            self.outbox.put(RuntimeEvent(
+                kind="program_cancel", accepted=True, seq=self.seq, t=float(self.osc.t),
+                message=f"program cancelled ({reason}) after {program.next_index} of "
+                        f"{len(program.entries)} entries", previous=self.setpoint,
+                new=self.setpoint, request={"reason": reason}))
+
+    def _play(self, motion_id: int, period: float | None, *, same_phase: bool) -> None:
+        blend = self.settings.switch_blend_s
+        phase = "keep" if same_phase else self.settings.phase_on_switch
+        self.osc.set_motion(self.motions[motion_id], period, phase_on_switch=phase, blend=blend)
+
+    def _switch(self, command: SwitchMotion, previous: Setpoint) -> None:
+        name = self.config.motion_names[command.motion]
+        what = name + (f" at {command.period:g} s" if command.period is not None else "")
+        if command.cancel_program:
+            self._cancel_program("manual command")
+        if previous.held:
+            # while held nothing moves: the command only changes what Resume will play
+            base = self.resume_to or previous
+            self.resume_to = Setpoint(motion=command.motion, period=command.period,
+                                      gamma=base.gamma)
+            self._ack(command, True, f"holding: resume will play {what}", previous)
+            return
+        same = previous.motion == command.motion
+        if not (same and command.period == previous.period):
+            self._play(command.motion, command.period, same_phase=same)
+        self.setpoint = Setpoint(motion=command.motion, period=command.period,
+                                 gamma=previous.gamma)
+        self.resume_to = None
+        self._ack(command, True, what, previous)
+
+    def _hold(self, command: Hold, posture: Any, previous: Setpoint) -> None:
+        if previous.held:
+            self._ack(command, True, "already holding", previous)
+            return
+        if posture is None:
+            posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
+        self.osc.set_motion(posture, None, phase_on_switch="keep",
+                            blend=self.settings.switch_blend_s)
+        self.resume_to = previous
+        self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=previous.gamma, held=True)
+        program = self.program
+        paused = program is not None and program.state == "running"
+        if paused:
+            program.state = "paused"
+        self._ack(command, True, f"holding the posture at t = {self.osc.t:.3f} s"
+                  + ("; program paused" if paused else ""), previous)
+
+    def _resume(self, command: Resume, previous: Setpoint) -> None:
+        if not previous.held:
+            self._ack(command, False, "not holding: nothing to resume", previous, 409)
+            return
+        target = self.resume_to
+        if target is None:
+            self._ack(command, False, "nothing to resume: no motion was playing before the hold",
+                      previous, 409)
+            return
+        self._play(target.motion, target.period, same_phase=False)
+        self.setpoint = Setpoint(motion=target.motion, period=target.period, gamma=previous.gamma)
+        self.resume_to = None
+        self.recovered = False
+        program = self.program
+        resumed = program is not None and program.state == "paused"
+        if resumed:
+            program.state = "running"
+        name = self.config.motion_names[target.motion]
+        self._ack(command, True, f"resumed {name}" + (f" at {target.period:g} s"
+                                                      if target.period is not None else "")
+                  + ("; program continues" if resumed else ""), previous)
+
+    def _run_program(self, steps: int) -> None:
+        """Advance program time by `steps` loop periods and apply every entry that is due."""
+        program = self.program
+        if program is None or program.state != "running":
+            return
+        program.elapsed += steps * self.dt
+        entries = program.entries
+        while program.next_index < len(entries) and \
+                entries[program.next_index].t <= program.elapsed + 1e-9:
+            index = program.next_index
+            entry = entries[index]
+            program.next_index += 1
+            previous = self.setpoint
+            try:
+                same = not previous.held and previous.motion == entry.motion
+                if not (same and previous.period == entry.period):
+                    self._play(entry.motion, entry.period, same_phase=same)
+                self.setpoint = Setpoint(motion=entry.motion, period=entry.period,
+                                         gamma=previous.gamma)
+                self.resume_to = None
+                name = self.config.motion_names[entry.motion]
+                self.outbox.put(RuntimeEvent(
+                    kind="program_step", accepted=True, seq=self.seq, t=float(self.osc.t),
+                    message=name + (f" at {entry.period:g} s" if entry.period is not None else ""),
+                    previous=previous, new=self.setpoint,
+                    request={"index": index, "t": entry.t, "motion": name,
+                             "period": entry.period}))
+            except Exception as exc:  # noqa: BLE001 - validated already; report and go on
+                self.outbox.put(RuntimeEvent(
+                    kind="program_step", accepted=False, seq=self.seq, t=float(self.osc.t),
+                    message=f"entries[{index}]: {exc}", previous=previous, new=previous))
+        if program.next_index >= len(entries):
+            program.state = "finished"
+            self.outbox.put(RuntimeEvent(
+                kind="program_end", accepted=True, seq=self.seq, t=float(self.osc.t),
+                message=f"program finished: {len(entries)} entries applied",
+                previous=self.setpoint, new=self.setpoint))
+
+    def _fault(self, message: str) -> None:
+        self.fault = True
+        header = self.shared.header
+        header[Header.FAULTS] += 1
+        now = time.monotonic()
+        if now - self._last_fault_report >= FAULT_REPORT_INTERVAL_S:
+            self._last_fault_report = now
+            self.outbox.put(RuntimeEvent(kind="fault", accepted=False, seq=self.seq,
+                                         t=float(self.osc.t), message=message,
+                                         request={"count": int(header[Header.FAULTS])}))
+
+    # ================================================================ off the tick
+    def prepare(self, command: Command) -> _Ready:
+        """Receiver thread: the expensive part of a command, before it reaches the tick."""
+        cpg = self._cpg
+        if isinstance(command, SwitchMotion):
+            cpg.prepare(self.motions[command.motion], self.limits, command.period)
+        elif isinstance(command, StartProgram):
+            for entry in command.entries:
+                cpg.prepare(self.motions[entry.motion], self.limits, entry.period)
+        elif isinstance(command, Resume) and self.resume_to is not None:
+            cpg.prepare(self.motions[self.resume_to.motion], self.limits, self.resume_to.period)
+        elif isinstance(command, Hold):
+            # the newest output, at most one loop period old, as the posture to hold
+            posture = cpg.ConstantMotion(self.y.copy(), name="hold")
+            cpg.prepare(posture, self.limits, None)
+            return _Ready(command, posture)
+        return _Ready(command)
+
+
+def _lock_memory() -> str:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+        return f"mlockall refused: {os.strerror(ctypes.get_errno())}"
+    return "memory locked (mlockall)"
+
+
+def _configure_process(settings: Any) -> list[str]:
+    """CPU affinity, SCHED_FIFO and mlockall as the settings ask; returns what happened."""
+    notes = []
+    if settings.loop_cpu is not None:
+        try:
+            os.sched_setaffinity(0, {settings.loop_cpu})
+            notes.append(f"pinned to CPU {settings.loop_cpu}")
+        except OSError as exc:
+            notes.append(f"CPU affinity {settings.loop_cpu} refused: {exc}")
+    if settings.loop_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.loop_priority))
+            notes.append(f"SCHED_FIFO priority {settings.loop_priority}")
+        except (OSError, AttributeError) as exc:
+            notes.append(f"SCHED_FIFO {settings.loop_priority} refused ({exc}); normal scheduling")
+        notes.append(_lock_memory())
+    return notes
+
+
+def _receiver(runtime: Runtime, conn: Any, loop: Any) -> None:
+    """Read commands until Shutdown; stop the loop when the API process goes away."""
+    parent = runtime.config.parent_pid
+    while True:
+        try:
+            if not conn.poll(PARENT_CHECK_S):
+                if os.getppid() != parent:
+                    break
+                continue
+            command = conn.recv()
+        except (EOFError, OSError):
+            break
+        try:
+            ready = runtime.prepare(command)
+        except Exception as exc:  # noqa: BLE001 - answer, do not die
+            runtime.outbox.put(Ack(id=getattr(command, "id", -1), accepted=False, seq=runtime.seq,
+                                   t=float(runtime.osc.t), message=f"refused: {exc}",
+                                   previous=runtime.setpoint, new=runtime.setpoint,
+                                   status_code=422))
+            continue
+        runtime.inbox.append(ready)
+        if isinstance(command, Shutdown):
+            return                  # the tick applies it and stops the loop
+    log.warning("the API process went away; the runtime stops")
+    runtime.stop_requested = True
+    loop.stop()
+
+
+def _sender(runtime: Runtime, conn: Any) -> None:
+    while True:
+        message = runtime.outbox.get()
+        if message is None:
+            return
+        try:
+            conn.send(message)
+        except (OSError, ValueError, EOFError):
+            return
+
+
+def runtime_main(config: RuntimeConfig, conn: Any) -> None:
+    """Entry point of the runtime process (`multiprocessing` spawn target)."""
+    from server.loop import FixedRateLoop
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.basicConfig(level=str(config.settings.get("log_level", "info")).upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    shared = SharedState.attach(config.shm_name)
+    runtime = Runtime(config, shared)
+    header = shared.header
+    header[Header.WRITER_PID] = os.getpid()
+    header[Header.GENERATION] = config.generation
+    settings = runtime.settings
+    sys.setswitchinterval(settings.switch_interval_s)
+
+    def tick(steps: int) -> None:
+        runtime.tick(steps)
+        if runtime.stop_requested:
+            loop.stop()
+
+    loop = FixedRateLoop(tick, settings.loop_rate, periods=shared.periods,
+                         work=shared.work, counters=header, index_at=Header.TIMING_INDEX,
+                         ticks_at=Header.TICKS, steps_at=Header.STEPS,
+                         overruns_at=Header.OVERRUNS, errors_at=Header.ERRORS,
+                         spin_s=settings.loop_spin_us * 1e-6,
+                         on_error=lambda exc: runtime._fault(f"loop tick raised {exc!r}"))
+
+    def on_term(signum: int, frame: Any) -> None:
+        runtime.stop_requested = True
+        loop.stop()
+
+    signal.signal(signal.SIGTERM, on_term)
+    notes = _configure_process(settings)
+    # everything built so far lives until exit: out of the collector's reach
+    gc.collect()
+    gc.freeze()
+    receiver = threading.Thread(target=_receiver, args=(runtime, conn, loop),
+                                name="icpg-runtime-commands", daemon=True)
+    sender = threading.Thread(target=_sender, args=(runtime, conn), name="icpg-runtime-acks",
+                              daemon=True)
+    sender.start()
+    receiver.start()
+    runtime.outbox.put(Ready(pid=os.getpid(), generation=config.generation))
+    log.info("runtime %d (generation %d) at %g Hz%s", os.getpid(), config.generation,
+             settings.loop_rate, "; " + "; ".join(notes) if notes else "")
+    try:
+        loop.run()
+    finally:
+        runtime.outbox.put(None)
+        sender.join(1.0)
+        shared.close()

@@ -1,0 +1,179 @@
+"""Reading the runtime's shared memory in the API process: frames, loop timing, the recording.
+
+`FrameReader.latest()` decodes the newest frame at most once per loop sequence number, however
+many threads and stream clients ask (a cheap integer read decides whether the cached copy is
+still the newest), so a hundred stream clients cost one decode per tick, not a hundred.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import threading
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from server.frame import STALE_AFTER_S, Frame
+from server.loop import LoopCounters, LoopTiming, timing_statistics
+from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID,
+                                   PROGRAM_STATES, PSI_MODES, Header, SharedState)
+
+#: Frame.motion while a posture is held.
+HOLD_MOTION = "hold"
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The newest frame and the runtime's state published with it.
+
+    gamma: phase gain. flags: FLAG_* bits. program_state: one of PROGRAM_STATES;
+    program_index: next entry; program_elapsed: program time, s. resume_motion / resume_period:
+    what Resume plays (None: nothing). psi_mode: "exact" | "saturated" | "unknown".
+    applied: id of the newest command applied. heartbeat_ns: monotonic time it was written.
+    """
+
+    frame: Frame
+    gamma: float
+    flags: int
+    program_state: str
+    program_index: int
+    program_elapsed: float
+    resume_motion: str | None
+    resume_period: float | None
+    psi_mode: str
+    applied: int
+    heartbeat_ns: int
+
+    @property
+    def held(self) -> bool:
+        return bool(self.flags & FLAG_HELD)
+
+    @property
+    def recovered(self) -> bool:
+        return bool(self.flags & FLAG_RECOVERED)
+
+    @property
+    def program_running(self) -> bool:
+        return bool(self.flags & FLAG_PROGRAM)
+
+
+class FrameReader:
+    """Decodes frames of `shared` with the library's `motion_names` (id order)."""
+
+    def __init__(self, shared: SharedState, motion_names: list[str]) -> None:
+        self.shared = shared
+        self.motion_names = list(motion_names)
+        self._row = np.empty(shared.layout.width)
+        self._lock = threading.Lock()
+        self._cached: Snapshot | None = None
+
+    def _name(self, code: float) -> str | None:
+        if not math.isfinite(code):
+            return None
+        index = int(code)
+        return HOLD_MOTION if index == HOLD_ID else self.motion_names[index]
+
+    def head(self) -> int:
+        return self.shared.head()
+
+    def latest(self) -> Snapshot | None:
+        """The newest frame (None before the first); never blocks the writer."""
+        cached = self._cached
+        head = self.shared.head()
+        if cached is not None and cached.frame.seq == head:
+            return cached
+        with self._lock:
+            cached = self._cached
+            if cached is not None and cached.frame.seq == self.shared.head():
+                return cached
+            row, L = self._row, self.shared.layout
+            seq = self.shared.read_latest(row)
+            if seq < 0:
+                return None
+            flags = int(row[L.FLAGS])
+            status = "fault" if flags & FLAG_FAULT else "held" if flags & FLAG_HELD else "ok"
+            period = float(row[L.PERIOD])
+            frame = Frame(seq=seq, t=float(row[L.T]), phase=float(row[L.PHASE]),
+                          motion=self._name(row[L.MOTION]) or HOLD_MOTION,
+                          period=None if math.isnan(period) else period,
+                          q=row[L.q].copy(), dq=row[L.dq].copy(), ddq=row[L.ddq].copy(),
+                          ee=row[L.ee].copy(), mq=row[L.mq].copy(), mdq=row[L.mdq].copy(),
+                          status=status, lyapunov=float(row[L.LYAPUNOV]))
+            resume_period = float(row[L.RESUME_PERIOD])
+            snapshot = Snapshot(
+                frame=frame, gamma=float(row[L.GAMMA]), flags=flags,
+                program_state=PROGRAM_STATES[int(row[L.PROGRAM_STATE])],
+                program_index=int(row[L.PROGRAM_INDEX]),
+                program_elapsed=float(row[L.PROGRAM_ELAPSED]),
+                resume_motion=self._name(row[L.RESUME_MOTION]),
+                resume_period=None if math.isnan(resume_period) else resume_period,
+                psi_mode=PSI_MODES[int(row[L.PSI_MODE])], applied=int(row[L.APPLIED]),
+                heartbeat_ns=int(self.shared.header[Header.HEARTBEAT_NS]))
+            self._cached = snapshot
+            return snapshot
+
+    def age_s(self) -> float:
+        """Wall time since the newest frame was written, s."""
+        return (time.monotonic_ns() - int(self.shared.header[Header.HEARTBEAT_NS])) * 1e-9
+
+    def stale(self) -> bool:
+        return self.age_s() > STALE_AFTER_S
+
+    def counters(self) -> LoopCounters:
+        h = self.shared.header
+        return LoopCounters(ticks=int(h[Header.TICKS]), steps=int(h[Header.STEPS]),
+                            overruns=int(h[Header.OVERRUNS]), errors=int(h[Header.ERRORS]))
+
+    def faults(self) -> int:
+        return int(self.shared.header[Header.FAULTS])
+
+    def timing(self, rate_hz: float) -> LoopTiming:
+        periods, work = self.shared.copy_timing()
+        return timing_statistics(periods, work, self.counters(), rate_hz)
+
+
+def with_status(frame: Frame, status: str) -> Frame:
+    """`frame` reported with another status (stale, dead)."""
+    return frame if frame.status == status else replace(frame, status=status)
+
+
+class SharedRecording:
+    """The runtime's recording ring as CSV (t, phase, motion, period, q, dq, ddq, ee, mq, mdq)."""
+
+    def __init__(self, shared: SharedState, joint_names: list[str], motion_names: list[str],
+                 rate: float) -> None:
+        self.shared = shared
+        self.joint_names = list(joint_names)
+        self.motion_names = list(motion_names)
+        self.rate = float(rate)
+
+    def header(self) -> list[str]:
+        cols = ["t", "phase", "motion", "period"]
+        for prefix in ("q", "dq", "ddq"):
+            cols += [f"{prefix}_{j}" for j in self.joint_names]
+        cols += ["ee_x", "ee_y", "ee_z"]
+        for prefix in ("mq", "mdq"):
+            cols += [f"{prefix}_{j}" for j in self.joint_names]
+        return cols
+
+    def snapshot(self, seconds: float | None = None) -> np.ndarray:
+        """Rows oldest first (optionally only the last `seconds` of CPG time)."""
+        data = self.shared.copy_recording()
+        if seconds is not None and data.shape[0]:
+            data = data[data[:, 0] >= data[-1, 0] - seconds]
+        return data
+
+    def to_csv(self, seconds: float | None = None) -> str:
+        """CSV text: header row, then one row per sample (period empty for a posture)."""
+        data = self.snapshot(seconds)
+        names = [HOLD_MOTION if int(code) == HOLD_ID else self.motion_names[int(code)]
+                 for code in data[:, 2]] if data.shape[0] else []
+        out = io.StringIO()
+        out.write(",".join(self.header()) + "\n")
+        for row, motion in zip(data.tolist(), names):
+            period = "" if math.isnan(row[3]) else repr(row[3])
+            rest = ",".join(map(repr, row[4:]))
+            out.write(f"{row[0]!r},{row[1]!r},{motion},{period},{rest}\n")
+        return out.getvalue()

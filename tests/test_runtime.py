@@ -1,0 +1,184 @@
+"""The runtime (server.runtime.process.Runtime) stepped in this process: commands applied at
+the next tick, programs paused by a hold, faults held, convergence, blended switches, and every
+frame published through the shared memory inside the limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cpg
+from server.config import Settings
+from server.runtime.commands import (Ack, CancelProgram, Hold, ProgramEntry, Resume,
+                                     RuntimeEvent, SetGamma, StartProgram, SwitchMotion)
+from server.runtime.shared import FLAG_FAULT, FLAG_HELD, HOLD_ID
+from tests.runtime_support import InProcessRuntime
+
+
+@pytest.fixture
+def rt(tmp_path):
+    runtime = InProcessRuntime(Settings(console=False, simulate=False,
+                                        history_path=tmp_path / "h.sqlite3"))
+    yield runtime
+    runtime.close()
+
+
+def acks(rt) -> list[Ack]:
+    return [m for m in rt.messages() if isinstance(m, Ack)]
+
+
+def periodic(rt) -> list[str]:
+    return [n for n in rt.names if "circle" in n]
+
+
+def test_a_command_is_applied_at_the_next_tick_and_acknowledged_with_its_seq(rt):
+    rt.tick(1, 10)
+    name = periodic(rt)[1]
+    command = SwitchMotion(id=rt.next_id(), motion=rt.id(name), period=8.0)
+    rt.send(command)
+    assert rt.reader.latest().frame.motion != name          # nothing before the tick
+    rt.tick()
+    [ack] = acks(rt)
+    assert ack.id == command.id and ack.accepted and ack.seq == 10
+    snap = rt.reader.latest()
+    assert snap.frame.motion == name and snap.frame.period == 8.0 and snap.applied == command.id
+    assert snap.frame.seq == 11
+
+
+def test_hold_pauses_a_program_and_resume_continues_it_where_it_paused(rt):
+    a, b = (rt.id(n) for n in periodic(rt)[:2])
+    rt.send(StartProgram(id=rt.next_id(), entries=(ProgramEntry(0.0, a, 10.0),
+                                                    ProgramEntry(0.5, b, 9.0))))
+    rt.tick(1, 200)                                         # 0.2 s of program time
+    rt.send(Hold(id=rt.next_id()))
+    rt.tick(1, 1000)                                        # 1 s held: the program waits
+    snap = rt.reader.latest()
+    assert snap.held and snap.frame.motion == "hold"
+    assert snap.program_state == "paused" and snap.program_index == 1
+    assert snap.program_elapsed == pytest.approx(0.2, abs=2e-3)
+    # a command while held changes what Resume plays, nothing moves
+    q_held = snap.frame.q.copy()
+    rt.send(SwitchMotion(id=rt.next_id(), motion=a, period=12.0, cancel_program=False))
+    rt.tick(1, 5)
+    snap = rt.reader.latest()
+    assert snap.held and snap.resume_period == 12.0
+    assert np.abs(snap.frame.q - q_held).max() < 1e-3
+    rt.send(Resume(id=rt.next_id()))
+    rt.tick(1, 250)                                         # program time 0.45 s
+    snap = rt.reader.latest()
+    assert not snap.held and snap.program_state == "running" and snap.frame.period == 12.0
+    rt.tick(1, 100)                                         # program time passes 0.5 s
+    snap = rt.reader.latest()
+    assert snap.program_state == "finished" and snap.frame.motion == periodic(rt)[1]
+    kinds = [m.kind for m in rt.messages() if isinstance(m, RuntimeEvent)]
+    assert kinds.count("program_step") == 2 and "program_end" in kinds
+
+
+def test_resume_when_not_holding_and_cancel_without_a_program_are_refused(rt):
+    rt.send(Resume(id=rt.next_id()))
+    rt.send(CancelProgram(id=rt.next_id(), reason="test"))
+    rt.tick()
+    refused = acks(rt)
+    assert [(a.accepted, a.status_code) for a in refused] == [(False, 409), (False, 409)]
+    assert "not holding" in refused[0].message
+
+
+def test_a_fault_holds_the_last_valid_output_and_is_flagged_and_reported(rt):
+    rt.tick(1, 50)
+    osc = rt.runtime.osc
+    real_step = osc.step
+    osc.step = lambda: (_ for _ in ()).throw(RuntimeError("injected fault"))
+    q_before = rt.reader.latest().frame.q.copy()
+    rt.tick(1, 20)
+    snap = rt.reader.latest()
+    assert snap.flags & FLAG_FAULT and snap.frame.status == "fault"
+    assert np.array_equal(snap.frame.q, q_before) and not snap.frame.dq.any()
+    faults = [m for m in rt.messages() if isinstance(m, RuntimeEvent) and m.kind == "fault"]
+    assert len(faults) == 1 and "injected fault" in faults[0].message   # rate-limited report
+    osc.step = lambda: cpg.StepStatus.NONFINITE
+    rt.tick()
+    assert rt.reader.latest().flags & FLAG_FAULT
+    osc.step = real_step
+    rt.tick(1, 5)
+    snap = rt.reader.latest()
+    assert not snap.flags & FLAG_FAULT and snap.frame.status == "ok"
+    assert np.isfinite(snap.frame.q).all()
+
+
+def test_the_lyapunov_value_falls_below_the_threshold_and_time_counts_steps(rt):
+    rt.send(SwitchMotion(id=rt.next_id(), motion=rt.id(periodic(rt)[0]), period=10.0))
+    rt.tick(500, 30)                                        # 15 s of CPG time
+    frame = rt.reader.latest().frame
+    assert frame.lyapunov < rt.runtime.settings.converged_threshold
+    assert frame.t == pytest.approx(15.0, abs=0.01)
+
+
+@pytest.mark.parametrize("blend", [0.0, 0.5])
+def test_a_blended_switch_keeps_the_acceleration_reference_continuous(tmp_path, blend):
+    rt = InProcessRuntime(Settings(console=False, simulate=False, switch_blend_s=blend,
+                                   history_path=tmp_path / "h.sqlite3"))
+    try:
+        names = periodic(rt)
+        rt.tick(1, 3000)
+        ddq = []
+        for k in range(200):
+            if k == 100:
+                rt.send(SwitchMotion(id=rt.next_id(), motion=rt.id(names[1]), period=5.0))
+            rt.tick()
+            ddq.append(rt.reader.latest().frame.ddq)
+        jumps = np.abs(np.diff(np.array(ddq), axis=0)).max(axis=1)
+        at_switch, elsewhere = jumps[98:102].max(), np.delete(jumps, range(98, 102)).max()
+        if blend:
+            assert at_switch < 3 * elsewhere + 1e-3
+        else:
+            assert at_switch > 10 * elsewhere
+    finally:
+        rt.close()
+
+
+def test_every_frame_is_finite_and_inside_the_limits_under_random_switches(rt):
+    rng = np.random.default_rng(7)
+    lim = rt.runtime.limits
+    names = periodic(rt)
+    qs, dqs = [], []
+    for k in range(40):
+        name = names[rng.integers(len(names))]
+        kind = rng.integers(4)
+        if kind == 0:
+            rt.send(Hold(id=rt.next_id()))
+        elif kind == 1:
+            rt.send(Resume(id=rt.next_id()))
+        elif kind == 2:
+            rt.send(SetGamma(id=rt.next_id(), gamma=float(rng.choice([0.0, 10.0]))))
+        else:
+            t_min = rt.runtime.motions[rt.id(name)].t_min(lim)
+            rt.send(SwitchMotion(id=rt.next_id(), motion=rt.id(name),
+                                 period=float(t_min * rng.uniform(1.02, 3.0))))
+        for _ in range(25):
+            rt.tick()
+            frame = rt.reader.latest().frame
+            qs.append(frame.q)
+            dqs.append(frame.dq)
+    q, dq = np.array(qs), np.array(dqs)
+    assert np.isfinite(q).all() and np.isfinite(dq).all()
+    assert (q > lim.lower).all() and (q < lim.upper).all()
+    assert (np.abs(dq) < lim.max_velocity).all()
+
+
+def test_a_recovered_runtime_holds_the_posture_it_is_given(tmp_path):
+    from server.runtime.commands import InitialState, Setpoint
+
+    q = (0.3, -0.4, 0.2, -1.0, 0.1, 0.5, -0.2)
+    rt = InProcessRuntime(Settings(console=False, simulate=False,
+                                   history_path=tmp_path / "h.sqlite3"),
+                          initial=InitialState(position=q, velocity=(0.0,) * 7,
+                                               setpoint=Setpoint(HOLD_ID, None, 10.0, held=True),
+                                               resume=Setpoint(0, 10.0, 10.0), recovered=True))
+    try:
+        rt.tick(1, 500)
+        snap = rt.reader.latest()
+        assert snap.held and snap.recovered and snap.flags & FLAG_HELD
+        assert np.abs(snap.frame.q - np.array(q)).max() < 1e-6
+        assert snap.resume_motion == rt.names[0]
+    finally:
+        rt.close()
