@@ -1,10 +1,11 @@
-"""`icpg serve`: the REST/websocket API (uvicorn, main thread), the CPG loop (background thread)
-and the therapist console (web.console, when installed).
+"""`icpg serve`: two processes. This one serves the REST/websocket API (uvicorn, main thread)
+and the therapist console (web.console); the runtime process it starts (server.runtime) runs
+the CPG loop, and is restarted holding the last posture if it dies.
 
 Every Settings field is a flag (`--loop-rate 500`, `--no-simulate`, ...) and an environment
 variable (`ICPG_LOOP_RATE=500`); a flag beats the variable, which beats the default. SIGINT and
-SIGTERM stop the server gracefully: uvicorn closes the port, then the console and the loop
-stop and the history is flushed.
+SIGTERM stop the server gracefully: uvicorn closes the port, then the console stops, the
+runtime process stops, its shared memory is unlinked and the history is closed.
 """
 
 from __future__ import annotations
@@ -66,21 +67,34 @@ def settings_from_args(argv: list[str]) -> Settings:
 
 
 def _start_console(controller: Any, settings: Settings) -> Any:
+    """Start the therapist console when asked, and tell `/api/health` about it either way.
+
+    Returns the running console, or None with --no-console. Raises when the console was asked
+    for and cannot start (not importable, port taken, ...): `icpg serve` then exits non-zero.
+    """
+    report = getattr(controller, "set_console_status", None)
     if not settings.console:
+        if report is not None:
+            report(False, False, "disabled with --no-console", None)
         return None
     try:
         from web.console import Console
-    except ImportError as exc:
-        log.warning("console not started: web.console is not importable (%s); serving the API only", exc)
-        return None
-    try:
-        console = Console(controller, settings.host, settings.console_port)
+
+        console = Console(controller, settings.console_host, settings.console_port,
+                          token=settings.token, allowed_origins=list(settings.console_origins),
+                          allowed_hosts=list(getattr(settings, "allowed_hosts", []) or []),
+                          max_message_bytes=settings.console_max_message_bytes)
         console.start()
-    except Exception:  # noqa: BLE001 - the API keeps serving without the console
-        log.exception("console could not start on %s:%d; serving the API only",
-                      settings.host, settings.console_port)
-        return None
-    log.info("console on http://%s:%d", settings.host, settings.console_port)
+    except Exception as exc:
+        reason = f"{type(exc).__name__}: {exc}"
+        log.error("console could not start on %s:%d: %s", settings.console_host,
+                  settings.console_port, reason)
+        if report is not None:
+            report(True, False, reason, None)
+        raise RuntimeError(f"the console could not start on {settings.console_host}:"
+                           f"{settings.console_port}: {reason}") from exc
+    if report is not None:
+        report(True, True, None, console.url)
     return console
 
 
@@ -92,7 +106,6 @@ def main(argv: list[str] | None = None) -> int:
     from server.app import make_server
     from server.controller import Controller
 
-    sys.setswitchinterval(settings.switch_interval_s)
     try:
         controller = Controller(settings)
     except Exception as exc:  # noqa: BLE001 - one clear line, not a traceback
@@ -105,14 +118,25 @@ def main(argv: list[str] | None = None) -> int:
         controller.stop()
         return 2
     # uvicorn re-raises the signal it caught once it has shut down; these handlers make that
-    # re-raise harmless so the cleanup below runs (loop stopped, history flushed)
+    # re-raise harmless so the cleanup below runs (runtime stopped, history closed)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: log.info("signal %d: shutting down", signum))
-    controller.start()
-    console = _start_console(controller, settings)
-    # everything built so far lives until shutdown: move it out of the cyclic collector's
-    # reach, so a full collection (which runs in whichever thread triggers it, the loop
-    # thread included) stays short
+    try:
+        controller.start()
+    except Exception as exc:  # noqa: BLE001
+        print(f"icpg serve: the runtime process did not start: {exc}", file=sys.stderr)
+        sock.close()
+        controller.stop()
+        return 2
+    try:
+        console = _start_console(controller, settings)
+    except Exception as exc:  # noqa: BLE001
+        print(f"icpg serve: the console could not start: {exc}; fix it, or serve the API "
+              "alone with --no-console", file=sys.stderr)
+        sock.close()
+        controller.stop()
+        return 2
+    # everything built so far lives until shutdown: out of the cyclic collector's reach
     gc.collect()
     gc.freeze()
     try:
@@ -125,5 +149,5 @@ def main(argv: list[str] | None = None) -> int:
             except Exception:  # noqa: BLE001
                 log.exception("console did not stop cleanly")
         controller.stop()
-        log.info("stopped; history flushed to %s", settings.history_path)
+        log.info("stopped")
     return 0 if server.started else 1

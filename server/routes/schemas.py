@@ -12,6 +12,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.records import (CommandResult, LoopTiming, MotionInfo, ProgramEntryResolved,  # noqa: F401
+                            ProgramResult, ProgramStatus, ProgramSummary, Setpoint, State)
+
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Period = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0,
                                 description="period the motion is played at, s")]
@@ -55,59 +58,47 @@ class ProgramRequest(_Request):
         {"t": 26, "period": 7}, {"t": 48, "motion": "vertical_circle", "period": 7}]}]})
 
 
-class Setpoint(BaseModel):
-    motion: str
-    period: float | None
-    gamma: float
-    held: bool
-
-
-class CommandResult(BaseModel):
-    accepted: bool
-    kind: str
-    message: str
-    changed: list[str]
-    previous: Setpoint
-    new: Setpoint
-    t: float = Field(description="CPG time at which the change was applied, s")
-    seq: int = Field(description="loop sequence number at which the change was applied")
-
-
-class ProgramEntryResolved(BaseModel):
-    t: float
-    motion: str
-    period: float | None
-
-
-class ProgramStatus(BaseModel):
-    state: Literal["none", "running", "finished", "cancelled"]
-    entries: list[ProgramEntryResolved]
-    next_index: int
-    elapsed: float
-    client: str | None
-    next_t: float | None
-
-
-class ProgramResult(BaseModel):
-    accepted: bool = True
-    message: str = ""
-    program: ProgramStatus
-
-
 class Error(BaseModel):
     detail: Any = Field(description="one line saying what was wrong and what is allowed "
                                     "(a list of errors for malformed bodies)")
     model_config = ConfigDict(extra="allow")
 
 
+class RuntimeHealth(BaseModel):
+    alive: bool = Field(description="the runtime process (the CPG loop) runs")
+    pid: int | None
+    generation: int = Field(description="0 for the first runtime, +1 per restart after a crash")
+    restarts: int
+
+
+class HistoryHealth(BaseModel):
+    writable: bool
+    reason: str | None
+
+
+class ConsoleHealth(BaseModel):
+    requested: bool
+    running: bool
+    reason: str | None
+    url: str | None
+
+
 class Health(BaseModel):
     status: Literal["ok", "degraded"]
     reasons: list[str]
     loop_alive: bool
+    runtime: RuntimeHealth
+    history: HistoryHealth
+    console: ConsoleHealth
+    loop_overrun_share: float = Field(description="share of the loop's periods over its timing "
+                                                  "window that overran (0..1)")
     faults: int
     last_fault: dict[str, Any] | None
     time: float
     stream_clients: int
+    warnings: list[str] = Field(
+        default_factory=list, description="settings that expose the robot (e.g. a non-loopback "
+                                          "bind without ICPG_TOKEN); logged at start too")
 
 
 class Limits(BaseModel):
@@ -136,64 +127,6 @@ class Robot(BaseModel):
     loop_rate: float
     max_gamma: float
     max_period: float
-
-
-class MotionInfo(BaseModel):
-    name: str
-    kind: Literal["periodic", "posture"]
-    nominal_period: float | None
-    t_min: float
-    description: str
-
-
-class LoopTiming(BaseModel):
-    target_rate_hz: float
-    rate_hz: float
-    mean_period_ms: float
-    p99_period_ms: float
-    max_period_ms: float
-    p99_period_error_ms: float
-    mean_work_ms: float
-    p99_work_ms: float
-    ticks: int
-    steps: int
-    overruns: int
-    skipped: int
-    errors: int
-    window: int
-
-
-class ProgramSummary(BaseModel):
-    state: str
-    next_index: int
-    elapsed: float
-    next_t: float | None
-    length: int
-
-
-class State(BaseModel):
-    time: float = Field(description="CPG time, s")
-    seq: int
-    phase: float = Field(description="CPG phase phi, s")
-    motion: str
-    period: float | None
-    gamma: float
-    mode: Literal["AS", "AOS"]
-    held: bool
-    resume_motion: str | None
-    resume_period: float | None
-    q: list[float] = Field(description="reference position, rad")
-    dq: list[float] = Field(description="reference velocity, rad/s")
-    ddq: list[float] = Field(description="reference acceleration, rad/s^2")
-    ee: list[float] = Field(description="end-effector position of the reference, m")
-    mq: list[float] = Field(description="measured (simulated) position, rad")
-    mdq: list[float] = Field(description="measured (simulated) velocity, rad/s")
-    lyapunov: float
-    converged: bool
-    converged_threshold: float
-    psi_mode: str
-    program: ProgramSummary
-    loop: LoopTiming
 
 
 class HistoryItem(BaseModel):
