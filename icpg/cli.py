@@ -7,6 +7,7 @@ Each subcommand lives with the package it belongs to and is imported only when i
     icpg motions build [--robot iiwa|biped]    -> motions.cli
     icpg scenario rehab|biped|biped-modes -o DIR -> motions.scenarios
     icpg serve [--host H] [--port P] ...       -> server.cli
+    icpg db status|upgrade|export|import|backup -> server.storage.cli
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "motions": ("motions.cli", "build or list the motion library"),
     "scenario": ("motions.scenarios", "run one of the paper's experiments and write CSV + figures"),
     "serve": ("server.cli", "start the REST/websocket service and the therapist console"),
+    "db": ("server.storage.cli", "the history database: status, upgrade, export, import, backup"),
 }
 
 

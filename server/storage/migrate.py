@@ -77,6 +77,13 @@ def sqlite_backup(path: Path, label: str) -> Path:
     `<stem>.before-<label>-<UTC time>.sqlite3` in the same folder; returns the copy's path."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     target = path.with_name(f"{path.stem}.before-{label}-{stamp}.sqlite3")
+    copy_sqlite(path, target)
+    return target
+
+
+def copy_sqlite(path: Path, target: Path) -> None:
+    """A consistent copy of the SQLite file at `path` in `target` (SQLite's online backup: safe
+    while a server writes it)."""
     source = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
     try:
         dest = sqlite3.connect(target)
@@ -86,7 +93,6 @@ def sqlite_backup(path: Path, label: str) -> Path:
             dest.close()
     finally:
         source.close()
-    return target
 
 
 def upgrade(engine: Engine, *, station: str, sqlite_path: Path | None = None) -> UpgradeResult:
