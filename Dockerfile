@@ -40,9 +40,10 @@ RUN --mount=type=bind,target=/context \
     fi; \
     useradd --create-home --uid 10001 --user-group --shell /usr/sbin/nologin icpg; \
     install -d -o icpg -g icpg /home/icpg/data
-# Install the package and its dependencies into /opt/icpg. The sources are copied out of the
-# read-only context (pip builds in the source tree). The C++ headers that Pinocchio's wheels ship
-# for compiling against them (~200 MB) are removed: nothing compiles at run time.
+# Install the package and its dependencies into /opt/icpg: a plain `pip install .`, as on any
+# machine. The sources are copied out of the read-only context (pip builds in the source tree).
+# The C++ headers that Pinocchio's wheels ship for compiling against them (~200 MB) are removed:
+# nothing compiles C++ at run time.
 RUN --mount=type=bind,target=/context \
     set -eu; \
     export PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1; \
@@ -54,21 +55,42 @@ RUN --mount=type=bind,target=/context \
     (cd /context && tar -c --exclude="./${WHEELHOUSE:-wheelhouse}" .) | tar -x -C /tmp/src; \
     python3 -m venv /opt/icpg; \
     /opt/icpg/bin/pip install --quiet /tmp/src; \
-    /opt/icpg/bin/pip install --quiet --no-deps -r /tmp/src/requirements-nodeps.txt; \
     rm -rf /tmp/src /opt/icpg/lib/python3.11/site-packages/cmeel.prefix/include; \
-    /opt/icpg/bin/python -c "import cpg, motions.robots, server.app, web.console"; \
+    /opt/icpg/bin/python -c "import cpg, motions.robots, server.app, web.console, web.robot_view"; \
     /opt/icpg/bin/icpg --help >/dev/null
+
+# numba's cache, compiled now so a new container serves at once (otherwise every new container
+# compiles the CPG kernel first, about 20 s): the service itself is started once, on loopback,
+# and stopped as soon as /api/health says its loop runs (the runtime compiles every kernel the
+# loop calls before it starts). NUMBA_CPU_NAME=generic (here and at run time) makes the cache
+# valid on any x86-64 CPU, not only the build machine's; the files go to NUMBA_CACHE_DIR.
+ENV NUMBA_CACHE_DIR=/home/icpg/.cache/numba \
+    NUMBA_CPU_NAME=generic \
+    MPLCONFIGDIR=/home/icpg/.cache/matplotlib
+RUN set -eu; \
+    warm=$(mktemp -d); \
+    /opt/icpg/bin/icpg serve --host 127.0.0.1 --port 18765 --no-console \
+      --history "$warm/history.sqlite3" > "$warm/serve.log" 2>&1 & pid=$!; \
+    ok=; for i in $(seq 1 600); do \
+      if /opt/icpg/bin/python -c "import json, sys, urllib.request; h = json.load(urllib.request.urlopen('http://127.0.0.1:18765/api/health', timeout=2)); sys.exit(0 if h.get('loop_alive') else 1)" 2>/dev/null; then ok=1; break; fi; \
+      kill -0 $pid 2>/dev/null || break; sleep 0.5; \
+    done; \
+    kill -TERM $pid 2>/dev/null || true; wait $pid || true; \
+    if [ -z "$ok" ]; then echo "the warm-up service never became healthy:" >&2; cat "$warm/serve.log" >&2; exit 1; fi; \
+    rm -rf "$warm"; \
+    test -n "$(find "$NUMBA_CACHE_DIR" -name '*.nbi' | head -1)" || { echo "no numba cache in $NUMBA_CACHE_DIR" >&2; exit 1; }; \
+    chown -R icpg:icpg /home/icpg/.cache
 
 ENV PATH=/opt/icpg/bin:$PATH \
     PYTHONUNBUFFERED=1 \
-    MPLCONFIGDIR=/home/icpg/.cache/matplotlib \
-    NUMBA_CACHE_DIR=/home/icpg/.cache/numba \
     ICPG_HISTORY_PATH=/home/icpg/data/icpg-history.sqlite3
 USER icpg
 WORKDIR /home/icpg
 EXPOSE 8000 8080
 # python:3.11-slim has no curl; the check is a few lines of the image's own Python, on the API
 # port the service was given (ICPG_PORT, default 8000).
-HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
+HEALTHCHECK --interval=30s --timeout=5s --start-period=15s --retries=3 \
   CMD ["python3", "-c", "import os, sys, urllib.request; url = 'http://127.0.0.1:%s/api/health' % os.environ.get('ICPG_PORT', '8000'); sys.exit(0 if urllib.request.urlopen(url, timeout=4).status == 200 else 1)"]
-CMD ["icpg", "serve", "--host", "0.0.0.0"]
+# Both the API and the console listen on every interface of the container (loopback inside a
+# container is unreachable through `-p`); set ICPG_TOKEN, which both then ask for.
+CMD ["icpg", "serve", "--host", "0.0.0.0", "--console-host", "0.0.0.0"]

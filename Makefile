@@ -1,5 +1,5 @@
 # Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing
-# (or when pyproject.toml / requirements-nodeps.txt changed since the last install).
+# (or when pyproject.toml changed since the last install): a plain `pip install -e '.[test,bench]'`.
 #   make serve ARGS='--port 9000'                  flags for `icpg serve`
 #   make test PYTEST_ARGS='-m "not container and not slow"'   the fast loop (no podman, no clone)
 PYTHON ?= python3
@@ -9,11 +9,10 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: serve test venv bench container-smoke wheelhouse clean
 
-$(STAMP): pyproject.toml requirements-nodeps.txt
+$(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,bench]'
-	$(PY) -m pip install --quiet --no-deps -r requirements-nodeps.txt
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -5,7 +5,7 @@
     docker build --build-arg WHEELHOUSE=wheelhouse -t icpg .      # no network needed now
 
 It reads the requirements from pyproject.toml ([build-system].requires and
-[project].dependencies) and requirements-nodeps.txt (installed with --no-deps), and runs
+[project].dependencies: the image runs a plain `pip install .`) and runs
 `pip download --only-binary=:all:` for CPython 3.11 on manylinux x86_64 by default (what
 python:3.11-slim runs), so the image never compiles anything and needs no compiler.
 Run it on any machine that reaches a package index (or a mirror pip is configured for), then
@@ -33,13 +33,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def requirements(repo: Path = REPO) -> tuple[list[str], list[str]]:
-    """(requirements resolved with their dependencies, requirements installed --no-deps)."""
+def requirements(repo: Path = REPO) -> list[str]:
+    """Every requirement the image's `pip install .` resolves: build system, then dependencies."""
     project = tomllib.loads((repo / "pyproject.toml").read_text())
-    with_deps = list(project["build-system"]["requires"]) + list(project["project"]["dependencies"])
-    no_deps = [line.split("#", 1)[0].strip()
-               for line in (repo / "requirements-nodeps.txt").read_text().splitlines()]
-    return with_deps, [line for line in no_deps if line]
+    return list(project["build-system"]["requires"]) + list(project["project"]["dependencies"])
 
 
 def system_packages(repo: Path = REPO) -> list[str]:
@@ -80,24 +77,20 @@ def download(dest: Path, *, python_version: str = "3.11", platform: str | None =
              pip: list[str] | None = None, log=print) -> None:
     """`pip download` the image's wheels into DEST (created if missing)."""
     dest.mkdir(parents=True, exist_ok=True)
-    with_deps, no_deps = requirements()
     pip = pip or [sys.executable, "-m", "pip"]
     target = ["--only-binary=:all:", "--python-version", python_version]
     if platform:
         target += ["--platform", platform]
     with tempfile.TemporaryDirectory() as tmp:
         reqs = Path(tmp) / "requirements.txt"
-        reqs.write_text("\n".join(with_deps) + "\n")
-        nodeps = Path(tmp) / "nodeps.txt"
-        nodeps.write_text("\n".join(no_deps) + "\n")
-        for extra, req_file in (([], reqs), (["--no-deps"], nodeps)):
-            cmd = [*pip, "download", "--quiet", "--disable-pip-version-check", "--dest", str(dest),
-                   *target, *extra, "-r", str(req_file)]
-            proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-            if proc.returncode != 0:
-                noise = "is neither a file nor a directory"   # this machine's mirror config
-                lines = [ln for ln in proc.stdout.splitlines() if noise not in ln]
-                raise RuntimeError(f"pip download failed ({proc.returncode}):\n" + "\n".join(lines[-40:]))
+        reqs.write_text("\n".join(requirements()) + "\n")
+        cmd = [*pip, "download", "--quiet", "--disable-pip-version-check", "--dest", str(dest),
+               *target, "-r", str(reqs)]
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if proc.returncode != 0:
+            noise = "is neither a file nor a directory"   # this machine's mirror config
+            lines = [ln for ln in proc.stdout.splitlines() if noise not in ln]
+            raise RuntimeError(f"pip download failed ({proc.returncode}):\n" + "\n".join(lines[-40:]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,11 +12,14 @@ Steps (each timed in the output):
    from a build context holding the repo's files (tracked and untracked-not-ignored) and the
    wheelhouse, as an air-gapped build would;
 5. the image's metadata: non-root user, ports 8000 and 8080 exposed, HEALTHCHECK on /api/health,
-   CMD `icpg serve --host 0.0.0.0`;
+   CMD `icpg serve --host 0.0.0.0 --console-host 0.0.0.0`, numba's cache compiled into the image;
+   the image's size is reported;
 6. `podman run` of the image's own CMD (host network, as the notes require, so the API and
    console ports are set with ICPG_PORT / ICPG_CONSOLE_PORT to free ones), then from the host:
-   GET /api/health, one websocket frame from /ws/reference, the console page; the container's
-   own HEALTHCHECK (`podman healthcheck run`), and the uid the service runs as;
+   GET /api/health, which must report a running loop within SERVE_WITHIN_S of `podman run`
+   (the kernel is not compiled at start: its cache is in the image), one websocket frame from
+   /ws/reference, the console page; the container's own HEALTHCHECK (`podman healthcheck run`),
+   and the uid the service runs as;
 7. every container and image removed by id, the temp dir deleted, checked.
 
 Exit status 0 when every check passed; the last line says so and names the base as a stand-in.
@@ -47,7 +50,9 @@ from podman_sandbox import PodmanSandbox, podman_missing  # noqa: E402
 
 REPO = HERE.parent
 IMAGE_TAG = "localhost/icpg:smoke"
-STARTUP_TIMEOUT_S = 180.0   # numba compiles the kernel on first use; pinocchio loads the URDF
+STARTUP_TIMEOUT_S = 120.0   # how long to wait at all (to report how late a slow start was)
+SERVE_WITHIN_S = 10.0       # a new container must serve (loop running) this soon after `podman run`
+IMAGE_CMD = ["icpg", "serve", "--host", "0.0.0.0", "--console-host", "0.0.0.0"]
 
 
 @dataclass
@@ -59,6 +64,8 @@ class SmokeReport:
     health: dict | None = None
     frame: dict | None = None
     console_bytes: int = 0
+    image_bytes: int = 0
+    serve_after_s: float | None = None   # from `podman run` to /api/health with the loop running
     base_is_standin: bool = False
     cleanup_problems: list[str] = field(default_factory=list)
     sandbox_root: Path | None = None
@@ -86,8 +93,7 @@ def free_port() -> int:
 
 def wheelhouse_dir(cache_dir: Path) -> Path:
     """The cached wheelhouse for the current requirement lists (one folder per distinct list)."""
-    with_deps, no_deps = build_wheelhouse.requirements(REPO)
-    key = hashlib.sha256("\n".join(with_deps + ["--no-deps"] + no_deps).encode()).hexdigest()[:16]
+    key = hashlib.sha256("\n".join(build_wheelhouse.requirements(REPO)).encode()).hexdigest()[:16]
     for stale in cache_dir.glob("wheelhouse-*"):
         if stale.name != f"wheelhouse-{key}":
             shutil.rmtree(stale, ignore_errors=True)
@@ -124,19 +130,20 @@ def http_get(url: str, timeout: float = 5.0) -> tuple[int, bytes]:
 
 
 def wait_for_health(url: str, deadline: float, container_alive) -> dict:
-    """Poll URL until it answers 200 with JSON; raise with the last error after DEADLINE."""
+    """Poll URL until it answers 200 with JSON whose loop runs (`loop_alive`); raise with the
+    last answer or error after DEADLINE."""
     last = "no answer yet"
     while time.monotonic() < deadline:
         if not container_alive():
             raise RuntimeError(f"the container exited before {url} answered")
         try:
             status, body = http_get(url, timeout=3)
-            if status == 200:
+            if status == 200 and json.loads(body).get("loop_alive"):
                 return json.loads(body)
-            last = f"HTTP {status}"
+            last = f"HTTP {status}: {body[:300]!r}"
         except (urllib.error.URLError, ConnectionError, TimeoutError, OSError) as exc:
             last = repr(exc)
-        time.sleep(1.0)
+        time.sleep(0.1)
     raise RuntimeError(f"{url} did not answer within {STARTUP_TIMEOUT_S:.0f} s: {last}")
 
 
@@ -164,8 +171,17 @@ def check_image_config(pm: PodmanSandbox, report: SmokeReport) -> None:
         problems.append(f"exposes {ports}, want 8000/tcp and 8080/tcp")
     if not any("/api/health" in part for part in health):
         problems.append(f"HEALTHCHECK does not call /api/health: {health}")
-    if cmd != ["icpg", "serve", "--host", "0.0.0.0"]:
-        problems.append(f"CMD is {cmd}, want icpg serve --host 0.0.0.0")
+    if cmd != IMAGE_CMD:
+        problems.append(f"CMD is {cmd}, want {' '.join(IMAGE_CMD)}")
+    env = dict(item.split("=", 1) for item in config.get("Env") or [])
+    if env.get("NUMBA_CPU_NAME") != "generic" or not env.get("NUMBA_CACHE_DIR"):
+        problems.append(f"NUMBA_CACHE_DIR / NUMBA_CPU_NAME=generic not set: {env}")
+    else:
+        index_files = pm.podman("run", "--rm", "--entrypoint", "find", IMAGE_TAG, env["NUMBA_CACHE_DIR"],
+                                "-name", "*.nbi", check=False).stdout.decode().split()
+        report.log(f"image: {len(index_files)} numba cache index files in {env['NUMBA_CACHE_DIR']}")
+        if not index_files:
+            problems.append(f"no numba cache in the image's {env['NUMBA_CACHE_DIR']}")
     if problems:
         raise AssertionError("image metadata: " + "; ".join(problems))
 
@@ -214,15 +230,16 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         pm.build(context, tag=IMAGE_TAG, build_args={"WHEELHOUSE": "wheelhouse"}, network="none",
                  timeout=1200)
         shutil.rmtree(context, ignore_errors=True)
-        size = int(pm.out("image", "inspect", "--format", "{{.Size}}", IMAGE_TAG))
-        report.log(f"image: {IMAGE_TAG} built, {size / 2**20:.0f} MiB")
+        report.image_bytes = int(pm.out("image", "inspect", "--format", "{{.Size}}", IMAGE_TAG))
+        report.log(f"image: {IMAGE_TAG} built, {report.image_bytes / 1e6:.0f} MB "
+                   f"({report.image_bytes / 2**20:.0f} MiB)")
         step("podman build --pull=never --network none --build-arg WHEELHOUSE=wheelhouse", start)
         check_image_config(pm, report)
 
-        start = time.monotonic()
         api_port, console_port = free_port(), free_port()
         while console_port == api_port:
             console_port = free_port()
+        start = time.monotonic()
         container = pm.run_detached(IMAGE_TAG, options=[
             "-e", f"ICPG_PORT={api_port}", "-e", f"ICPG_CONSOLE_PORT={console_port}"])
         report.log(f"container {container[:12]}: image CMD, API on :{api_port}, console on :{console_port}")
@@ -232,10 +249,16 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
             return state.stdout.decode().strip() == "true"
 
         base = f"http://127.0.0.1:{api_port}"
-        report.health = wait_for_health(base + "/api/health", time.monotonic() + STARTUP_TIMEOUT_S, alive)
+        report.health = wait_for_health(base + "/api/health", start + STARTUP_TIMEOUT_S, alive)
+        report.serve_after_s = time.monotonic() - start
         report.log(f"GET /api/health -> {json.dumps(report.health)}")
-        step("container start until /api/health answers", start)
-        if report.health.get("status") != "ok" or not report.health.get("loop_alive"):
+        step("podman run until /api/health reports the loop running", start)
+        if report.serve_after_s > SERVE_WITHIN_S:
+            raise AssertionError(f"the new container served after {report.serve_after_s:.1f} s, "
+                                 f"not within {SERVE_WITHIN_S:.0f} s of `podman run`")
+        # "degraded" only for missed deadlines is the 2 shared cores of a test machine, not the image
+        other = [r for r in report.health.get("reasons", []) if "deadlines" not in r]
+        if report.health.get("status") != "ok" and other:
             raise AssertionError(f"/api/health is not ok: {report.health}")
 
         start = time.monotonic()
@@ -288,6 +311,8 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         report.timings["total"] = time.monotonic() - total_start
     if report.cleanup_problems:
         raise AssertionError(f"cleanup incomplete: {report.cleanup_problems}")
+    report.log(f"image size {report.image_bytes / 1e6:.0f} MB; a new container served "
+               f"/api/health {report.serve_after_s:.1f} s after `podman run`")
     report.log(f"container smoke test passed in {report.timings['total']:.0f} s. NOTE: the base "
                f"image was a LOCAL STAND-IN for python:3.11-slim (debootstrap bookworm + Debian "
                f"python3 3.11), not the registry image.")

@@ -1,13 +1,21 @@
-"""Fresh clone: the README's two commands work from nothing in a new directory.
+"""Fresh clone and fresh install: the README's commands work from nothing in a new directory.
 
-Clones the repository (its committed HEAD) into a temp dir, then
+`test_fresh_clone_make_test_then_make_serve` clones the repository (its committed HEAD) into a
+temp dir, then
 1. `make test PYTEST_ARGS=tests/test_packaging.py` there: .venv is created from nothing, the
    project and its extras are installed, and pytest runs (one cheap module: the suite is not run
    inside itself);
 2. `make serve ARGS='--port P --console-port Q ...'` there, until /api/health answers `ok` and
    the console page loads; then SIGTERM to its process group.
-About 1-2 minutes (the .venv install from the local package mirror / pip cache is most of it);
-marked `slow`. Under CI=true a missing git checkout is a failure, elsewhere a skip.
+
+`test_pip_install_in_a_fresh_venv_shows_the_robot` is what a new user does: `python3 -m venv`,
+`pip install .` (not editable, from a clone of HEAD, dependencies from the package index pip is
+configured for), then `icpg serve` from that venv in an empty folder, and headless Chromium
+shows the console with the robot drawn (screenshots in artifacts/fresh-venv-*.png).
+
+About 1-3 minutes each (the installs from the local package mirror / pip cache are most of it);
+marked `slow` (the second also `browser`). Under CI=true a missing git checkout or Chromium is a
+failure, elsewhere a skip.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -50,7 +59,8 @@ def _get(url: str) -> tuple[int, bytes]:
         return response.status, response.read()
 
 
-def test_fresh_clone_make_test_then_make_serve(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def _clone_head(dest: Path) -> Path:
+    """`git clone` of this checkout's HEAD into DEST (skip, or fail under CI, without one)."""
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if head.returncode != 0:
@@ -58,8 +68,46 @@ def test_fresh_clone_make_test_then_make_serve(tmp_path: Path, capsys: pytest.Ca
         if os.environ.get("CI") == "true":
             pytest.fail(message)
         pytest.skip(message)
-    clone = tmp_path / "icpg"
-    subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)], check=True)
+    subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(dest)], check=True)
+    return dest
+
+
+def _serving(health: dict) -> bool:
+    """The loop runs and, where /api/health reports the console, the console runs too."""
+    console = health.get("console")
+    return bool(health.get("loop_alive")) and (not isinstance(console, dict) or bool(console.get("running")))
+
+
+def _wait_for_health(url: str, process: subprocess.Popen, log_path: Path, timeout: float) -> dict:
+    """Poll URL until it answers 200 with the loop (and console) running; fail with the log."""
+    last = "no answer"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            status, body = _get(url)
+            if status == 200 and _serving(json.loads(body)):
+                return json.loads(body)
+            last = f"HTTP {status}: {body[:300]!r}"
+        except (urllib.error.URLError, OSError) as exc:
+            last = repr(exc)
+        time.sleep(0.5)
+    pytest.fail(f"{url} did not report a running loop ({last}; exit {process.poll()}); "
+                f"log:\n{log_path.read_text()[-3000:]}")
+
+
+def _stop_group(process: subprocess.Popen) -> None:
+    """SIGTERM to the process group started with start_new_session=True, SIGKILL if it lingers."""
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=10)
+
+
+def test_fresh_clone_make_test_then_make_serve(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    clone = _clone_head(tmp_path / "icpg")
     assert not (clone / ".venv").exists()
     env = _clean_env()
     timings: dict[str, float] = {}
@@ -112,3 +160,84 @@ def test_fresh_clone_make_test_then_make_serve(tmp_path: Path, capsys: pytest.Ca
                 server.wait(timeout=10)
     with capsys.disabled():
         print("\n[fresh clone] " + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
+
+
+@pytest.mark.browser
+def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from tests.console_support import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, pixel_std
+
+    if not CHROMIUM.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the browser tests, but {CHROMIUM} is missing")
+        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
+    from playwright import sync_api as playwright_sync
+
+    clone = _clone_head(tmp_path / "icpg")
+    env = _clean_env()
+    python3 = shutil.which("python3", path=env["PATH"])
+    assert python3, "no python3 on PATH"
+    venv = tmp_path / "venv"
+    timings: dict[str, float] = {}
+    start = time.monotonic()
+    subprocess.run([python3, "-m", "venv", str(venv)], check=True, env=env, timeout=120)
+    proc = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet",
+                           "--disable-pip-version-check", str(clone)],
+                          cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, timeout=1200)
+    timings["python3 -m venv + pip install . (not editable)"] = time.monotonic() - start
+    noise = "is neither a file nor a directory"   # this machine's pip mirror config
+    output = "\n".join(line for line in proc.stdout.splitlines() if noise not in line)
+    assert proc.returncode == 0, f"pip install . failed:\n{output[-4000:]}"
+
+    # the installed copy is what runs (not the clone's or this checkout's sources), and it has no
+    # hidden dependency: yourdfpy (the old robot view's) is not there
+    empty = tmp_path / "elsewhere"
+    empty.mkdir()
+    where = subprocess.run([str(venv / "bin" / "python"), "-c",
+                            "import importlib.util, web.robot_view; print(web.robot_view.__file__); "
+                            "print(importlib.util.find_spec('yourdfpy'))"],
+                           cwd=empty, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True, timeout=120)
+    assert where.returncode == 0, where.stdout
+    module_file, yourdfpy = where.stdout.split()[-2:]
+    assert Path(module_file).is_relative_to(venv), module_file
+    assert yourdfpy == "None"
+
+    api_port, console_port = _free_port(), _free_port()
+    log_path = tmp_path / "serve.log"
+    start = time.monotonic()
+    with open(log_path, "w") as log:
+        server = subprocess.Popen(
+            [str(venv / "bin" / "icpg"), "serve", "--port", str(api_port), "--console-port",
+             str(console_port), "--history", str(tmp_path / "history.sqlite3")],
+            cwd=empty, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True)
+    try:
+        health = _wait_for_health(f"http://127.0.0.1:{api_port}/api/health", server, log_path, 240)
+        timings["icpg serve until /api/health reports the loop"] = time.monotonic() - start
+        ARTIFACTS.mkdir(exist_ok=True)
+        with playwright_sync.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
+            try:
+                page = browser.new_page(viewport={"width": 1200, "height": 800})
+                page.goto(f"http://127.0.0.1:{console_port}/")
+                canvas = page.locator("canvas").first
+                canvas.wait_for(state="visible", timeout=30000)
+                # the meshes (about 1 MB) and a few postures reach the page, then it is drawn
+                time.sleep(6)
+                page.screenshot(path=str(ARTIFACTS / "fresh-venv-console.png"))
+                canvases = page.locator("canvas")
+                areas = [(b["width"] * b["height"]) if (b := canvases.nth(i).bounding_box()) else 0
+                         for i in range(canvases.count())]
+                scene = canvases.nth(areas.index(max(areas)))
+                shot = scene.screenshot()
+                (ARTIFACTS / "fresh-venv-canvas.png").write_bytes(shot)
+            finally:
+                browser.close()
+        spread = pixel_std(shot)
+        with capsys.disabled():
+            print(f"\n[fresh venv] canvas grey-level std {spread:.3f}; "
+                  + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
+        assert spread > 0.03, f"the scene canvas looks blank (grey-level std {spread:.4f})"
+    finally:
+        _stop_group(server)

@@ -31,8 +31,6 @@ def _requirement_lists() -> dict[str, list[str]]:
     lists = {"dependencies": PYPROJECT["project"]["dependencies"]}
     for extra, reqs in PYPROJECT["project"].get("optional-dependencies", {}).items():
         lists[f"optional-dependencies.{extra}"] = reqs
-    _, no_deps = build_wheelhouse.requirements(REPO)
-    lists["requirements-nodeps.txt"] = no_deps
     return lists
 
 
@@ -74,7 +72,7 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
     """The project's wheel, built from a clean copy of its files (never from the work tree, whose
     stale build/ folder setuptools would reuse, and which other processes may be writing)."""
     src, out = tmp_path_factory.mktemp("src"), tmp_path_factory.mktemp("wheel")
-    for rel in ["pyproject.toml", "README.md", "requirements-nodeps.txt", *_repo_files(_package_dirs())]:
+    for rel in ["pyproject.toml", "README.md", *_repo_files(_package_dirs())]:
         (src / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(REPO / rel, src / rel)
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
@@ -146,9 +144,15 @@ def test_dockerfile_contract() -> None:
     assert sorted(" ".join(by_kind["EXPOSE"]).split()) == ["8000", "8080"]
     (healthcheck,) = by_kind["HEALTHCHECK"]
     assert "/api/health" in healthcheck and "ICPG_PORT" in healthcheck
-    assert by_kind["CMD"][-1] == '["icpg", "serve", "--host", "0.0.0.0"]'
+    assert by_kind["CMD"][-1] == '["icpg", "serve", "--host", "0.0.0.0", "--console-host", "0.0.0.0"]'
     installs = " ".join(by_kind["RUN"])
-    assert "requirements-nodeps.txt" in installs and "PIP_NO_INDEX=1" in installs
+    # one plain install of the project (no second, --no-deps list), from the wheelhouse if given
+    assert "PIP_NO_INDEX=1" in installs and "--no-deps" not in installs
+    assert re.findall(r"pip install [^;]*", installs) == ["pip install --quiet /tmp/src"]
+    # numba's cache is compiled at build time by the service itself, for any x86-64 CPU
+    env = " ".join(by_kind["ENV"])
+    assert "NUMBA_CPU_NAME=generic" in env and "NUMBA_CACHE_DIR=" in env
+    assert "icpg serve --host 127.0.0.1" in installs and ".nbi" in installs
 
 
 def test_dockerfile_system_packages_parse() -> None:
@@ -172,7 +176,7 @@ def test_dockerignore_keeps_what_the_build_needs() -> None:
     patterns = [ln.strip() for ln in (REPO / ".dockerignore").read_text().splitlines()
                 if ln.strip() and not ln.strip().startswith("#")]
     assert not any(p.startswith("!") for p in patterns), "negations are not handled by this test"
-    needed = ["pyproject.toml", "README.md", "requirements-nodeps.txt", "wheelhouse/x.whl",
+    needed = ["pyproject.toml", "README.md", "wheelhouse/x.whl",
               *[f for f in _repo_files(_package_dirs())]]
     kept_out = [p for p in needed if _ignored(p, patterns)]
     assert not kept_out, f".dockerignore excludes files the image build needs: {kept_out[:10]}"
@@ -180,12 +184,29 @@ def test_dockerignore_keeps_what_the_build_needs() -> None:
         assert _ignored(heavy, patterns), f"{heavy} would be sent to the image build"
 
 
-def test_wheelhouse_requirements_cover_pyproject() -> None:
-    with_deps, no_deps = build_wheelhouse.requirements(REPO)
-    assert set(PYPROJECT["project"]["dependencies"]) <= set(with_deps)
-    assert set(PYPROJECT["build-system"]["requires"]) <= set(with_deps)
-    assert no_deps and all(LOWER_BOUNDED.match(r) for r in no_deps)
+def test_wheelhouse_requirements_are_pyprojects() -> None:
+    assert build_wheelhouse.requirements(REPO) == (PYPROJECT["build-system"]["requires"]
+                                                   + PYPROJECT["project"]["dependencies"])
+
+
+def test_makefile_is_one_plain_install() -> None:
+    """`make` installs the project as any user would: pip with the extras the README promises,
+    nothing beside it, and reinstalls when pyproject.toml changes."""
     makefile = (REPO / "Makefile").read_text()
-    assert "--no-deps -r requirements-nodeps.txt" in makefile
-    # the Makefile installs exactly the extras the README promises
-    assert re.search(r"pip install .*-e " + re.escape(shlex.quote(".[test,bench]")), makefile)
+    recipe = [line for line in makefile.splitlines() if line.startswith("\t")]
+    installs = [m for line in recipe for m in re.findall(r"pip install [^\n]*", line)]
+    assert installs == ["pip install --quiet --upgrade pip",
+                        "pip install --quiet -e " + shlex.quote(".[test,bench]")], installs
+    assert re.search(r"^\$\(STAMP\): pyproject\.toml$", makefile, re.M)
+
+
+def test_nothing_needs_yourdfpy_or_a_second_requirements_list() -> None:
+    """`pip install .` is the whole product: no requirements file beside pyproject.toml, and no
+    module of the packages imports a library pyproject.toml does not declare (yourdfpy was one)."""
+    assert not list(REPO.glob("requirements*.txt"))
+    names = " ".join(PYPROJECT["project"]["dependencies"]).lower()
+    assert "yourdfpy" not in names
+    sources = [REPO / f for f in _repo_files(_package_dirs()) if f.endswith(".py")]
+    importing = [str(p.relative_to(REPO)) for p in sources
+                 if re.search(r"^\s*(import|from)\s+yourdfpy\b", p.read_text(), re.M)]
+    assert not importing, f"modules importing yourdfpy: {importing}"
