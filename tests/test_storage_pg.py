@@ -1,0 +1,94 @@
+"""The store on PostgreSQL: the server killed (`pg_ctl stop -m immediate`) in the middle of a
+burst of writes, then restarted; an export moved from a station's SQLite file into PostgreSQL."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from server.config import Settings
+from server.storage import Event, History, StorageError
+from tests.pg_support import pg_cluster  # noqa: F401 - the session fixture
+
+
+def test_server_killed_mid_burst_refuses_then_recovers_losing_nothing_acknowledged(pg_cluster):
+    url = pg_cluster.create_database("killed_mid_burst")
+    history = History.from_settings(Settings(console=False, database_url=url, station="clinic-1",
+                                             history_retention_days=0, storage_timeout_s=2))
+    acked: dict[int, int] = {}
+    refused: list[str] = []
+    stop = threading.Event()
+
+    def burst() -> None:
+        i = 0
+        while not stop.is_set():
+            try:
+                row = history.record(Event(kind="command", accepted=True, client="burst",
+                                           message=f"cmd {i}"))
+            except StorageError as exc:
+                refused.append(str(exc))
+                time.sleep(0.02)
+            else:
+                acked[i] = row            # acknowledged only once record returned
+            i += 1
+
+    writer = threading.Thread(target=burst)
+    writer.start()
+    try:
+        deadline = time.monotonic() + 30
+        while len(acked) < 50 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(acked) >= 50
+        pg_cluster.stop_immediate()
+        while not refused and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert refused, "writes while the server is down must raise"
+        time.sleep(0.3)
+        ok, reason = history.status()
+        assert ok is False and "127.0.0.1" in reason and "killed_mid_burst" in reason, reason
+        assert "\n" not in refused[0] and "killed_mid_burst" in refused[0]
+        down_acks = len(acked)
+        pg_cluster.start()
+        while history.status()[0] is False and time.monotonic() < deadline + 30:
+            time.sleep(0.05)
+        assert history.status() == (True, None)
+        while len(acked) < down_acks + 50 and time.monotonic() < deadline + 30:
+            time.sleep(0.01)
+        assert len(acked) >= down_acks + 50, "writes must succeed again after the restart"
+    finally:
+        stop.set()
+        writer.join(30)
+    items = history.page(limit=100000)["items"]
+    stored = {int(i["message"].split()[1]): i["id"] for i in items}
+    missing = sorted(set(acked) - set(stored))
+    assert not missing, f"acknowledged but lost: {missing[:10]} of {len(acked)}"
+    assert all(stored[i] == row for i, row in acked.items())
+    history.close()
+
+
+def test_a_station_file_moves_into_the_clinic_database(pg_cluster, tmp_path, capsys):
+    from server.storage.cli import main
+
+    sqlite_path = tmp_path / "station.sqlite3"
+    local = History.from_settings(Settings(console=False, history_path=sqlite_path,
+                                           station="robot-3", history_retention_days=0))
+    for i in range(30):
+        local.record(Event(kind="command", accepted=i % 2 == 0, client="c", message=f"m{i}",
+                           request={"i": i, "text": "Ärztin ✓"}, status_code=200 if i % 2 == 0 else 422))
+    local.record_refusal(Event(kind="auth", accepted=False, client="x", status_code=401))
+    local.close()
+    export = tmp_path / "station.json"
+    assert main(["--history", str(sqlite_path), "export", "-o", str(export)]) == 0
+    url = pg_cluster.create_database("clinic_import")
+    assert main(["--database-url", url, "import", str(export)]) == 0
+    assert "events 31" in capsys.readouterr().out
+    clinic = History.from_settings(Settings(console=False, database_url=url, station="robot-3",
+                                            history_retention_days=0))
+    try:
+        page = clinic.page(limit=100)
+        assert page["total"] == 31
+        assert [i["message"] for i in page["items"][1:4]] == ["m29", "m28", "m27"]
+        assert page["items"][-1]["request"] == {"i": 0, "text": "Ärztin ✓"}
+        assert clinic.page(accepted=False, limit=100)["total"] == 16
+    finally:
+        clinic.close()
