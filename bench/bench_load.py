@@ -1,19 +1,32 @@
-"""Load benchmark of the reference stream: N websocket clients at R Hz against the 1 kHz loop.
+"""Load benchmark of the service: the 1 kHz loop (in its runtime process) under stream clients,
+console viewers, heavy reads, and the latency of a command.
 
-Starts `icpg serve` as a subprocess (no console, simulated robot on), then for each N in
---clients opens N websocket clients in a separate client process, lets them read for --seconds
-and prints, per N:
+Starts `icpg serve` as a subprocess (console on, simulated robot on, no token), then runs, one
+after the other, each for --seconds:
 
-- the loop's p99 period error |period - dt| (ms) and its largest period, over the run,
-- overruns (ticks whose work ended after the next deadline) and skipped deadlines in the run,
-- frames delivered per client (min / mean) against rate * seconds, and the delivered share,
-- CPU use of the server process and of the client process (% of one core),
-- the machine's load average (this machine may be shared: read the figures with it).
+1. `idle`: nothing connected;
+2. `3v+N`: 3 console viewers (websocket clients on the console port that receive what a
+   browser's page would: the scene and GUI messages) and N stream clients at --rate Hz, for each
+   N in --clients;
+3. `heavy`: 3 viewers, 100 stream clients and four parallel `/api/recording.csv` downloads,
+   repeated for the whole phase;
+4. `ack`: --commands period changes over REST while a 1 kHz stream client watches: the time from
+   sending the command to its 200, and from the 200 to the first frame showing the new period.
 
-Targets (issue 4), at 50 clients: p99 period error < 1 ms, no overruns, >= 95 % of frames.
+For each phase it prints the loop's p99 |period - dt| and largest period over the phase (the
+timing window is set to the phase length), overruns (ticks whose work ended after the next
+deadline) per 10,000 periods, frames delivered per stream client, the CPU use of the API
+process, of the runtime process and of the client process, and the machine's load average.
+The figures of the old design (the loop as a thread beside uvicorn and the console, measured
+on the same kind of machine) are printed for comparison.
 
-    .venv/bin/python bench/bench_load.py                      # 10, 50, 100 clients, 100 Hz, 30 s
-    .venv/bin/python bench/bench_load.py --clients 50 --seconds 10
+Targets (issue 10), 2-core machine, default scheduling: <= 1 overrun in 10,000 periods and p99
+|period - dt| <= 0.25 ms with 3 viewers and 100 clients, and the same under heavy reads; >= 99 %
+of frames to each of 100 clients; 200 clients served with no error; acknowledgement to a
+visible change within 5 ms p99.
+
+    .venv/bin/python bench/bench_load.py                       # 30 s phases, 10/50/100/200
+    .venv/bin/python bench/bench_load.py --seconds 10 --clients 100
 """
 
 from __future__ import annotations
@@ -25,143 +38,275 @@ import multiprocessing as mp
 import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import psutil
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.server_support import ServerProcess  # noqa: E402
+from tests.server_support import ServerProcess, free_port  # noqa: E402
+
+#: The old design (loop thread in the API's interpreter), measured on the 2-core machine.
+OLD_DESIGN = [
+    ("idle", "0.84 ms", "0.7 % (70 per 10k)"),
+    ("3 viewers + 100 clients", "2.5 ms", "5.0 % (500 per 10k)"),
+    ("heavy reads (4 x recording.csv)", "stalls of up to 846 ms", "-"),
+]
 
 
-def _client_process(url: str, count: int, seconds: float, conn, nice: int) -> None:
-    """Open `count` clients, report 'connected', read for `seconds`, report the counts."""
+def _client_process(stream_url: str, console_url: str | None, clients: int, viewers: int,
+                    seconds: float, conn) -> None:
+    """Open the clients, report 'connected', read for `seconds`, report what arrived."""
+    import viser
     from websockets.asyncio.client import connect
 
-    if nice:
-        os.nice(nice)
-
     async def main() -> None:
-        sockets = [await connect(url, max_size=2**20, ping_interval=None) for _ in range(count)]
-        frames = [0] * count
-        gaps = [0] * count
-        window = [float("inf"), float("inf")]        # counting starts at "go"
+        streams = [await connect(stream_url, max_size=2**20, ping_interval=None)
+                   for _ in range(clients)]
+        views = [await connect(console_url, max_size=2**26, ping_interval=None,
+                               subprotocols=[f"viser-v{viser.__version__}"])
+                 for _ in range(viewers)] if console_url else []
+        frames = [0] * clients
+        view_bytes = [0] * len(views)
+        errors: list[str] = []
+        window = [float("inf"), float("inf")]
         stop = asyncio.Event()
 
-        async def read(i: int, ws) -> None:
-            last = None
-            while not stop.is_set():                 # read from the start: nothing piles up
+        async def read_stream(i: int, ws) -> None:
+            while not stop.is_set():
+                try:
+                    await asyncio.wait_for(ws.recv(), 0.5)
+                except (asyncio.TimeoutError, TimeoutError):
+                    continue
+                except Exception as exc:  # noqa: BLE001
+                    errors.append(repr(exc))
+                    return
+                if window[0] <= time.monotonic() < window[1]:
+                    frames[i] += 1
+
+        async def read_view(i: int, ws) -> None:
+            while not stop.is_set():
                 try:
                     message = await asyncio.wait_for(ws.recv(), 0.5)
                 except (asyncio.TimeoutError, TimeoutError):
                     continue
-                now = time.monotonic()
-                if not window[0] <= now < window[1]:
-                    continue
-                seq = json.loads(message)["seq"]
-                if last is not None:
-                    gaps[i] = max(gaps[i], seq - last)
-                last = seq
-                frames[i] += 1
+                except Exception as exc:  # noqa: BLE001
+                    errors.append(f"viewer: {exc!r}")
+                    return
+                view_bytes[i] += len(message)
 
-        readers = [asyncio.create_task(read(i, ws)) for i, ws in enumerate(sockets)]
+        tasks = [asyncio.create_task(read_stream(i, ws)) for i, ws in enumerate(streams)]
+        tasks += [asyncio.create_task(read_view(i, ws)) for i, ws in enumerate(views)]
         conn.send("connected")
         await asyncio.get_running_loop().run_in_executor(None, conn.recv)   # go
         window[0] = time.monotonic()
         window[1] = window[0] + seconds
         await asyncio.sleep(seconds + 0.05)
         stop.set()
-        await asyncio.gather(*readers)
-        conn.send({"frames": frames, "max_gap": gaps})
-        for ws in sockets:
+        await asyncio.gather(*tasks)
+        conn.send({"frames": frames, "view_bytes": view_bytes, "errors": errors})
+        for ws in streams + views:
             await ws.close()
 
     asyncio.run(main())
 
 
-def _cpu_seconds(proc: psutil.Process) -> float:
-    t = proc.cpu_times()
+def _cpu(proc: psutil.Process | None) -> float:
+    if proc is None:
+        return 0.0
+    try:
+        t = proc.cpu_times()
+    except psutil.Error:
+        return 0.0
     return t.user + t.system
 
 
-def run_one(srv: ServerProcess, clients: int, rate: float, seconds: float, nice: int) -> dict:
-    url = f"{srv.ws_url}/ws/reference?rate={rate:g}"
-    parent, child = mp.Pipe()
-    worker = mp.get_context("spawn").Process(target=_client_process, args=(url, clients, seconds, child, nice))
-    worker.start()
-    if not parent.poll(60) or parent.recv() != "connected":
-        raise RuntimeError("clients did not connect")
-    time.sleep(1.0)                                   # let the connections settle
-    server_proc = psutil.Process(srv.process.pid)
-    client_proc = psutil.Process(worker.pid)
-    http = httpx.Client(base_url=srv.base_url, timeout=10)
-    before = http.get("/api/state").json()["loop"]
-    cpu_s0, cpu_c0, wall0 = _cpu_seconds(server_proc), _cpu_seconds(client_proc), time.monotonic()
-    parent.send("go")
-    result = parent.recv()
-    wall = time.monotonic() - wall0
-    cpu_s1, cpu_c1 = _cpu_seconds(server_proc), _cpu_seconds(client_proc)
-    after = http.get("/api/state").json()["loop"]
-    http.close()
-    worker.join(30)
+class Service:
+    """`icpg serve` with its console, and handles on its two processes."""
+
+    def __init__(self, tmp: str, seconds: float, loop_rate: float) -> None:
+        self.console_port = free_port()
+        self.srv = ServerProcess("--rate", f"{loop_rate:g}", "--history", f"{tmp}/history.sqlite3",
+                                 "--log-level", "warning", "--console",
+                                 "--console-port", str(self.console_port),
+                                 env={"ICPG_TIMING_WINDOW_S": f"{seconds:g}"})
+        self.srv.start()
+        health = httpx.get(f"{self.srv.base_url}/api/health").json()
+        self.api = psutil.Process(self.srv.process.pid)
+        self.runtime = psutil.Process(health["runtime"]["pid"])
+        self.console_ok = bool(health.get("console", {}).get("running"))
+
+    def loop(self) -> dict:
+        return httpx.get(f"{self.srv.base_url}/api/state", timeout=10).json()["loop"]
+
+    def stop(self) -> None:
+        self.srv.stop()
+
+
+def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, seconds: float,
+              heavy: bool = False) -> dict:
+    srv = svc.srv
+    stream_url = f"{srv.ws_url}/ws/reference?rate={rate:g}"
+    console_url = f"ws://127.0.0.1:{svc.console_port}" if viewers and svc.console_ok else None
+    worker = parent = None
+    if clients or console_url:
+        parent, child = mp.Pipe()
+        worker = mp.get_context("spawn").Process(
+            target=_client_process, args=(stream_url, console_url, clients, viewers, seconds, child))
+        worker.start()
+        if not parent.poll(120) or parent.recv() != "connected":
+            raise RuntimeError(f"{name}: clients did not connect")
+        time.sleep(1.0)
+    client_proc = psutil.Process(worker.pid) if worker else None
+    downloads = {"count": 0, "bytes": 0, "errors": 0}
+    stop = threading.Event()
+
+    def download() -> None:
+        with httpx.Client(base_url=srv.base_url, timeout=60) as http:
+            while not stop.is_set():
+                try:
+                    r = http.get("/api/recording.csv")
+                    downloads["count"] += 1
+                    downloads["bytes"] += len(r.content)
+                    downloads["errors"] += r.status_code != 200
+                except httpx.HTTPError:
+                    downloads["errors"] += 1
+
+    before = svc.loop()
+    cpu0 = (_cpu(svc.api), _cpu(svc.runtime), _cpu(client_proc), time.monotonic())
+    downloaders = [threading.Thread(target=download) for _ in range(4 if heavy else 0)]
+    for d in downloaders:
+        d.start()
+    if parent is not None:
+        parent.send("go")
+        result = parent.recv()
+    else:
+        time.sleep(seconds)
+        result = {"frames": [], "view_bytes": [], "errors": []}
+    stop.set()
+    for d in downloaders:
+        d.join(60)
+    wall = time.monotonic() - cpu0[3]
+    cpu1 = (_cpu(svc.api), _cpu(svc.runtime), _cpu(client_proc))
+    after = svc.loop()
+    if worker is not None:
+        worker.join(30)
+    periods = after["steps"] - before["steps"]
     frames = result["frames"]
     expected = rate * seconds
     return {
-        "clients": clients, "rate": rate, "seconds": seconds,
+        "phase": name, "clients": clients, "viewers": len(result["view_bytes"]),
         "p99_period_error_ms": after["p99_period_error_ms"], "max_period_ms": after["max_period_ms"],
-        "mean_period_ms": after["mean_period_ms"], "p99_work_ms": after["p99_work_ms"],
-        "overruns": after["overruns"] - before["overruns"],
-        "skipped": after["skipped"] - before["skipped"],
-        "frames_min": min(frames), "frames_mean": sum(frames) / len(frames), "expected": expected,
-        "delivered": sum(frames) / (len(frames) * expected), "max_seq_gap": max(result["max_gap"]),
-        "server_cpu": 100 * (cpu_s1 - cpu_s0) / wall, "client_cpu": 100 * (cpu_c1 - cpu_c0) / wall,
-        "load": os.getloadavg()[0],
+        "overruns": after["overruns"] - before["overruns"], "periods": periods,
+        "per_10k": 1e4 * (after["overruns"] - before["overruns"]) / max(periods, 1),
+        "frames_min": min(frames) if frames else None,
+        "delivered_min": min(frames) / expected if frames else None,
+        "view_kib_s": sum(result["view_bytes"]) / 1024 / seconds if result["view_bytes"] else 0,
+        "errors": result["errors"][:3], "error_count": len(result["errors"]),
+        "downloads": downloads,
+        "cpu_api": 100 * (cpu1[0] - cpu0[0]) / wall, "cpu_runtime": 100 * (cpu1[1] - cpu0[1]) / wall,
+        "cpu_clients": 100 * (cpu1[2] - cpu0[2]) / wall, "load": os.getloadavg()[0],
     }
+
+
+async def _ack_latency(srv: ServerProcess, commands: int) -> dict:
+    """REST period changes watched by a 1 kHz stream client."""
+    from websockets.asyncio.client import connect
+
+    sent_to_200, ok_to_visible = [], []
+    async with connect(f"{srv.ws_url}/ws/reference?rate=1000", ping_interval=None) as ws, \
+            httpx.AsyncClient(base_url=srv.base_url, timeout=10) as http:
+        state = (await http.get("/api/motions")).json()
+        circle = next(m for m in state if m["name"] == "horizontal_circle")
+        periods = [circle["t_min"] * 1.5 + 0.1 * k for k in range(commands)]
+
+        async def watch(period: float) -> float:
+            while True:
+                frame = json.loads(await ws.recv())
+                if frame["period"] == period:
+                    return time.perf_counter()
+
+        await http.post("/api/command", json={"motion": "horizontal_circle", "period": 10.0})
+        for period in periods:
+            while True:                                  # drain what is queued
+                try:
+                    await asyncio.wait_for(ws.recv(), 0.002)
+                except (asyncio.TimeoutError, TimeoutError):
+                    break
+            watcher = asyncio.create_task(watch(period))
+            t0 = time.perf_counter()
+            r = await http.post("/api/command", json={"period": period})
+            t1 = time.perf_counter()
+            assert r.status_code == 200, r.text
+            seen = await asyncio.wait_for(watcher, 5)
+            sent_to_200.append(t1 - t0)
+            ok_to_visible.append(max(0.0, seen - t1))
+            await asyncio.sleep(0.05)
+    ms = 1e3
+    return {"commands": commands,
+            "sent_to_200_p50_ms": float(np.percentile(sent_to_200, 50)) * ms,
+            "sent_to_200_p99_ms": float(np.percentile(sent_to_200, 99)) * ms,
+            "ok_to_visible_p50_ms": float(np.percentile(ok_to_visible, 50)) * ms,
+            "ok_to_visible_p99_ms": float(np.percentile(ok_to_visible, 99)) * ms}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--clients", default="10,50,100", help="comma-separated client counts")
+    parser.add_argument("--clients", default="10,50,100,200", help="comma-separated client counts")
+    parser.add_argument("--viewers", type=int, default=3, help="console viewers in each phase")
     parser.add_argument("--rate", type=float, default=100.0, help="stream rate per client, Hz")
-    parser.add_argument("--seconds", type=float, default=30.0, help="duration of each run, s")
+    parser.add_argument("--seconds", type=float, default=30.0, help="duration of each phase, s")
     parser.add_argument("--loop-rate", type=float, default=1000.0, help="CPG loop rate, Hz")
-    parser.add_argument("--loop-priority", type=int, default=0,
-                        help="SCHED_FIFO priority of the server's loop thread (0 = normal)")
-    parser.add_argument("--nice", type=int, default=0,
-                        help="niceness added to the server and client processes (negative needs "
-                             "root: a bigger CPU share on a shared machine)")
+    parser.add_argument("--commands", type=int, default=200, help="commands in the ack phase")
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
-    counts = [int(c) for c in args.clients.split(",")]
+    counts = [int(c) for c in args.clients.split(",") if c]
+    results = []
     with tempfile.TemporaryDirectory() as tmp:
-        srv = ServerProcess("--rate", f"{args.loop_rate:g}", "--history", f"{tmp}/history.sqlite3",
-                            "--log-level", "warning", "--loop-priority", str(args.loop_priority),
-                            env={"ICPG_TIMING_WINDOW_S": f"{args.seconds:g}"}, nice=args.nice).start()
+        svc = Service(tmp, args.seconds, args.loop_rate)
         try:
             time.sleep(2.0)
-            idle = httpx.get(f"{srv.base_url}/api/state").json()["loop"]
-            print(f"machine: {psutil.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; "
-                  f"loop priority {args.loop_priority}, nice {args.nice}; "
-                  f"idle loop before the runs: p99 period error {idle['p99_period_error_ms']:.3f} ms, "
-                  f"{idle['overruns']} overruns so far")
-            header = (f"{'clients':>7} {'p99 err ms':>10} {'max ms':>7} {'overruns':>8} {'skipped':>7} "
-                      f"{'frames/client min/mean (of N)':>30} {'delivered':>9} {'max gap':>7} "
-                      f"{'server CPU':>10} {'client CPU':>10} {'load':>5}")
-            print(header)
-            results = []
-            for count in counts:
-                r = run_one(srv, count, args.rate, args.seconds, args.nice)
+            print(f"machine: {psutil.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} "
+                  f"at start; default scheduling; console {'on' if svc.console_ok else 'NOT running'}; "
+                  f"{args.seconds:g} s per phase, streams at {args.rate:g} Hz")
+            print(f"{'phase':>10} {'p99 err ms':>10} {'max ms':>7} {'overruns':>8} {'per 10k':>7} "
+                  f"{'frames/client min (of N)':>24} {'delivered':>9} {'viewer KiB/s':>12} "
+                  f"{'errors':>6} {'CPU api/runtime/clients':>24} {'load':>5}")
+            phases = [("idle", 0, 0, False)] + [(f"3v+{n}", n, args.viewers, False) for n in counts]
+            phases.append(("heavy", 100, args.viewers, True))
+            for name, clients, viewers, heavy in phases:
+                r = run_phase(svc, name, clients, viewers, args.rate, args.seconds, heavy)
                 results.append(r)
-                frames = f"{r['frames_min']}/{r['frames_mean']:.0f} (of {r['expected']:.0f})"
-                print(f"{count:>7} {r['p99_period_error_ms']:>10.3f} {r['max_period_ms']:>7.2f} "
-                      f"{r['overruns']:>8} {r['skipped']:>7} {frames:>30} {100 * r['delivered']:>8.1f}% "
-                      f"{r['max_seq_gap']:>7} {r['server_cpu']:>9.0f}% {r['client_cpu']:>9.0f}% "
-                      f"{r['load']:>5.2f}", flush=True)
+                frames = (f"{r['frames_min']} (of {args.rate * args.seconds:.0f})"
+                          if r["frames_min"] is not None else "-")
+                delivered = f"{100 * r['delivered_min']:.1f}%" if r["delivered_min"] is not None else "-"
+                cpu = f"{r['cpu_api']:.0f}/{r['cpu_runtime']:.0f}/{r['cpu_clients']:.0f} %"
+                print(f"{name:>10} {r['p99_period_error_ms']:>10.3f} {r['max_period_ms']:>7.2f} "
+                      f"{r['overruns']:>8} {r['per_10k']:>7.2f} {frames:>24} {delivered:>9} "
+                      f"{r['view_kib_s']:>12.0f} {r['error_count']:>6} {cpu:>24} {r['load']:>5.2f}",
+                      flush=True)
+                if r["errors"]:
+                    print(f"{'':>10} errors: {r['errors']}")
+                if heavy:
+                    d = r["downloads"]
+                    print(f"{'':>10} heavy reads: {d['count']} recording.csv downloads "
+                          f"({d['bytes'] / 2**20:.0f} MiB, {d['errors']} errors) during the phase")
+            ack = asyncio.run(_ack_latency(svc.srv, args.commands))
+            results.append({"phase": "ack", **ack})
+            print(f"{'ack':>10} {ack['commands']} commands: sent -> 200 p50 "
+                  f"{ack['sent_to_200_p50_ms']:.2f} ms, p99 {ack['sent_to_200_p99_ms']:.2f} ms; "
+                  f"200 -> visible in a 1 kHz stream p50 {ack['ok_to_visible_p50_ms']:.2f} ms, "
+                  f"p99 {ack['ok_to_visible_p99_ms']:.2f} ms")
         finally:
-            srv.stop()
+            svc.stop()
+    print("\nthe old design (loop thread beside uvicorn and the console), same machine:")
+    for phase, p99, overruns in OLD_DESIGN:
+        print(f"  {phase:>32}: p99 |period - dt| {p99}, overruns {overruns}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

@@ -353,6 +353,8 @@ class Controller:
                 "runtime": {"alive": runtime_alive,
                             "pid": supervisor.pid if supervisor else None,
                             "generation": supervisor.generation if supervisor else -1,
+                            "shared_memory": supervisor.shared.name if supervisor else None,
+                            "died_at": supervisor.died_at if supervisor else None,
                             "restarts": supervisor.deaths if supervisor else 0},
                 "history": {"writable": writable, "reason": why},
                 "console": console,

@@ -68,6 +68,9 @@ class RuntimeHealth(BaseModel):
     alive: bool = Field(description="the runtime process (the CPG loop) runs")
     pid: int | None
     generation: int = Field(description="0 for the first runtime, +1 per restart after a crash")
+    shared_memory: str | None = Field(description="name of the frame segment (under /dev/shm)")
+    died_at: float | None = Field(description="CLOCK_MONOTONIC time (s) at which the last runtime "
+                                              "death was noticed; null if none")
     restarts: int
 
 
