@@ -57,11 +57,17 @@ def wait_for(condition: Callable[[], Any], timeout: float, what: str, interval: 
 class ConsoleService:
     """`python -m icpg.cli serve` with the console on, on free loopback ports.
 
+    Args:
+        workdir: folder for the history and the log.
+        args: more `icpg serve` flags.
+        token: ICPG_TOKEN of the service (sent by `post`/`put`), or None.
+
     Attributes (after `start()`): api_url ("http://127.0.0.1:PORT"), console_url (the page).
     """
 
-    def __init__(self, workdir: Path, *args: str) -> None:
+    def __init__(self, workdir: Path, *args: str, token: str | None = None) -> None:
         self.workdir = workdir
+        self.token = token
         self.api_port = free_port()
         self.api_url = f"http://127.0.0.1:{self.api_port}"
         self.console_url = ""
@@ -77,6 +83,9 @@ class ConsoleService:
 
     def start(self, timeout: float = 90.0) -> "ConsoleService":
         env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        env.pop("ICPG_TOKEN", None)
+        if self.token is not None:
+            env["ICPG_TOKEN"] = self.token
         with open(self.log_path, "wb") as out:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "icpg.cli", "serve", *self.args], cwd=REPO, env=env,
@@ -103,7 +112,7 @@ class ConsoleService:
 
     def get(self, path: str) -> Any:
         """GET a JSON resource of the API (path like "/api/state"), raising on an error status."""
-        response = httpx.get(f"{self.api_url}{path}", timeout=5.0)
+        response = httpx.get(f"{self.api_url}{path}", timeout=5.0, headers=self._headers(None))
         response.raise_for_status()
         return response.json()
 
@@ -111,12 +120,39 @@ class ConsoleService:
         """GET /api/state."""
         return self.get("/api/state")
 
-    def post(self, path: str, body: dict[str, Any] | None = None) -> httpx.Response:
-        """POST to the API (path like "/api/command")."""
-        return httpx.post(f"{self.api_url}{path}", json=body, timeout=5.0)
+    def _headers(self, name: str | None) -> dict[str, str]:
+        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        if name:
+            headers["X-ICPG-Client"] = name
+        return headers
 
-    def put(self, path: str, body: dict[str, Any]) -> httpx.Response:
-        return httpx.put(f"{self.api_url}{path}", json=body, timeout=5.0)
+    def post(self, path: str, body: dict[str, Any] | None = None, *,
+             name: str | None = None) -> httpx.Response:
+        """POST to the API (path like "/api/command"), with the token when the service has one
+        and `name` as the caller's X-ICPG-Client."""
+        return httpx.post(f"{self.api_url}{path}", json=body, timeout=5.0,
+                          headers=self._headers(name))
+
+    def put(self, path: str, body: dict[str, Any], *, name: str | None = None) -> httpx.Response:
+        return httpx.put(f"{self.api_url}{path}", json=body, timeout=5.0,
+                         headers=self._headers(name))
+
+    def history(self, since_total: int = 0) -> tuple[int, list[dict[str, Any]]]:
+        """(total, the events after the first `since_total`, oldest first) of GET /api/history."""
+        total = int(self.get("/api/history?limit=1")["total"])
+        new = total - since_total
+        if new <= 0:
+            return total, []
+        items = self.get(f"/api/history?limit={min(new, 500)}")["items"]  # newest first
+        return total, list(reversed(items))
+
+    def login_cookie(self, name: str = "test") -> str:
+        """`name=value` of a console session cookie, from GET /icpg/login with the token."""
+        response = httpx.get(f"{self.console_url}icpg/login", timeout=5.0,
+                             headers={"Authorization": f"Bearer {self.token}",
+                                      "X-Icpg-Name": name})
+        assert response.status_code == 204, response.text
+        return response.headers["set-cookie"].split(";")[0]
 
     def stop(self, timeout: float = 20.0) -> int | None:
         """SIGTERM, then wait (kill after `timeout` s). Returns the exit status."""

@@ -1,6 +1,7 @@
 """Tests of the console's parts without a browser: geometry and colour helpers, the state view,
-the period bounds, the paper's program (accepted by the real controller), and a real console
-serving a real controller (inputs follow commands made outside the page)."""
+the period bounds and parsing, the words, the event feed, the websocket gate's checks, the paper's
+program (accepted by the real controller), and a real console serving a real controller (the
+shared status and feed follow commands made outside the page)."""
 
 from __future__ import annotations
 
@@ -14,12 +15,16 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.console_support import wait_for
-from web.controls import (MODE_AOS, MODE_AS, PERIOD_STEP, display_name,
-                          paper_rehabilitation_program, slider_bounds)
+from web import words
+from web.auth import ConsoleGate, clean_name
+from web.controls import (PERIOD_STEP, ControlLock, Tab, format_period, paper_rehabilitation_program,
+                          parse_period, slider_bounds)
+from web.feed import Feed, FeedItem
+from web.words import display_name
 from web.panels import History, decimate, fraction_of_limits
 from web.scene import (TRACE_OLD_RGB, TRACE_RGB, EndEffectorTrace, closed_path_segments,
                        fading_colors, open_path_segments)
-from web.state_view import StateView, program_view
+from web.state_view import StateView, as_mapping, program_view
 
 
 # ---------------------------------------------------------------- scene helpers
@@ -117,14 +122,128 @@ def test_slider_starts_strictly_above_t_min_on_the_step_grid(t_min: float, nomin
     assert high > low
 
 
-def test_display_names() -> None:
+def test_slider_reaches_a_longer_period_set_elsewhere() -> None:
+    low, high = slider_bounds(3.3, 10.0, current=45.0)
+    assert high == 45.0 and low == pytest.approx(3.4)
+    assert slider_bounds(3.3, 10.0, current=12.0)[1] == 30.0
+
+
+def test_typed_periods_are_read_as_written_never_rewritten() -> None:
+    assert parse_period("1e3") == 1000.0  # not 13
+    assert parse_period(" 7,5 ") == 7.5 and parse_period("12 s") == 12.0
+    assert parse_period("abc") is None and parse_period("") is None
+    assert math.isinf(parse_period("inf"))  # the service refuses it with its reason
+    assert format_period(12.0) == "12" and format_period(7.25) == "7.25" and format_period(None) == ""
+
+
+def test_display_names_and_words() -> None:
     assert display_name("vertical_circle") == "vertical circle"
     assert display_name("centre") == "centre"
+    assert words.joint_labels([f"lbr_iiwa_joint_{i}" for i in range(1, 8)]) == [
+        f"joint {i}" for i in range(1, 8)]
+    assert words.joint_labels(["panda_joint1", "panda_joint2"]) == ["panda joint1", "panda joint2"]
+    assert words.mode_text(0.0) == "follow the timing" and words.mode_text(10.0) == "follow the shape"
+    assert words.settled_text(True) == "settled on the path"
+    # a 10 cm circle (0.314 m) in 10 s: the hand moves about 3 cm/s
+    circle = np.stack([0.05 * np.cos(np.linspace(0, 2 * np.pi, 400, endpoint=False)),
+                       0.05 * np.sin(np.linspace(0, 2 * np.pi, 400, endpoint=False)),
+                       np.zeros(400)], axis=1)
+    length = words.path_length_m(circle)
+    assert length == pytest.approx(np.pi * 0.1, rel=1e-3)
+    assert words.hand_speed_cm_s(length, 10.0) == pytest.approx(3.14, rel=1e-2)
+    assert "hand about 3 cm/s" in words.period_text(10.0, length)
+    assert "Fastest safe period: **3.4 s**" in words.fastest_safe_text(3.33, length)
+    assert words.who("console Ann Lee from 10.0.0.2:5111") == "Ann Lee (console, 10.0.0.2)"
+    assert words.who("http 127.0.0.1:4242 (bed 3)") == "bed 3 (REST, 127.0.0.1)"
+    assert words.who("http 127.0.0.1:4242") == "REST client 127.0.0.1"
+
+
+def test_control_lock_has_one_holder() -> None:
+    lock = ControlLock()
+    ann, bob = Tab(1, "Ann", "127.0.0.1:1"), Tab(2, "Bob", "127.0.0.1:2")
+    assert lock.holder is None and not lock.holds(ann)
+    assert lock.take(ann) is None and lock.holds(ann)
+    assert lock.take(bob) == ann and lock.holds(bob) and not lock.holds(ann)
+    assert not lock.release(ann) and lock.holds(bob)
+    assert lock.release(bob) and lock.holder is None
+    assert ann.client == "console Ann from 127.0.0.1:1"
+
+
+# ---------------------------------------------------------------- feed
+def test_feed_says_who_when_and_what() -> None:
+    feed = Feed(size=3)
+    feed.add(FeedItem.from_event({"kind": "command", "accepted": True, "status_code": 200,
+                                  "client": "console Ann from 127.0.0.1:5000",
+                                  "request": {"period": 8.0}, "message": "period 10 -> 8",
+                                  "new": {"motion": "horizontal_circle", "period": 8.0,
+                                          "held": False}, "ts": 0.0}))
+    feed.add(FeedItem.from_event({"kind": "command", "accepted": False, "status_code": 422,
+                                  "client": "http 127.0.0.1:4000 (tablet)",
+                                  "request": {"period": 1.0}, "message": "period below T_min",
+                                  "ts": 1.0}))
+    first, second = feed.items()[1], feed.items()[0]  # newest first
+    assert first.who == "Ann (console, 127.0.0.1)" and first.what == "horizontal circle at 8 s"
+    assert second.who == "tablet (REST, 127.0.0.1)" and not second.accepted
+    assert second.what == "refused: period 1 s: period below T_min"
+    text = feed.markdown()
+    assert text.index("tablet") < text.index("Ann") and "(422)" in text
+    assert "T\\_min" in text  # user text is escaped, not read as markdown
+    for k in range(5):
+        feed.add(FeedItem(ts=2.0 + k, who="x", what=str(k), accepted=True))
+    assert len(feed.items()) == 3 and feed.items()[0].what == "4"
+
+
+# ---------------------------------------------------------------- the gate
+def _upgrade(host: str, origin: str | None, cookie: str | None = None) -> object:
+    from websockets.datastructures import Headers
+    from websockets.http11 import Request
+
+    headers = Headers({"Host": host, "Upgrade": "websocket"})
+    if origin is not None:
+        headers["Origin"] = origin
+    if cookie is not None:
+        headers["Cookie"] = cookie
+    return Request("/", headers)
+
+
+def test_gate_refuses_foreign_origins_and_rebound_hosts() -> None:
+    refusals: list[tuple] = []
+    gate = ConsoleGate(None, on_refusal=lambda *args: refusals.append(args))
+    ok, visitor = gate.check_websocket(_upgrade("127.0.0.1:8080", "http://127.0.0.1:8080"), "a:1")
+    assert ok is None and visitor.address == "a:1"
+    for host, origin in (("127.0.0.1:8080", "http://evil.example"),  # another page
+                         ("127.0.0.1:8080", None),                   # no Origin at all
+                         ("127.0.0.1:8080", "http://127.0.0.1:9999"),  # another port
+                         ("evil.example:8080", "http://evil.example:8080")):  # DNS rebinding
+        refusal, _ = gate.check_websocket(_upgrade(host, origin), "a:1")
+        assert refusal is not None and refusal.status_code == 403, (host, origin)
+    assert len(refusals) == 4 and all(r[1] == 403 and r[0] == "console from a:1" for r in refusals)
+    proxied = ConsoleGate(None, allowed_origins=["https://console.clinic.example"])
+    ok, _ = proxied.check_websocket(_upgrade("console.clinic.example", "https://console.clinic.example"), "b:2")
+    assert ok is None
+
+
+def test_gate_needs_the_login_cookie_with_a_token() -> None:
+    gate = ConsoleGate("s3cret", cookie_name="icpg_console_1")
+    own = ("127.0.0.1:1", "http://127.0.0.1:1")
+    refusal, _ = gate.check_websocket(_upgrade(*own), "a:1")
+    assert refusal is not None and refusal.status_code == 401
+    assert gate.login("wrong", "Ann") is None
+    sid = gate.login("s3cret", "Ann <b>*Lee*</b>")
+    assert sid
+    ok, visitor = gate.check_websocket(_upgrade(*own, cookie=f"icpg_console_1={sid}"), "a:1")
+    assert ok is None and visitor.name == "Ann bLee/b"
+    refusal, _ = gate.check_websocket(_upgrade(*own, cookie="icpg_console_1=forged"), "a:1")
+    assert refusal is not None and refusal.status_code == 401
+    assert clean_name("  x\n y  ") == "x y" and len(clean_name("a" * 100)) == 40
 
 
 # ---------------------------------------------------------------- state view
 def test_program_view_of_each_state() -> None:
     entries = paper_rehabilitation_program("h", "v", "c")
+    paused = program_view({"state": "paused", "entries": entries, "next_index": 2,
+                           "elapsed": 30.0, "next_t": 48.0})
+    assert paused["active"] and "paused" in paused["text"] and "step 2 of 5" in paused["text"]
     assert program_view({"state": "none", "entries": []}) == {
         "state": "none", "active": False, "fraction": 0.0, "text": ""}
     running = program_view({"state": "running", "entries": entries, "next_index": 2,
@@ -147,6 +266,7 @@ def controller(tmp_path: Path) -> Iterator[object]:
 
     ctl = Controller(Settings(history_path=tmp_path / "history.sqlite3", console=False,
                               simulate=False))
+    ctl.start()
     try:
         yield ctl
     finally:
@@ -158,8 +278,9 @@ def test_paper_program_is_accepted_by_the_controller(controller: object) -> None
     assert [(e["t"], e["period"]) for e in program] == [
         (0.0, 10.0), (26.0, 7.0), (48.0, 7.0), (72.0, 15.0), (100.0, None)]
     result = controller.start_program(program, client="test")
-    assert result["accepted"] and controller.program_status()["state"] == "running"
-    assert controller.state()["motion"] == "horizontal_circle"
+    assert as_mapping(result)["accepted"]
+    assert as_mapping(controller.program_status())["state"] == "running"
+    assert as_mapping(controller.state())["motion"] == "horizontal_circle"
 
 
 def test_state_view_reads_the_controller_state(controller: object) -> None:
@@ -174,31 +295,26 @@ def test_state_view_reads_the_controller_state(controller: object) -> None:
     assert (held.motion, held.period, held.held) == ("vertical_circle", 8.0, True)
 
 
-def test_console_inputs_follow_commands_from_outside_the_page(controller: object) -> None:
+def test_console_status_and_feed_follow_commands_from_outside_the_page(controller: object) -> None:
     from web.console import Console
 
-    controller.start()
     console = Console(controller, "127.0.0.1", 0)
     console.start()
     try:
         assert console.port > 0 and console.url.endswith(f":{console.port}/")
-        controls = console.controls
-        controller.command(motion="rounded_square", period=13.0, client="rest")
-        wait_for(lambda: controls.motion.value == "rounded square", 5.0, "motion dropdown")
-        wait_for(lambda: controls.period.value == 13.0, 5.0, "period number")
-        assert controls.period_slider.value == 13.0
-        t_min = controller.library.get("rounded_square").motion.t_min(controller.robot.limits)
-        assert t_min < controls.period_slider.min <= t_min + PERIOD_STEP + 1e-9
-        assert f"{t_min:.2f} s" in controls.t_min_text.content
+        panels = console.panels
+        controller.command(motion="rounded_square", period=13.0, client="http 127.0.0.1:9 (desk)")
+        wait_for(lambda: "rounded square at 13.0 s" in panels.status_text.content, 5.0,
+                 "status line")
+        wait_for(lambda: "desk (REST, 127.0.0.1)" in panels.feed_text.content, 5.0, "feed line")
+        with pytest.raises(Exception):
+            controller.command(period=0.5, client="http 127.0.0.1:9 (desk)")
+        wait_for(lambda: "refused" in panels.feed_text.content, 5.0, "refusal in the feed")
         controller.set_mode(0.0, client="rest")
-        wait_for(lambda: controls.mode.value == MODE_AS, 5.0, "mode dropdown")
-        controller.set_mode(10.0, client="rest")
-        wait_for(lambda: controls.mode.value == MODE_AOS, 5.0, "mode dropdown")
+        wait_for(lambda: "follow the timing" in panels.status_text.content, 5.0, "mode words")
         controller.hold(client="rest")
-        wait_for(lambda: controls.hold_button.disabled and not controls.resume_button.disabled,
-                 5.0, "hold/resume buttons")
-        controller.command(motion="centre", client="rest")  # a posture: no period to set
-        wait_for(lambda: controls.period.disabled, 5.0, "period disabled for a posture")
+        wait_for(lambda: "STOPPED" in panels.status_text.content, 5.0, "stopped state")
+        assert "Loop timing, last 10 s" in panels.engineer_text.content
         # the console thread moves the robot: frames are consumed and the trace grows
         wait_for(lambda: len(console.scene.trace._times) > 10, 5.0, "trace points")
         assert console.measured_rate_hz > 0
@@ -220,7 +336,8 @@ def test_console_serves_another_robot(tmp_path: Path) -> None:
     console = Console(ctl, "127.0.0.1", 0)
     try:
         console.start()
-        assert list(console.controls.motion.options) == [display_name(n) for n in ctl.library.names]
+        assert [m.name for m in console._context.motions] == list(ctl.library.names)
+        assert console.panels.joint_labels == words.joint_labels(ctl.robot.joint_names)
         wait_for(lambda: len(console.scene.trace._times) > 10, 5.0, "trace points")
     finally:
         console.stop()

@@ -1,21 +1,26 @@
 """The therapist console: a viser page that shows the robot live and steers the CPG service.
 
-    console = Console(controller, host="127.0.0.1", port=8080)
+    console = Console(controller, host="127.0.0.1", port=8080, token=None)
     console.start()          # serves http://host:port/ from viser's own thread
     ...
     console.stop()
 
 The console calls only `server.controller.Controller` methods (`command`, `set_mode`, `hold`,
-`resume`, `start_program`, `cancel_program`, `program_status`, `state`, `latest`, `add_listener`,
-`remove_listener`, `robot`, `library`), so a command from the page goes through the same
-validation as the same command over REST, and a refusal shows its message on the page.
+`resume`, `start_program`, `cancel_program`, `refuse`, `program_status`, `state`, `latest`,
+`add_listener`, `remove_listener`, `robot`, `library`), so a command from the page goes through
+the same validation as the same command over REST, and is recorded with
+`client="console <name> from <ip:port>"`.
+
+The front door (`web.auth.ConsoleGate`): with a token, the page asks for it (and a name) before
+anything else, and the websocket is refused without the login cookie; a websocket from a foreign
+`Origin` is refused; browser messages are limited to `max_message_bytes`. Each tab gets its own
+controls (`web.controls.TabControls`, per-client GUI handles), so drafts stay in their tab; one tab
+at a time holds control. The scene, the charts, the status line and the event feed are shared.
 
 One console thread (`icpg-console`) moves the robot from `controller.latest()` at `rate_hz`
-(default 40 Hz), redraws the end-effector trace at half that rate, and refreshes the charts
-(`plot_rate_hz`) and the inputs from
-`controller.state()` (on every controller event, and at least `state_poll_hz` times a second so
-the program's progress and REST changes appear without an event). Scene and GUI elements live on
-the viser server, not per client, so every tab sees the same robot and the same inputs.
+(default 40 Hz), redraws the end-effector trace at half that rate, refreshes the charts
+(`plot_rate_hz`), and writes the service's state into every tab (on every controller event, and
+at least `state_poll_hz` times a second).
 """
 
 from __future__ import annotations
@@ -28,7 +33,11 @@ from typing import Any
 import numpy as np
 import viser
 
-from web.controls import ControlPanel, MotionInfo, paper_rehabilitation_program
+from web import words
+from web.auth import ConsoleGate, guard_viser
+from web.controls import (ControlLock, ControlsContext, MotionInfo, Tab, TabControls,
+                          paper_rehabilitation_program)
+from web.feed import Feed, FeedItem
 from web.panels import LivePanels
 from web.scene import RobotScene
 from web.state_view import StateView
@@ -55,19 +64,24 @@ class Console:
         controller: the service's `server.controller.Controller`.
         host: address to bind (loopback by default).
         port: TCP port; 0 picks a free one (see `port` after `start()`).
+        token: when set, the page asks for it and the websocket needs the login it gives.
+        allowed_origins: page origins allowed besides the console's own (e.g. behind a proxy).
+        allowed_hosts: host names allowed besides IP literals and localhost (see web.auth).
+        max_message_bytes: largest websocket message a browser may send, bytes.
         rate_hz: robot and trace updates per second (>= 30).
         plot_rate_hz: chart updates per second.
         state_poll_hz: state refreshes per second when no controller event arrives.
 
     Attributes:
-        measured_rate_hz: robot updates sent to the page per second, over the last 2 s (shown
-            in the loop timing line).
-        scene, controls, panels: the page's parts (after `start()`).
+        measured_rate_hz: robot updates sent to the page per second, over the last 2 s.
+        scene, panels: the shared parts of the page (after `start()`); `tabs`: the connected
+        tabs' controls by viser client id; `lock`: who holds control; `feed`: the event feed.
     """
 
     def __init__(self, controller: Any, host: str = "127.0.0.1", port: int = 8080, *,
-                 rate_hz: float = 40.0, plot_rate_hz: float = 5.0,
-                 state_poll_hz: float = 4.0) -> None:
+                 token: str | None = None, allowed_origins: list[str] | tuple[str, ...] = (),
+                 allowed_hosts: list[str] | tuple[str, ...] = (), max_message_bytes: int = 65536, rate_hz: float = 40.0,
+                 plot_rate_hz: float = 5.0, state_poll_hz: float = 4.0) -> None:
         if rate_hz < 30.0:
             raise ValueError(f"rate_hz must be >= 30 updates per second, got {rate_hz!r}")
         if plot_rate_hz <= 0 or state_poll_hz <= 0:
@@ -79,6 +93,11 @@ class Console:
         self.rate_hz = float(rate_hz)
         self.plot_rate_hz = float(plot_rate_hz)
         self.state_poll_hz = float(state_poll_hz)
+        self.gate = ConsoleGate(token, allowed_origins=list(allowed_origins),
+                                allowed_hosts=list(allowed_hosts),
+                                max_message_bytes=max_message_bytes,
+                                on_refusal=self._record_gate_refusal,
+                                cookie_name=f"icpg_console_{int(port)}")
         self._server: viser.ViserServer | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -86,13 +105,19 @@ class Console:
         self.measured_rate_hz = 0.0
         self._entries: dict[str, Any] = {}
         self._paths: dict[tuple[str, float | None], np.ndarray] = {}
+        self._path_m: dict[str, float] = {}
         self._shown_motion: str | None = None
         self._previous_motion: str | None = None
         self._previous_period: float | None = None
         self._switched_at = 0.0
         self.scene: RobotScene | None = None
-        self.controls: ControlPanel | None = None
         self.panels: LivePanels | None = None
+        self.tabs: dict[int, TabControls] = {}
+        self._tabs_lock = threading.Lock()
+        self.lock = ControlLock()
+        self.feed = Feed()
+        self._context: ControlsContext | None = None
+        self._view: StateView | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -106,31 +131,45 @@ class Console:
         return f"http://{self._host}:{self.port}/"
 
     def start(self) -> None:
-        """Build the page and start serving it; returns once the console thread runs."""
+        """Build the page and start serving it; returns once the console thread runs.
+
+        Raises RuntimeError when the websocket cannot be put behind the gate (the console
+        would otherwise serve without its checks).
+        """
         if self._server is not None:
             raise RuntimeError("console already started")
         library = self._controller.library
         self._entries = {name: library.get(name) for name in library.names}
-        server = viser.ViserServer(host=self._host, port=self._requested_port, verbose=False,
-                                   label="icpg therapist console")
+        # websockets logs every plain HTTP answer of viser's server as a "rejected connection"
+        logging.getLogger("websockets.server").setLevel(logging.WARNING)
+        with guard_viser(self.gate) as installed:
+            server = viser.ViserServer(host=self._host, port=self._requested_port, verbose=False,
+                                       label="icpg console")
+        if not installed:
+            server.stop()
+            raise RuntimeError("the console's websocket checks could not be installed in this "
+                               "viser version; not serving the console unguarded")
         if self._requested_port and server.get_port() != self._requested_port:
-            log.warning("console port %d was taken; serving on %d", self._requested_port,
-                        server.get_port())
+            server.stop()
+            raise RuntimeError(f"console port {self._requested_port} is taken")
         self._server = server
+        self.gate.cookie_name = f"icpg_console_{server.get_port()}"  # cookies ignore ports
         try:
             self._build(server)
         except BaseException:
-            server.stop()  # free the port: the service goes on without a console
+            server.stop()  # free the port
             self._server = None
             raise
         self._controller.add_listener(self._on_controller_event)
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
         self._thread.start()
         log.info("therapist console on %s", self.url)
 
     def _build(self, server: viser.ViserServer) -> None:
-        """Lay out the page: theme, camera, scene, controls, live panels; first state sync."""
+        """Lay out the shared page: theme, camera, scene, charts, feed; first state read."""
         controller = self._controller
         robot = controller.robot
         server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
@@ -144,14 +183,15 @@ class Console:
 
         self.scene = RobotScene(server, robot.urdf_path, robot.joint_names,
                                 centre=self._centre_position())
-        self.controls = ControlPanel(
-            server.gui, controller,
-            [self._motion_info(e, robot.limits) for e in self._entries.values()],
+        timing_window = float(getattr(controller.settings, "timing_window_s", 10.0))
+        self.panels = LivePanels(server.gui, robot.limits, robot.joint_names, timing_window)
+        motions = [self._motion_info(e, robot.limits) for e in self._entries.values()]
+        self._path_m = {m.name: m.path_m for m in motions}
+        self._context = ControlsContext(
+            controller=controller, motions=motions,
             aos_gamma=float(robot.gains.gamma) or 10.0,
-            command_error=self._command_error_class(),
-            program=self._program_entries(),
-            on_command=self._state_dirty.set)
-        self.panels = LivePanels(server.gui, robot.limits, robot.joint_names)
+            command_error=self._command_error_class(), program=self._program_entries(),
+            lock=self.lock, on_command=self._state_dirty.set, on_lock_change=self._on_lock_change)
         self._refresh_state()
 
     def stop(self) -> None:
@@ -160,8 +200,6 @@ class Console:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        if self.controls is not None:
-            self.controls.close()
         if self._server is not None:
             try:
                 self._controller.remove_listener(self._on_controller_event)
@@ -169,6 +207,53 @@ class Console:
                 pass
             self._server.stop()
             self._server = None
+        with self._tabs_lock:
+            self.tabs.clear()
+
+    # -- tabs ----------------------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        """A tab opened the websocket (the gate admitted it): build its controls."""
+        assert self._server is not None and self._context is not None
+        connection = self._server._websock_server._live_connections.get(client.client_id)
+        visitor = self.gate.claim(connection) if connection is not None else None
+        if visitor is None:  # not admitted by the gate: never give it controls
+            log.warning("console: client %d has no admitted handshake; no controls", client.client_id)
+            return
+        name = visitor.name or f"tab {client.client_id + 1}"
+        tab = Tab(client_id=client.client_id, name=name, address=visitor.address)
+        controls = TabControls(client, tab, self._context)
+        with self._tabs_lock:
+            self.tabs[client.client_id] = controls
+        if client.client_id not in self._server.get_clients():  # closed while it was built
+            self._on_disconnect(client)
+            return
+        if self._view is not None:
+            controls.sync(self._view)
+        log.info("console: %s opened a tab", tab.client)
+        self._state_dirty.set()
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._tabs_lock:
+            controls = self.tabs.pop(client.client_id, None)
+        if controls is None:
+            return
+        controls.close()
+        if self.lock.release(controls.tab):
+            self.feed.add(FeedItem(ts=time.time(), who=words.who(controls.tab.client),
+                                   what="closed the tab; nobody has control", accepted=True))
+        self._state_dirty.set()
+
+    def _on_lock_change(self, tab: Tab, previous: Tab | None) -> None:
+        what = "took control" + (f" from {previous.name}" if previous and
+                                 previous.client_id != tab.client_id else "")
+        log.info("console: %s %s", tab.client, what)
+        self.feed.add(FeedItem(ts=time.time(), who=words.who(tab.client), what=what, accepted=True))
+        self._state_dirty.set()
+
+    def _record_gate_refusal(self, client: str, status: int, message: str,
+                             request: dict[str, Any]) -> None:
+        self._controller.refuse("console", client=client, status_code=status, message=message,
+                                request=request)
 
     # -- what the console needs from the library ----------------------------------------------
     @staticmethod
@@ -181,9 +266,13 @@ class Console:
     def _motion_info(entry: Any, limits: Any) -> MotionInfo:
         """T_min comes from the motion and the robot's limits, as the controller checks it."""
         periodic = entry.kind == "periodic"
+        path_m = 0.0
+        if periodic:
+            path_m = words.path_length_m(np.asarray(entry.task_path(count=200), dtype=np.float64))
         return MotionInfo(name=entry.name, periodic=periodic,
                           t_min=float(entry.motion.t_min(limits)) if periodic else 0.0,
-                          nominal_period=float(entry.nominal_period) if periodic else None)
+                          nominal_period=float(entry.nominal_period) if periodic else None,
+                          path_m=path_m)
 
     def _centre_position(self) -> np.ndarray | None:
         """End-effector position (3,) m of the library's first constant posture, if any."""
@@ -212,17 +301,30 @@ class Console:
         return self._paths[key]
 
     # -- events --------------------------------------------------------------------------------
-    def _on_controller_event(self, *args: Any, **kwargs: Any) -> None:
-        """Controller listener (called from a controller thread): refresh the page soon."""
+    def _on_controller_event(self, event: Any = None, *args: Any, **kwargs: Any) -> None:
+        """Controller listener (called from a controller thread): a feed line; refresh soon."""
+        if isinstance(event, dict):
+            try:
+                self.feed.add(FeedItem.from_event(event))
+            except Exception:  # noqa: BLE001 - one odd event must not stop the feed
+                log.exception("console: could not show event %r", event)
         self._state_dirty.set()
 
     def _refresh_state(self) -> None:
         """Read the controller's state and write it into the inputs, indicators and paths."""
         controller = self._controller
         view = StateView.from_state(controller.state(), controller.program_status())
-        assert self.controls is not None and self.panels is not None and self.scene is not None
-        self.controls.sync(view)
-        self.panels.show_status(view, self.measured_rate_hz)
+        assert self.panels is not None and self.scene is not None
+        self._view = view
+        with self._tabs_lock:
+            tabs = list(self.tabs.values())
+        for controls in tabs:
+            try:
+                controls.sync(view)
+            except Exception:  # noqa: BLE001 - a tab closing mid-sync must not stop the others
+                log.debug("console: sync of tab %d failed", controls.tab.client_id, exc_info=True)
+        self.panels.show_status(view, self._path_m.get(view.motion, 0.0), self.measured_rate_hz)
+        self.panels.show_feed(self.feed.markdown())
         now = time.monotonic()
         if view.motion != self._shown_motion:
             self._previous_motion, self._shown_motion = self._shown_motion, view.motion

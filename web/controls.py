@@ -1,13 +1,15 @@
-"""The therapist's inputs: motion, period, mode, hold/resume, the rehabilitation program, errors.
+"""One tab's controls: exercise, period (field and slider), follow mode, Stop/Resume, the program.
 
-Every input calls one `Controller` method; a refusal (`CommandError`) is shown in the error panel
-and the input goes back to the value the service holds. Inputs are created on the viser server (not
-per client), so every tab shows the same values; `sync(view)` writes the service's state into them.
+Every tab gets its own inputs (viser per-client GUI handles), so what one tab types is a draft
+of that tab only, marked "not applied yet" until it is sent; what the inputs show otherwise is the
+service's state (`sync`). One tab at a time holds control (`ControlLock`): only it can change
+anything; every tab can press Stop (a smooth hold: stopping must never wait for a lock). Every
+input calls one `Controller` method with `client="console <name> from <ip:port>"`; a refusal is
+shown on the tab and, through the controller's event listeners, in every tab's feed. Anything that
+would end a running or paused program asks first.
 
-The period number is a draft until it is committed (Enter, or the "Set period" button): viser
-sends every keystroke, and "12" must not be sent as "1" first. The slider sends its value once a
-drag has rested for SLIDER_SETTLE_S. `sync` writes an input only when the service's value changed
-(or right after a command from the page), so it never overwrites a draft being typed.
+Periods are typed as text and parsed here: "1e3" is 1000 s (which the service refuses as too long),
+never 13 s; a value out of range is refused with the service's reason, never rewritten.
 """
 
 from __future__ import annotations
@@ -21,280 +23,482 @@ from typing import Any
 
 import viser
 
+from web import words
 from web.state_view import StateView
+from web.words import display_name
 
 log = logging.getLogger(__name__)
 
-#: Labels the page shows; the browser tests find the inputs by these.
-MOTION_LABEL = "Motion"
-PERIOD_LABEL = "Period (s)"
-PERIOD_SLIDER_LABEL = "Period slider"
-MODE_LABEL = "Mode"
-MODE_AOS = "AOS (orbital)"
-MODE_AS = "AS (tracking)"
-SET_PERIOD_LABEL = "Set period"
-#: Periods are entered to this step (s); the slider starts at T_min rounded up to it.
+#: The slider moves in steps of this many s; it starts just above T_min on this grid.
 PERIOD_STEP = 0.1
-#: A slider drag is sent once it has rested this long (s), not at every intermediate value.
-SLIDER_SETTLE_S = 0.25
+#: GUI order of the parts of a tab (smaller is higher on the panel).
+ORDER_STOP, ORDER_STATUS, ORDER_LOCK, ORDER_ERRORS, ORDER_CONTROLS = 0.0, 1.0, 2.0, 3.0, 4.0
 
 
-def display_name(name: str) -> str:
-    """How a library motion name is shown in the dropdown: `vertical_circle` -> `vertical circle`."""
-    return name.replace("_", " ")
-
-
-def slider_bounds(t_min: float, nominal: float | None) -> tuple[float, float]:
+def slider_bounds(t_min: float, nominal: float | None, current: float | None = None
+                  ) -> tuple[float, float]:
     """(lowest, highest) period the slider offers, s.
 
     The lowest is T_min rounded up to the next multiple of PERIOD_STEP, strictly above T_min
     (a period equal to T_min reaches the velocity limit, which the CPG does not allow); the
-    highest is 3 nominal periods, at least 30 s. Longer periods can still be typed in the number.
+    highest is 3 nominal periods, at least 30 s, and at least the `current` period (so a long
+    period set elsewhere is shown where it is, not pinned at the end). Longer periods can be typed.
     """
     low = (math.floor(t_min / PERIOD_STEP + 1e-9) + 1) * PERIOD_STEP
     high = max(30.0, 3.0 * (nominal or 10.0))
+    if current is not None and math.isfinite(current) and current > high:
+        high = math.ceil(current)
     return round(low, 6), round(max(high, low + PERIOD_STEP), 6)
+
+
+def parse_period(text: str) -> float | None:
+    """The period a user typed, s, or None when it is not a number. No rounding, no clamping."""
+    cleaned = text.strip().replace(",", ".").removesuffix("s").strip()
+    try:
+        return float(cleaned)
+    except ValueError:
+        return None
+
+
+def format_period(period: float | None) -> str:
+    return "" if period is None else f"{round(period, 6):g}"
 
 
 @dataclass(frozen=True)
 class MotionInfo:
-    """What the controls need to know about one library motion. Times in s."""
+    """What the controls need to know about one library motion. Times in s, length in m."""
 
     name: str
     periodic: bool
     t_min: float
     nominal_period: float | None
+    path_m: float = 0.0
 
 
-class ErrorPanel:
-    """A markdown panel that shows the last refusal, hidden while there is none."""
+@dataclass(frozen=True)
+class Tab:
+    """One connected browser tab: viser's client id, the user's name, ip:port."""
 
-    def __init__(self, gui: viser.GuiApi) -> None:
-        self._panel = gui.add_markdown("", visible=False)
-        self.text = ""
+    client_id: int
+    name: str
+    address: str
 
-    def show(self, action: str, status_code: int | None, message: str, detail: Any = None) -> None:
-        """Show that `action` was refused with `message` (and the HTTP-style status code)."""
-        code = f" ({status_code})" if status_code is not None else ""
-        lines = [f"**Refused{code}: {action}**", "", message]
-        if isinstance(detail, dict) and detail:
-            shown = ", ".join(f"{k} = {v}" for k, v in detail.items() if k != "message")
-            if shown:
-                lines += ["", f"<small>{shown}</small>"]
-        self.text = "\n".join(lines)
-        self._panel.content = self.text
-        self._panel.visible = True
-
-    def clear(self) -> None:
-        """Hide the panel (after a command from the page was accepted)."""
-        if self.text:
-            self.text = ""
-            self._panel.visible = False
-            self._panel.content = ""
+    @property
+    def client(self) -> str:
+        """Who and from where, as the controller records it."""
+        return f"console {self.name} from {self.address}"
 
 
-class ControlPanel:
-    """Builds the inputs and routes them to the controller.
+class ControlLock:
+    """Which tab steers the arm: at most one at a time (thread-safe)."""
 
-    Args:
-        gui: the viser server's GUI (shared by every tab).
-        controller: a `server.controller.Controller`.
-        motions: the library's motions, in library order.
-        aos_gamma: the gamma that "AOS" sets (the robot's default phase gain, > 0).
-        command_error: the `CommandError` class whose instances are refusals.
-        program: the entries "Run rehabilitation program" starts (`start_program`'s format).
-        on_command: called after every command from the page, accepted or refused (re-sync).
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._holder: Tab | None = None
+
+    @property
+    def holder(self) -> Tab | None:
+        with self._lock:
+            return self._holder
+
+    def holds(self, tab: Tab) -> bool:
+        with self._lock:
+            return self._holder is not None and self._holder.client_id == tab.client_id
+
+    def take(self, tab: Tab) -> Tab | None:
+        """`tab` takes control; returns the tab that had it (or None)."""
+        with self._lock:
+            previous, self._holder = self._holder, tab
+            return previous
+
+    def release(self, tab: Tab) -> bool:
+        """`tab` gives control back (when it closes); True if it had it."""
+        with self._lock:
+            if self._holder is not None and self._holder.client_id == tab.client_id:
+                self._holder = None
+                return True
+            return False
+
+
+@dataclass
+class ControlsContext:
+    """What every tab's controls share.
+
+    controller: the service's Controller. motions: the library's motions, in library order.
+    aos_gamma: the gamma "follow the shape" sets (> 0). command_error: the CommandError class.
+    program: the entries "Start the rehabilitation program" sends. lock: the control lock.
+    on_command: called after every command from a tab, accepted or refused (re-sync soon).
+    on_lock_change: called with (tab, previous holder) after a tab takes control.
     """
 
-    def __init__(self, gui: viser.GuiApi, controller: Any, motions: list[MotionInfo], *,
-                 aos_gamma: float, command_error: type[Exception],
-                 program: list[dict], on_command: Callable[[], None]) -> None:
-        if not motions:
-            raise ValueError("the motion library is empty; the console needs at least one motion")
-        self._controller = controller
-        self._motions = {m.name: m for m in motions}
-        self._by_display = {display_name(m.name): m.name for m in motions}
-        self._aos_gamma = float(aos_gamma)
-        self._command_error = command_error
-        self._program = program
-        self._on_command = on_command
-        self._lock = threading.Lock()  # one page command at a time, then a sync
-        self._last_view: StateView | None = None
-        self._force_sync = True  # write every input at the next sync
-        self._slider_lock = threading.Lock()
-        self._slider_pending: tuple[viser.GuiEvent, float] | None = None
-        self._slider_timer: threading.Timer | None = None
+    controller: Any
+    motions: list[MotionInfo]
+    aos_gamma: float
+    command_error: type[Exception]
+    program: list[dict]
+    lock: ControlLock
+    on_command: Callable[[], None]
+    on_lock_change: Callable[[Tab, Tab | None], None]
 
-        self.errors = ErrorPanel(gui)
-        with gui.add_folder("Therapy"):
-            first = motions[0]
-            self.motion = gui.add_dropdown(MOTION_LABEL, tuple(self._by_display),
-                                           initial_value=display_name(first.name))
-            self.t_min_text = gui.add_markdown("")
-            low, high = slider_bounds(first.t_min, first.nominal_period)
-            initial = first.nominal_period or low
-            # No `min` on the number: a period below T_min goes to the controller, which refuses
-            # it with its reason, so the page shows the same refusal REST would get.
+
+class TabControls:
+    """The inputs of one tab, created with `client.gui` (seen by that tab only)."""
+
+    def __init__(self, client: viser.ClientHandle, tab: Tab, ctx: ControlsContext) -> None:
+        if not ctx.motions:
+            raise ValueError("the motion library is empty; the console needs at least one motion")
+        self.tab = tab
+        self._client = client
+        self._ctx = ctx
+        self._motions = {m.name: m for m in ctx.motions}
+        self._by_display = {display_name(m.name): m.name for m in ctx.motions}
+        self._lock = threading.RLock()  # one command or sync of this tab at a time
+        self._last: StateView | None = None
+        self._force = True
+        self.period_draft: str | None = None  # text typed or slid, not sent yet
+        self._modal: Any = None
+        self.error_text = ""
+        gui = client.gui
+
+        self.stop_button = gui.add_button(words.STOP_LABEL, color="red", hint=words.STOP_HINT,
+                                          order=ORDER_STOP)
+        with gui.add_folder("Control", order=ORDER_LOCK):
+            self.lock_text = gui.add_markdown("")
+            self.take_button = gui.add_button(words.TAKE_CONTROL_LABEL, hint=words.TAKE_CONTROL_HINT)
+        self.errors = gui.add_markdown("", visible=False, order=ORDER_ERRORS)
+        first = ctx.motions[0]
+        with gui.add_folder("Exercise", order=ORDER_CONTROLS):
+            self.motion = gui.add_dropdown(words.MOTION_LABEL, tuple(self._by_display),
+                                           initial_value=display_name(first.name),
+                                           hint=words.MOTION_HINT)
             with gui.add_form(None) as self.period_form:
-                self.period = gui.add_number(PERIOD_LABEL, initial_value=float(initial),
-                                             step=PERIOD_STEP)
-                self.set_period_button = gui.add_button(SET_PERIOD_LABEL)
-            self.period_slider = gui.add_slider(PERIOD_SLIDER_LABEL, min=low, max=high,
-                                                step=PERIOD_STEP,
-                                                initial_value=min(max(initial, low), high))
-            self.mode = gui.add_dropdown(MODE_LABEL, (MODE_AOS, MODE_AS), initial_value=MODE_AOS)
-        with gui.add_folder("Run"):
-            self.status_text = gui.add_markdown("")
-            self.hold_button = gui.add_button("Hold", color="orange")
-            self.resume_button = gui.add_button("Resume", color="green")
-            self.program_button = gui.add_button("Run rehabilitation program")
-            self.cancel_button = gui.add_button("Cancel program", visible=False)
+                self.period = gui.add_text(words.PERIOD_LABEL,
+                                           format_period(first.nominal_period),
+                                           hint=words.PERIOD_HINT)
+                self.apply_button = gui.add_button(words.APPLY_PERIOD_LABEL)
+            self.draft_text = gui.add_markdown("", visible=False)
+            low, high = slider_bounds(first.t_min, first.nominal_period)
+            initial = min(max(first.nominal_period or low, low), high)
+            self.period_slider = gui.add_slider(words.PERIOD_SLIDER_LABEL, min=low, max=high,
+                                                step=PERIOD_STEP, initial_value=float(initial),
+                                                hint=words.PERIOD_SLIDER_HINT)
+            self.apply_slider_button = gui.add_button(words.APPLY_SLIDER_LABEL)
+            self.t_min_text = gui.add_markdown("")
+            self.mode = gui.add_dropdown(words.MODE_LABEL, (words.FOLLOW_SHAPE, words.FOLLOW_TIMING),
+                                         initial_value=words.FOLLOW_SHAPE, hint=words.MODE_HINT)
+            self.resume_button = gui.add_button(words.RESUME_LABEL, color="green",
+                                                hint=words.RESUME_HINT)
+        with gui.add_folder("Program", order=ORDER_CONTROLS + 0.5):
+            self.program_button = gui.add_button(words.START_PROGRAM_LABEL)
+            self.cancel_button = gui.add_button(words.END_PROGRAM_LABEL, visible=False)
             self.program_progress = gui.add_progress_bar(0.0, visible=False)
             self.program_text = gui.add_markdown("", visible=False)
 
+        c = ctx.controller
+        self.stop_button.on_click(lambda e: self._run("stop", e, c.hold, needs_control=False))
+        self.take_button.on_click(self._on_take)
         self.motion.on_update(self._on_motion)
-        self.period_form.on_submit(self._on_period_number)  # Enter in the number
-        self.set_period_button.on_click(self._on_period_number)
-        self.period_slider.on_update(self._on_period_slider)
+        self.period.on_update(self._on_period_typed)
+        self.period_form.on_submit(self._on_period_apply)
+        self.apply_button.on_click(self._on_period_apply)
+        self.period_slider.on_update(self._on_slider_moved)
+        self.apply_slider_button.on_click(self._on_slider_apply)
         self.mode.on_update(self._on_mode)
-        self.hold_button.on_click(lambda event: self._run("hold", event, self._controller.hold))
-        self.resume_button.on_click(
-            lambda event: self._run("resume", event, self._controller.resume))
+        self.resume_button.on_click(lambda e: self._run("resume", e, c.resume))
         self.program_button.on_click(
-            lambda event: self._run("run the rehabilitation program", event,
-                                    self._controller.start_program, list(self._program)))
+            lambda e: self._run("start the rehabilitation program", e, c.start_program,
+                                list(ctx.program), ends_program=True))
         self.cancel_button.on_click(
-            lambda event: self._run("cancel the program", event, self._controller.cancel_program))
+            lambda e: self._run("end the program", e, c.cancel_program, ends_program=True))
 
-    # -- page -> controller --------------------------------------------------------------
-    @staticmethod
-    def _client(event: viser.GuiEvent) -> str:
-        return f"console/{event.client_id}"
+    # -- page -> controller ----------------------------------------------------------------
+    def _mine(self, event: viser.GuiEvent) -> bool:
+        """An event from this tab's user (not from the console writing an input)."""
+        return event.client is not None and event.client_id == self.tab.client_id
 
-    def _run(self, action: str, event: viser.GuiEvent, method: Callable[..., Any],
-             *args: Any, **kwargs: Any) -> bool:
-        """Call a controller method for a page event; show a refusal; re-sync. True if accepted.
-
-        Events with no client come from the console itself writing an input (`sync`): ignored.
-        """
-        if event.client is None:
+    def _run(self, action: str, event: viser.GuiEvent | None, method: Callable[..., Any],
+             *args: Any, needs_control: bool = True, ends_program: bool = False,
+             confirmed: bool = False, **kwargs: Any) -> bool:
+        """Call a controller method for this tab; show a refusal; re-sync. True if accepted."""
+        if event is not None and not self._mine(event):
+            return False
+        ctx = self._ctx
+        if needs_control and not ctx.lock.holds(self.tab):
+            holder = ctx.lock.holder
+            message = (f"{holder.name} has control: press Take control first" if holder
+                       else "nobody has control: press Take control first")
+            self._record_refusal(action, 409, message, kwargs)
+            return False
+        if ends_program and not confirmed and self._program_active():
+            self._ask_end_program(action, lambda: self._run(
+                action, None, method, *args, needs_control=needs_control, ends_program=True,
+                confirmed=True, **kwargs))
             return False
         with self._lock:
             try:
-                method(*args, client=self._client(event), **kwargs)
-            except self._command_error as exc:
-                self.errors.show(action, getattr(exc, "status_code", None),
-                                 getattr(exc, "message", str(exc)), getattr(exc, "detail", None))
+                method(*args, client=self.tab.client, **kwargs)
+            except ctx.command_error as exc:
+                self._show_error(action, getattr(exc, "message", str(exc)))
                 accepted = False
             except Exception as exc:  # noqa: BLE001 - a bug must still show on the page
                 log.exception("console command %r failed", action)
-                self.errors.show(action, None, f"the service failed: {exc!r}")
+                self._show_error(action, f"the service failed: {exc!r}")
                 accepted = False
             else:
-                self.errors.clear()
+                self._clear_error()
                 accepted = True
-            self._force_sync = True  # also after a refusal: inputs go back to the service's values
-        self._on_command()
+            self.period_draft = None
+            self._force = True  # inputs go back to the service's values, after a refusal too
+        ctx.on_command()
         return accepted
 
-    def _on_motion(self, event: viser.GuiEvent) -> None:
-        name = self._by_display.get(self.motion.value, self.motion.value)
-        self._run(f"switch to {self.motion.value}", event, self._controller.command, motion=name)
+    def _record_refusal(self, action: str, status: int, message: str,
+                        request: dict[str, Any]) -> None:
+        """A refusal made by the console itself: shown here, recorded in the history and feed."""
+        kind = {"stop": "hold", "resume": "resume", "set the follow mode": "mode"}.get(action, "command")
+        try:
+            self._ctx.controller.refuse(kind, client=self.tab.client, status_code=status,
+                                        message=message, request=_jsonable(request))
+        except Exception:  # noqa: BLE001
+            log.exception("could not record a console refusal")
+        with self._lock:
+            self._show_error(action, message)
+            self.period_draft = None
+            self._force = True
+        self._ctx.on_command()
 
-    def _on_period_number(self, event: viser.GuiEvent) -> None:
-        self._set_period(event, float(self.period.value))
+    def _show_error(self, action: str, message: str) -> None:
+        self.error_text = f"**Not done: {action}.** {message}"
+        self.errors.content = self.error_text
+        self.errors.visible = True
 
-    def _on_period_slider(self, event: viser.GuiEvent) -> None:
-        if event.client is None:
+    def _clear_error(self) -> None:
+        if self.error_text:
+            self.error_text = ""
+            self.errors.visible = False
+
+    def _program_active(self) -> bool:
+        return self._last is not None and bool(self._last.program.get("active"))
+
+    def _ask_end_program(self, action: str, go: Callable[[], Any]) -> None:
+        """A modal: "<action> ends the program. End it?" Yes runs `go`, No keeps everything."""
+        if self._modal is not None:
+            self._modal.close()
+        modal = self._client.gui.add_modal("End the program?")
+        self._modal = modal
+        with modal:
+            self._client.gui.add_markdown(
+                f"**{action[0].upper() + action[1:]}** ends the rehabilitation program that is "
+                "running now. Stop (or Resume) would keep it.")
+            yes = self._client.gui.add_button(words.CONFIRM_LABEL, color="red")
+            no = self._client.gui.add_button(words.KEEP_LABEL)
+
+        def answer(event: viser.GuiEvent, run: bool) -> None:
+            if not self._mine(event):
+                return
+            modal.close()
+            if self._modal is modal:
+                self._modal = None
+            if run:
+                go()
+            else:
+                with self._lock:
+                    self.period_draft = None
+                    self._force = True
+                self._ctx.on_command()
+
+        yes.on_click(lambda e: answer(e, True))
+        no.on_click(lambda e: answer(e, False))
+
+    def _on_take(self, event: viser.GuiEvent) -> None:
+        if not self._mine(event):
             return
-        with self._slider_lock:
-            self._slider_pending = (event, float(self.period_slider.value))
-            if self._slider_timer is not None:
-                self._slider_timer.cancel()
-            self._slider_timer = threading.Timer(SLIDER_SETTLE_S, self._commit_slider)
-            self._slider_timer.daemon = True
-            self._slider_timer.start()
+        previous = self._ctx.lock.take(self.tab)
+        self._ctx.on_lock_change(self.tab, previous)
 
-    def _commit_slider(self) -> None:
-        with self._slider_lock:
-            pending, self._slider_pending, self._slider_timer = self._slider_pending, None, None
-        if pending is not None:
-            self._set_period(*pending)
+    def _on_motion(self, event: viser.GuiEvent) -> None:
+        if not self._mine(event):
+            return
+        shown = self.motion.value
+        name = self._by_display.get(shown, shown)
+        if self._last is not None and name == self._last.motion:
+            return
+        self._run(f"switch to {shown}", event, self._ctx.controller.command, motion=name,
+                  ends_program=True)
 
-    def close(self) -> None:
-        """Drop a slider value not yet sent."""
-        with self._slider_lock:
-            if self._slider_timer is not None:
-                self._slider_timer.cancel()
-            self._slider_pending, self._slider_timer = None, None
+    def _on_period_typed(self, event: viser.GuiEvent) -> None:
+        if not self._mine(event):
+            return
+        text = self.period.value
+        with self._lock:
+            shown = format_period(self._last.period) if self._last else ""
+            self.period_draft = None if text.strip() == shown else text
+            value = parse_period(text)
+            slider = self.period_slider
+            if value is not None and slider.min <= value <= slider.max:
+                slider.value = round(round(value / PERIOD_STEP) * PERIOD_STEP, 6)
+            self._show_draft()
 
-    def _set_period(self, event: viser.GuiEvent, period: float) -> None:
-        self._run(f"set the period to {period:g} s", event, self._controller.command,
-                  period=period)
+    def _on_period_apply(self, event: viser.GuiEvent) -> None:
+        if not self._mine(event):
+            return
+        self._send_period(event, self.period.value)
+
+    def _on_slider_moved(self, event: viser.GuiEvent) -> None:
+        if not self._mine(event):
+            return
+        with self._lock:
+            text = format_period(float(self.period_slider.value))
+            self.period.value = text
+            shown = format_period(self._last.period) if self._last else ""
+            self.period_draft = None if text == shown else text
+            self._show_draft()
+
+    def _on_slider_apply(self, event: viser.GuiEvent) -> None:
+        """console.js clicks this when a slider drag (or a key on it) is released."""
+        if not self._mine(event):
+            return
+        with self._lock:
+            value = float(self.period_slider.value)
+            unchanged = self._last is not None and self._last.period is not None and \
+                abs(self._last.period - value) < 1e-9
+        if not unchanged:
+            self._send_period(event, format_period(value))
+
+    def _send_period(self, event: viser.GuiEvent, text: str) -> None:
+        value = parse_period(text)
+        action = f"set the period to {text.strip() or '(empty)'}"
+        if value is None:
+            if not self._ctx.lock.holds(self.tab):
+                self._run(action, event, self._ctx.controller.command)  # refused: no control
+                return
+            self._record_refusal(action, 422, f"the period must be a number of seconds, "
+                                 f"e.g. 7.5; {text.strip()!r} is not", {"period": text})
+            return
+        if self._last is not None and self._last.period is not None \
+                and value == self._last.period and not self._last.held:
+            with self._lock:
+                self.period_draft = None
+                self._force = True
+            self._ctx.on_command()
+            return
+        self._run(action, event, self._ctx.controller.command, period=value, ends_program=True)
 
     def _on_mode(self, event: viser.GuiEvent) -> None:
-        gamma = 0.0 if self.mode.value == MODE_AS else self._aos_gamma
-        self._run(f"set the mode to {self.mode.value} (gamma = {gamma:g})", event,
-                  self._controller.set_mode, gamma)
+        if not self._mine(event):
+            return
+        gamma = 0.0 if self.mode.value == words.FOLLOW_TIMING else self._ctx.aos_gamma
+        if self._last is not None and gamma == self._last.gamma:
+            return
+        self._run("set the follow mode", event, self._ctx.controller.set_mode, gamma)
 
-    # -- controller -> page ----------------------------------------------------------------
+    def _show_draft(self) -> None:
+        if self.period_draft is None:
+            self.draft_text.visible = False
+            return
+        service = format_period(self._last.period) if self._last else "?"
+        self.draft_text.content = (f"&#x270E; **Not applied yet:** {self.period_draft} s "
+                                   f"(the arm plays {service} s). Press Enter or Apply; "
+                                   "a slider is sent when you let go.")
+        self.draft_text.visible = True
+
+    # -- controller -> page -----------------------------------------------------------------
     def sync(self, view: StateView) -> None:
-        """Write the service's state into the inputs (no command is sent).
+        """Show the service's state in this tab's inputs (no command is sent).
 
         An input is written when the service's value changed since the last sync, or after a
-        command from the page (so a refused value goes back), never just because it differs:
-        that would overwrite a period being typed.
+        command from this tab; a period draft is kept (marked "not applied yet") until it is sent.
         """
-        last, self._last_view = self._last_view, view
-        force, self._force_sync = self._force_sync or last is None, False
-        info = self._motions.get(view.motion)
-        shown = display_name(view.motion)
-        if (force or view.motion != last.motion) and shown in self._by_display:
-            self.motion.value = shown
-        if info is not None:
-            low, high = slider_bounds(info.t_min, info.nominal_period)
-            if info.periodic:
-                self.t_min_text.content = (
-                    f"T<sub>min</sub> = **{info.t_min:.2f} s** (shortest period within the "
-                    f"velocity limits); nominal {info.nominal_period:g} s")
+        with self._lock:
+            last, self._last = self._last, view
+            force, self._force = self._force or last is None, False
+            holds = self._ctx.lock.holds(self.tab)
+            holder = self._ctx.lock.holder
+            info = self._motions.get(view.motion)
+            if force or view.motion != last.motion:
+                shown = display_name(view.motion)
+                if shown in self._by_display and self.motion.value != shown:
+                    self.motion.value = shown
+            periodic = info is not None and info.periodic
+            if info is not None:
+                low, high = slider_bounds(info.t_min, info.nominal_period, view.period)
+                if (self.period_slider.min, self.period_slider.max) != (low, high):
+                    self.period_slider.min, self.period_slider.max = low, high
+                text = (words.fastest_safe_text(info.t_min, info.path_m) if periodic
+                        else "A still posture: no period.")
+                if self.t_min_text.content != text:
+                    self.t_min_text.content = text
+            changed_period = force or last is None or view.period != last.period \
+                or view.motion != last.motion
+            if changed_period and self.period_draft is None:
+                text = format_period(view.period)
+                if self.period.value != text:
+                    self.period.value = text
+                if view.period is not None:
+                    slider = self.period_slider
+                    value = min(max(round(view.period, 6), slider.min), slider.max)
+                    if slider.value != value:
+                        slider.value = value
+            if force or last is None or view.gamma != last.gamma:
+                mode = words.mode_text(view.gamma)
+                if self.mode.value != mode:
+                    self.mode.value = mode
+            self._show_draft()
+            for handle in (self.motion, self.mode):
+                _set(handle, "disabled", not holds)
+            for handle in (self.period, self.apply_button, self.period_slider,
+                           self.apply_slider_button):
+                _set(handle, "disabled", not (holds and periodic))
+            _set(self.resume_button, "disabled", not (holds and view.held))
+            _set(self.take_button, "visible", not holds)
+            if holds:
+                lock = "**You have control.** The other tabs watch."
+            elif holder is not None:
+                lock = f"**{_escape(holder.name)}** has control; you are watching."
             else:
-                self.t_min_text.content = "A constant posture: no period."
-            if (self.period_slider.min, self.period_slider.max) != (low, high):
-                self.period_slider.min = low
-                self.period_slider.max = high
-            for handle in (self.period, self.set_period_button, self.period_slider):
-                handle.disabled = not info.periodic
-        if view.period is not None and (force or view.period != last.period
-                                        or view.motion != last.motion):
-            self.period.value = round(view.period, 6)
-            with self._slider_lock:
-                dragging = self._slider_pending is not None
-            if not dragging:
-                self.period_slider.value = min(max(round(view.period, 6), self.period_slider.min),
-                                               self.period_slider.max)
-        if force or view.gamma != last.gamma:
-            self.mode.value = MODE_AS if view.gamma == 0 else MODE_AOS
-        self.hold_button.disabled = view.held
-        self.resume_button.disabled = not view.held
-        self.status_text.content = self._status_markdown(view)
-        self._sync_program(view)
+                lock = "Nobody has control; you are watching."
+            if self.lock_text.content != lock:
+                self.lock_text.content = lock
+            self._sync_program(view, holds)
 
-    @staticmethod
-    def _status_markdown(view: StateView) -> str:
-        run = "**held** (posture kept)" if view.held else "running"
-        period = f"{view.period:.2f} s" if view.period is not None else "-"
-        return (f"{display_name(view.motion)} · period {period} · gamma {view.gamma:g} · {run}")
-
-    def _sync_program(self, view: StateView) -> None:
+    def _sync_program(self, view: StateView, holds: bool) -> None:
         program = view.program
-        active = program["active"]
-        self.program_button.visible = not active
-        self.cancel_button.visible = active
-        self.program_progress.visible = active
+        active = bool(program.get("active"))
+        _set(self.program_button, "visible", not active)
+        _set(self.cancel_button, "visible", active)
+        _set(self.program_button, "disabled", not holds)
+        _set(self.cancel_button, "disabled", not holds)
+        _set(self.program_progress, "visible", active)
         if active:
-            self.program_progress.value = round(100.0 * program["fraction"], 1)
-        self.program_text.content = program["text"]
-        self.program_text.visible = bool(program["text"])
+            fraction = round(100.0 * float(program.get("fraction", 0.0)), 1)
+            if self.program_progress.value != fraction:
+                self.program_progress.value = fraction
+        text = str(program.get("text", ""))
+        if self.program_text.content != text:
+            self.program_text.content = text
+        _set(self.program_text, "visible", bool(text))
+
+    def close(self) -> None:
+        """Forget a modal still open (the tab went away)."""
+        self._modal = None
+
+
+def _set(handle: Any, prop: str, value: Any) -> None:
+    """Write a handle property only when it changes (each write is a message to the tab)."""
+    if getattr(handle, prop) != value:
+        setattr(handle, prop, value)
+
+
+def _escape(text: str) -> str:
+    out = text
+    for ch in "\\*_`[]<>#|":
+        out = out.replace(ch, "\\" + ch)
+    return out
+
+
+def _jsonable(request: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v if isinstance(v, (str, int, float, bool, type(None))) else repr(v))
+            for k, v in request.items()}
 
 
 def paper_rehabilitation_program(horizontal: str, vertical: str, centre: str) -> list[dict]:

@@ -1,4 +1,5 @@
-"""Live panels: joint positions and velocities against their limits, the phase, and indicators.
+"""Live panels: joint angles and speeds against their limits, the position in the lap, the
+status line, the event feed and the (folded) engineer panel with the loop timing.
 
 Positions and velocities are plotted as a fraction of their limit, so all joints share one chart
 and the limits are the lines at +-1: position (q - y_avg) / d_y, velocity dq / v_max (math.md 2).
@@ -14,7 +15,11 @@ import viser
 import viser.uplot as uplot
 
 from cpg import JointLimits
+from web import words
 from web.state_view import StateView
+
+#: GUI order of the shared parts (the tab's own parts sit between, see web.controls).
+ORDER_STATUS, ORDER_FEED, ORDER_LIVE, ORDER_ENGINEER = 1.0, 5.0, 6.0, 7.0
 
 #: Seconds of history the charts show.
 WINDOW_S = 10.0
@@ -81,50 +86,61 @@ class History:
 
 
 class LivePanels:
-    """The charts and indicators, on the viser server's GUI (shared by every tab).
+    """The charts, the status line and the engineer panel, on the viser server's GUI (one copy
+    for every tab: they show the service, not a tab's drafts).
 
     Args:
         gui: the server's GUI.
         limits: the CPG's joint limits (rad, rad/s).
-        joint_names: one label per joint.
+        joint_names: the URDF's joint names, one per joint (shown shortened, see
+            `words.joint_labels`).
+        timing_window_s: the time the loop timing statistics cover, s (shown with them).
     """
 
-    def __init__(self, gui: viser.GuiApi, limits: JointLimits, joint_names: Sequence[str]) -> None:
+    def __init__(self, gui: viser.GuiApi, limits: JointLimits, joint_names: Sequence[str],
+                 timing_window_s: float = 10.0) -> None:
         self._limits = limits
         self._n = limits.n
-        labels = [f"q{i + 1}" for i in range(self._n)]
         self.joint_names = list(joint_names)
+        self.joint_labels = words.joint_labels(self.joint_names)
+        self.timing_window_s = float(timing_window_s)
         self._history = History()
         empty = np.zeros(2)
-        with gui.add_folder("Live"):
-            self.converged_text = gui.add_markdown("")
-            self.timing_text = gui.add_markdown("")
-            limit_series = (_series("+limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0),
-                            _series("-limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0))
+        self.status_text = gui.add_markdown("", order=ORDER_STATUS)
+        with gui.add_folder("What happened", order=ORDER_FEED):
+            self.feed_text = gui.add_markdown("")
+        with gui.add_folder("Live", order=ORDER_LIVE):
+            limit_series = (_series("limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0),
+                            _series("limit", LIMIT_COLOUR, dash=(6.0, 4.0), width=1.0))
             joint_series = tuple(_series(label, JOINT_COLOURS[i % len(JOINT_COLOURS)])
-                                 for i, label in enumerate(labels))
+                                 for i, label in enumerate(self.joint_labels))
+            x_axis = {"label": "session time (s)", "space": 70, "size": 36}
+            y_axis = {"space": 30, "size": 44}
             fixed = {"x": {"time": False, "auto": True}, "y": {"auto": False, "range": (-1.1, 1.1)}}
+            time_series = ({"label": "session time (s)"},)
             self.position_plot = gui.add_uplot(
-                (empty,) * (self._n + 3), ({"label": "t (s)"},) + joint_series + limit_series,
-                title="Joint positions / position limit", scales=fixed, aspect=1.6)
+                (empty,) * (self._n + 3), time_series + joint_series + limit_series,
+                title="Joint angles, share of their range (limits at \u00b11)", scales=fixed,
+                aspect=1.6, axes=(x_axis, y_axis))
             self.velocity_plot = gui.add_uplot(
-                (empty,) * (self._n + 3), ({"label": "t (s)"},) + joint_series + limit_series,
-                title="Joint velocities / velocity limit", scales=fixed, aspect=1.6)
+                (empty,) * (self._n + 3), time_series + joint_series + limit_series,
+                title="Joint speeds, share of their limit (limits at \u00b11)", scales=fixed,
+                aspect=1.6, axes=(x_axis, y_axis))
             self.phase_plot = gui.add_uplot(
-                (empty, empty, empty),
-                ({"label": "t (s)"}, _series("phi - t (s)", "#1f77b4", scale="s"),
-                 _series("phase / period", "#ff7f0e", scale="cycle")),
-                title="Phase", aspect=2.0,
-                scales={"x": {"time": False, "auto": True}, "s": {"auto": True},
-                        "cycle": {"auto": False, "range": (0.0, 1.0)}},
-                axes=({}, {"scale": "s", "label": "phi - t (s)"},
-                      {"scale": "cycle", "side": 1, "label": "phase / period", "grid": {"show": False}}))
+                (empty, empty), time_series + (_series("position in the lap (%)", "#1f77b4",
+                                                       scale="lap"),),
+                title="Position in the lap (%)", aspect=2.4,
+                scales={"x": {"time": False, "auto": True},
+                        "lap": {"auto": False, "range": (0.0, 100.0)}},
+                axes=(x_axis, {"scale": "lap", "space": 24, "size": 44}))
+        with gui.add_folder("Engineer", order=ORDER_ENGINEER, expand_by_default=False):
+            self.engineer_text = gui.add_markdown("")
 
     def append(self, t: float, phase: float, period: float | None, q: np.ndarray, dq: np.ndarray) -> None:
         """Record one loop sample: time t (s), phase phi (s), period (s or None), q (n,) rad, dq (n,) rad/s."""
         position, velocity = fraction_of_limits(q, dq, self._limits)
-        cycle = (phase % period) / period if period else np.nan
-        self._history.append(t, np.concatenate([position, velocity, [phase - t, cycle]]))
+        lap = 100.0 * (phase % period) / period if period else np.nan
+        self._history.append(t, np.concatenate([position, velocity, [lap]]))
 
     def draw(self) -> None:
         """Send the charts' data to the page."""
@@ -135,25 +151,43 @@ class LivePanels:
         ones = np.ones_like(t)
         self.position_plot.data = (t, *rows[:, :n].T, ones, -ones)
         self.velocity_plot.data = (t, *rows[:, n:2 * n].T, ones, -ones)
-        self.phase_plot.data = (t, rows[:, 2 * n], rows[:, 2 * n + 1])
+        self.phase_plot.data = (t, rows[:, 2 * n])
 
-    def show_status(self, view: StateView, console_rate_hz: float) -> None:
-        """Write the converged indicator and the loop timing from the service's state, and the
-        console's own robot update rate (updates/s)."""
-        if view.converged is None:
-            self.converged_text.content = "Convergence: unknown"
+    def show_feed(self, markdown: str) -> None:
+        if self.feed_text.content != markdown:
+            self.feed_text.content = markdown
+
+    def show_status(self, view: StateView, path_m: float, console_rate_hz: float) -> None:
+        """The status line (moving or STOPPED, in words) and the engineer panel (loop timing
+        over the last `timing_window_s`, Lyapunov value, the console's own update rate)."""
+        if view.held:
+            held_from = words.display_name(view.motion)
+            status = ("### &#x25A0; STOPPED\n"
+                      f"The arm holds its posture. **Resume** continues {held_from} "
+                      f"at {words.period_text(view.period, path_m)}.")
         else:
-            mark = "&#x25CF; **Converged**" if view.converged else "&#x25CB; **Converging**"
-            value = "" if view.lyapunov is None else f": Lyapunov V = {view.lyapunov:.2e}"
-            limit = ("" if view.converged_threshold is None
-                     else f" ({'<' if view.converged else '>='} {view.converged_threshold:g})")
-            self.converged_text.content = f"{mark}{value}{limit}"
+            status = (f"**Moving:** {words.display_name(view.motion)} at "
+                      f"{words.period_text(view.period, path_m)} · {words.mode_text(view.gamma)} · "
+                      f"{words.settled_text(view.converged)}")
+        if self.status_text.content != status:
+            self.status_text.content = status
+        lines = []
         timing = view.timing
         if timing:
-            self.timing_text.content = (
-                f"Loop: {timing.get('rate_hz', 0.0):.0f} Hz (target "
-                f"{timing.get('target_rate_hz', 0.0):.0f}), work {timing.get('mean_work_ms', 0.0):.3f} ms "
-                f"mean / {timing.get('p99_work_ms', 0.0):.3f} ms p99, overruns "
-                f"{timing.get('overruns', 0)}; robot view {console_rate_hz:.0f} updates/s")
-        else:
-            self.timing_text.content = f"Robot view {console_rate_hz:.0f} updates/s"
+            missed = int(timing.get("window_overruns", 0))
+            window = int(timing.get("window", 0))
+            lines.append(
+                f"**Loop timing, last {self.timing_window_s:g} s** ({window} ticks): "
+                f"{timing.get('rate_hz', 0.0):.0f} Hz (target {timing.get('target_rate_hz', 0.0):.0f}); "
+                f"work {timing.get('mean_work_ms', 0.0):.3f} ms mean, "
+                f"{timing.get('p99_work_ms', 0.0):.3f} ms p99; "
+                f"late ticks {missed} ({100.0 * float(timing.get('window_overrun_share', 0.0)):.2f} %)")
+        if view.lyapunov is not None:
+            threshold = ("" if view.converged_threshold is None
+                         else f" (settled below {view.converged_threshold:g})")
+            lines.append(f"Lyapunov V = {view.lyapunov:.2e}{threshold}; "
+                         f"gamma = {view.gamma:g} ({'AS' if view.gamma == 0 else 'AOS'})")
+        lines.append(f"Robot view: {console_rate_hz:.0f} updates/s")
+        text = "  \n".join(lines)
+        if self.engineer_text.content != text:
+            self.engineer_text.content = text

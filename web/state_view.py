@@ -1,7 +1,8 @@
 """The part of `Controller.state()` the console shows, read in one place.
 
 `StateView.from_state(state, program_status)` is the only code that knows the keys of the state
-dict (what `GET /api/state` returns) and of `Controller.program_status()`.
+(what `GET /api/state` returns) and of `Controller.program_status()`; both may be mappings or
+pydantic models (read through `model_dump()`).
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ class StateView:
     program: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_state(cls, state: dict[str, Any], program_status: dict[str, Any]) -> "StateView":
-        """Read a `Controller.state()` dict and a `Controller.program_status()` dict."""
+    def from_state(cls, state: Any, program_status: Any) -> "StateView":
+        """Read a `Controller.state()` and a `Controller.program_status()` (mappings or models)."""
+        state, program_status = as_mapping(state), as_mapping(program_status)
         held = bool(state["held"])
         motion = state["motion"]
         period = state["period"]
@@ -53,12 +55,21 @@ class StateView:
         )
 
 
-def program_view(status: dict[str, Any]) -> dict[str, Any]:
-    """What the page shows of a program, from a `Controller.program_status()` dict.
+def as_mapping(value: Any) -> dict[str, Any]:
+    """A dict from a mapping or a pydantic model."""
+    if hasattr(value, "model_dump"):
+        return value.model_dump()
+    return dict(value or {})
 
-    Returns {"state": "none" | "running" | "finished" | "cancelled", "active": bool,
-    "fraction": 0..1 (elapsed over the last entry's start time), "text": one markdown line}.
+
+def program_view(status: Any) -> dict[str, Any]:
+    """What the page shows of a program, from a `Controller.program_status()`.
+
+    Returns {"state": "none" | "running" | "paused" | "finished" | "cancelled",
+    "active": bool (running or paused: a command would end it), "fraction": 0..1 (elapsed over
+    the last entry's start time), "text": one markdown line}.
     """
+    status = as_mapping(status)
     state = str(status.get("state", "none"))
     entries = list(status.get("entries") or [])
     elapsed = float(status.get("elapsed") or 0.0)
@@ -66,18 +77,21 @@ def program_view(status: dict[str, Any]) -> dict[str, Any]:
     fraction = min(1.0, elapsed / total) if total > 0 else (1.0 if state == "finished" else 0.0)
     applied = int(status.get("next_index") or 0)
     text = ""
-    if state == "running":
+    if state in ("running", "paused"):
         current = entries[applied - 1] if 0 < applied <= len(entries) else None
         now = "" if current is None else f": {_entry_text(current)}"
         nxt = status.get("next_t")
         then = "" if nxt is None else f"; next change at {float(nxt):.0f} s"
         text = (f"Program step {applied} of {len(entries)}{now} · {elapsed:.0f} / {total:.0f} s"
                 f"{then}")
+        if state == "paused":
+            text = f"**Program paused** (Resume continues it) · {text}"
     elif state == "finished":
         text = f"Program finished ({len(entries)} steps)."
     elif state == "cancelled":
         text = f"Program cancelled after {applied} of {len(entries)} steps."
-    return {"state": state, "active": state == "running", "fraction": fraction, "text": text}
+    return {"state": state, "active": state in ("running", "paused"), "fraction": fraction,
+            "text": text}
 
 
 def _entry_text(entry: dict[str, Any]) -> str:

@@ -1,0 +1,127 @@
+"""What the console says, in a therapist's words, with the engineer's term as a hint.
+
+Labels are constants (the browser tests find the inputs by them); the functions turn the
+service's values into short lines. Periods are in s, hand speeds in cm/s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+#: Input labels.
+MOTION_LABEL = "Exercise"
+MOTION_HINT = "The motion from the library that the arm plays."
+PERIOD_LABEL = "Period (s)"
+PERIOD_HINT = ("Time for one lap of the path, in seconds (the period T). Type a value and press "
+               "Enter or Apply; values outside the allowed range are refused, never changed.")
+APPLY_PERIOD_LABEL = "Apply"
+PERIOD_SLIDER_LABEL = "Period slider (s)"
+PERIOD_SLIDER_HINT = "Drag and let go: the period is sent once, when you release the slider."
+APPLY_SLIDER_LABEL = "Apply the slider"  # hidden; console.js clicks it when a drag ends
+MODE_LABEL = "Follow"
+FOLLOW_SHAPE = "follow the shape"
+FOLLOW_TIMING = "follow the timing"
+MODE_HINT = ("follow the shape: after a push the arm rejoins the path where it is (AOS, orbital "
+             "stability). follow the timing: it catches up with the clock (AS, tracking).")
+STOP_LABEL = "STOP"  # hidden; the floating Stop of console.js clicks it
+STOP_HINT = "Smoothly stop and hold the posture (hold). Key: Escape or Space."
+RESUME_LABEL = "Resume"
+RESUME_HINT = "Continue the motion (and a paused program) from where it stopped."
+TAKE_CONTROL_LABEL = "Take control"
+TAKE_CONTROL_HINT = "Only one tab steers the arm at a time; the others watch."
+START_PROGRAM_LABEL = "Start the rehabilitation program"
+END_PROGRAM_LABEL = "End the program"
+CONFIRM_LABEL = "Yes, end the program"
+KEEP_LABEL = "No, keep the program"
+
+
+def display_name(name: str) -> str:
+    """How a library name is shown: `vertical_circle` -> `vertical circle`."""
+    return name.replace("_", " ")
+
+
+def joint_labels(names: Sequence[str]) -> list[str]:
+    """Short joint names from the URDF's: words split on `_`, the leading words every name
+    shares dropped while each name keeps at least two words.
+
+    `lbr_iiwa_joint_1..7` -> `joint 1..7`; `panda_joint1..7` stays `panda joint1..7`.
+    """
+    words = [display_name(n).split() for n in names]
+    drop = 0
+    while words and all(len(w) > drop + 2 for w in words) and \
+            len({w[drop] for w in words}) == 1:
+        drop += 1
+    labels = [" ".join(w[drop:]) for w in words]
+    return labels if len(set(labels)) == len(labels) else [display_name(n) for n in names]
+
+
+def path_length_m(points: np.ndarray) -> float:
+    """Length of a closed path (N, 3) m, in m."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[0] < 2:
+        return 0.0
+    return float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
+
+
+def hand_speed_cm_s(path_m: float, period_s: float | None) -> float | None:
+    """Mean speed of the hand, cm/s, along a closed path of `path_m` m in `period_s` s."""
+    if not period_s or period_s <= 0 or path_m <= 0:
+        return None
+    return 100.0 * path_m / period_s
+
+
+def period_text(period: float | None, path_m: float) -> str:
+    """`10.0 s (hand about 9 cm/s)`, or `no period (a posture)`."""
+    if period is None:
+        return "no period (a posture)"
+    speed = hand_speed_cm_s(path_m, period)
+    return f"{period:.1f} s" + ("" if speed is None else f" (hand about {speed:.0f} cm/s)")
+
+
+def fastest_safe_text(t_min: float, path_m: float) -> str:
+    """The shortest period the joint speed limits allow, in words, T_min as the hint line."""
+    speed = hand_speed_cm_s(path_m, t_min)
+    hand = "" if speed is None else f", hand about {speed:.0f} cm/s"
+    return (f"Fastest safe period: **{math.ceil(t_min * 10) / 10:.1f} s**{hand}<br/>"
+            f"<small>T<sub>min</sub> = {t_min:.2f} s: faster, a joint would pass its speed "
+            "limit</small>")
+
+
+def mode_text(gamma: float) -> str:
+    return FOLLOW_TIMING if gamma == 0 else FOLLOW_SHAPE
+
+
+def settled_text(converged: bool | None) -> str:
+    if converged is None:
+        return "settling: unknown"
+    return "settled on the path" if converged else "settling onto the path"
+
+
+def clock(ts: float) -> str:
+    """Local wall-clock time of a unix time, HH:MM:SS."""
+    return time.strftime("%H:%M:%S", time.localtime(ts))
+
+
+def who(client: str) -> str:
+    """A history `client` string in short words: `console ann from 10.0.0.2:5111` ->
+    `ann (console, 10.0.0.2)`; `http 127.0.0.1:4242 (bed 3)` -> `bed 3 (REST, 127.0.0.1)`."""
+    text = str(client or "?")
+    if text.startswith("console "):
+        rest = text[len("console "):]
+        name, _, where = rest.rpartition("from ")
+        name = name.strip() or "someone"
+        host = where.rsplit(":", 1)[0] if where else "?"
+        return f"{name} (console, {host})"
+    if text.startswith("http "):
+        rest = text[len("http "):]
+        where, _, name = rest.partition(" (")
+        host = where.rsplit(":", 1)[0]
+        name = name.rstrip(")")
+        return f"{name} (REST, {host})" if name else f"REST client {host}"
+    if text.startswith("program"):
+        return "the program"
+    return text
