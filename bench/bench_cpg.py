@@ -72,9 +72,9 @@ def bench_cpg_steps(limits, motion) -> dict[str, float]:
     Kd = np.zeros_like(X)
     A = kernel.make_aux(batch)
     for i in range(batch):
-        kernel.rhs(X[i], osc._model_k, osc._data, Kd[i], A[i:i + 1])
+        kernel.rhs(X[i], *osc._model_k, osc._data.trig, Kd[i], A[i])
     status = np.zeros(batch, dtype=np.int64)
-    args = (osc.dt, osc._model_k, osc._data, status)
+    args = (osc.dt, *osc._model_k, *osc._data, status)
     kernel.step_batch(X, Kd, A, *args)
 
     def batch_steps(count):

@@ -42,8 +42,8 @@ def bench_build() -> None:
 
 
 def bench_rehab() -> None:
-    from motions.rehab import check_rehab, run_rehab, write_csv
-    from motions.rehab_figures import write_figures
+    from experiments.rehab import check_rehab, run_rehab, write_csv
+    from experiments.rehab_figures import write_figures
 
     with tempfile.TemporaryDirectory() as out:
         c0 = time.process_time()

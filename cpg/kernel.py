@@ -1,23 +1,30 @@
 """The compiled (numba) oscillator kernel: the same equations as `cpg.reference`, written as loops.
 
-The arguments are named records, in the style of Pinocchio's Model/Data:
+Its arguments come in two named records, in the style of Pinocchio's Model/Data:
 
-- `Model`: what a step reads about the motions in use, built once per switch by `pack`. It holds
-  two `Slot`s -- `active` (the motion now followed) and `previous` (the motion a blended switch
-  comes from) -- and the `blend` record (`BLEND_DTYPE`: active, weight, phase_offset, elapsed,
-  duration). A `Slot` holds the per-joint limits and gains (y_avg, d_y, d_v, B, K, D, each (n,)),
-  the Fourier coefficients (offset (n,), cos and sin (n, M), M >= each slot's harmonics, zero
-  padded) and its scalar constants `const` (`SLOT_DTYPE`: omega rad/s, gamma, p (0 = exact psi),
-  kind (BOUNDED or UNBOUNDED), harmonics).
-- `Data`: the work arrays a step writes (RK4 stages, the trig table, the stiff fallback's backup
-  and Jacobian), made once per oscillator by `make_data` and reused.
-- The state x (2n+1,) = [s1 (n), s2 (n), phi] and its derivative k (2n+1,) travel together:
-  RK4's last evaluation at the new state is kept as the next step's first stage
-  (first-same-as-last), and it gives the outputs (ddy) at no extra cost. `aux` is a one-element
-  `AUX_DTYPE` record: V, u_max (max |u|) and fast (the stiff rate) at the current state.
+- `Model` (built by `pack` at every switch): what a step reads about the motions in use. Two
+  slots, ACTIVE (the motion now followed) and PREVIOUS (the motion a blended switch comes from):
+      params (2, P_ROWS, n): per joint P_Y_AVG, P_D_Y, P_D_V (limits) and P_B, P_K, P_D (gains);
+      coef   (2, n, 1 + 2M): C_OFFSET, then the cos columns C_COS + k, then the sin columns
+             C_COS + M + k (M >= each slot's harmonics, zero padded);
+      scal   (2, S_SIZE): S_OMEGA (rad/s), S_GAMMA, S_P (0 = exact psi), S_KIND (BOUNDED or
+             UNBOUNDED), S_HARMONICS;
+      blend  (B_SIZE,): B_ACTIVE (0/1), B_WEIGHT of the active slot, B_PHASE_OFFSET of the
+             previous slot (s), B_ELAPSED and B_DURATION (s).
+- `Data` (`make_data`, reused): the work arrays a step writes: trig (2, M) rows TRIG_COS/TRIG_SIN,
+  work (WORK_ROWS, 2n+1) rows W_XS, W_K2, W_K3, W_K4, W_KN, backup (BACKUP_ROWS, 2n+1) rows
+  BK_X, BK_K, BK_AUX (the stiff fallback's saved state), jac (2n+1, 2n+1).
+- The state x (2n+1,) = [s1 (n), s2 (n), phi] and its derivative k travel together: RK4's last
+  evaluation at the new state is kept as the next step's first stage (first-same-as-last), and it
+  gives the outputs (ddy) at no extra cost. aux (AUX_SIZE,) holds A_V, A_U_MAX, A_FAST at the
+  current state.
 
-Only this module reads or writes the records' fields; the oscillators use the accessors at the
-end (`psi_exponent`, `blend_weight`, `set_gamma`, `lyapunov`, `fast_rate`).
+The compiled functions take the records' arrays as separate arguments (`*model`, `*data`): a
+namedtuple or a structured array crossing from Python into numba costs about 1 us per array to
+type-check, and inside numba a tuple of arrays costs reference counting at every access; flat
+float arrays with named slots keep the step as fast as plain arrays. Nothing outside this module
+indexes them: the oscillators use the accessors (`psi_exponent`, `blend_weight`, `set_gamma`,
+`lyapunov`, `fast_rate`).
 Kernels use error_model="numpy": a division by zero gives inf (caught as NONFINITE), never raises.
 """
 
@@ -34,148 +41,126 @@ from cpg.status import NONFINITE, OK, PSI_DOMAIN
 STIFF = 3  # internal: RK4 declined the step (dt beyond its stability region); never returned to callers
 BOUNDED, UNBOUNDED = 0, 1
 
-#: Scalar constants of one packed motion.
-SLOT_DTYPE = np.dtype([("omega", np.float64), ("gamma", np.float64), ("p", np.float64),
-                       ("kind", np.int64), ("harmonics", np.int64)])
-#: State of a blended switch: weight of the active slot, phase offset of the previous one (s),
-#: time elapsed and total duration of the blend (s).
-BLEND_DTYPE = np.dtype([("active", np.bool_), ("weight", np.float64), ("phase_offset", np.float64),
-                        ("elapsed", np.float64), ("duration", np.float64)])
-#: What the last right-hand side evaluation measured besides dx/dt.
-AUX_DTYPE = np.dtype([("V", np.float64), ("u_max", np.float64), ("fast", np.float64)])
-
-
-class Slot(NamedTuple):
-    """One motion packed for the kernel: n joints, M coefficient columns (>= its harmonics)."""
-
-    y_avg: np.ndarray    # (n,) rad, centre of the position range (bounded; 0 unbounded)
-    d_y: np.ndarray      # (n,) rad, half range
-    d_v: np.ndarray      # (n,) rad/s, speed limit
-    B: np.ndarray        # (n,)
-    K: np.ndarray        # (n,)
-    D: np.ndarray        # (n,)
-    offset: np.ndarray   # (n,) rad
-    cos: np.ndarray      # (n, M) rad, column k-1 = harmonic k
-    sin: np.ndarray      # (n, M) rad
-    const: np.ndarray    # (1,) SLOT_DTYPE
+# slots of a Model
+ACTIVE, PREVIOUS = 0, 1
+# params rows
+P_Y_AVG, P_D_Y, P_D_V, P_B, P_K, P_D = range(6)
+P_ROWS = 6
+# coef columns: the offset, then cos (M columns), then sin (M columns)
+C_OFFSET, C_COS = 0, 1
+# scal entries
+S_OMEGA, S_GAMMA, S_P, S_KIND, S_HARMONICS = range(5)
+S_SIZE = 5
+# blend entries
+B_ACTIVE, B_WEIGHT, B_PHASE_OFFSET, B_ELAPSED, B_DURATION = range(5)
+B_SIZE = 5
+# aux entries
+A_V, A_U_MAX, A_FAST = range(3)
+AUX_SIZE = 3
+# trig rows, work rows, backup rows
+TRIG_COS, TRIG_SIN = 0, 1
+W_XS, W_K2, W_K3, W_K4, W_KN = range(5)
+WORK_ROWS = 5
+BK_X, BK_K, BK_AUX = range(3)
+BACKUP_ROWS = 3
 
 
 class Model(NamedTuple):
-    """The motions a step follows: the active slot, the slot blended out of, the blend state."""
+    """The motions a step follows (see the module docstring for the named slots)."""
 
-    active: Slot
-    previous: Slot
-    blend: np.ndarray    # (1,) BLEND_DTYPE
+    params: np.ndarray   # (2, P_ROWS, n)
+    coef: np.ndarray     # (2, n, 1 + 2M)
+    scal: np.ndarray     # (2, S_SIZE)
+    blend: np.ndarray    # (B_SIZE,)
 
 
 class Data(NamedTuple):
-    """Work arrays of a step for a state of N = 2n+1 entries and up to M harmonics."""
+    """Work arrays of a step for n joints and up to M harmonics."""
 
-    trig_cos: np.ndarray   # (M,) cos(k omega phi)
-    trig_sin: np.ndarray   # (M,) sin(k omega phi)
-    xs: np.ndarray         # (N,) stage state
-    k2: np.ndarray         # (N,) RK4 stages
-    k3: np.ndarray
-    k4: np.ndarray
-    kn: np.ndarray         # (N,) derivative at the candidate state
-    aux_new: np.ndarray    # (1,) AUX_DTYPE at the candidate state
-    x_old: np.ndarray      # (N,) the state seen by the previous slot during a blend
-    out_old: np.ndarray    # (N,) its derivative
-    aux_old: np.ndarray    # (1,) AUX_DTYPE
-    backup_x: np.ndarray   # (N,) the stiff fallback's saved state
-    backup_k: np.ndarray   # (N,)
-    backup_aux: np.ndarray  # (1,) AUX_DTYPE
-    jac: np.ndarray        # (N, N) implicit Euler's matrix
-    out: np.ndarray        # (3n+1,) outputs written by `advance`
-
-
-def _slot(model, kind: int, M: int) -> Slot:
-    n = model.offset.shape[0]
-    m = model.cos.shape[1]
-    cos = np.zeros((n, M))
-    sin = np.zeros((n, M))
-    cos[:, :m] = model.cos
-    sin[:, :m] = model.sin
-    const = np.zeros(1, SLOT_DTYPE)
-    const[0] = (model.omega, model.gamma, model.p, kind, m)
-    vec = [np.array(v, dtype=np.float64) for v in (model.y_avg, model.d_y, model.d_v, model.B, model.K, model.D)]
-    return Slot(*vec, np.array(model.offset, dtype=np.float64), cos, sin, const)
-
-
-def _padded(slot: Slot, M: int) -> Slot:
-    m = slot.cos.shape[1]
-    if m == M:
-        return slot
-    cos = np.zeros((slot.cos.shape[0], M))
-    sin = np.zeros_like(cos)
-    cos[:, :min(m, M)] = slot.cos[:, :M]
-    sin[:, :min(m, M)] = slot.sin[:, :M]
-    return slot._replace(cos=cos, sin=sin, const=slot.const.copy())
+    trig: np.ndarray     # (2, max(M, 1))
+    work: np.ndarray     # (WORK_ROWS, 2n+1)
+    backup: np.ndarray   # (BACKUP_ROWS, 2n+1): the stiff fallback's saved x, k, aux
+    jac: np.ndarray      # (2n+1, 2n+1): implicit Euler's matrix
 
 
 def pack(model, kind: int, previous: Model | None = None, blend_duration: float = 0.0,
          phase_offset: float = 0.0) -> Model:
-    """The kernel `Model` for the active `cpg.reference.Model`; with `previous` (the packed model in
-    use so far) and blend_duration > 0 (s), the previous slot holds the motion blended out of, seen
+    """The kernel `Model` of the active `cpg.reference.Model`; with `previous` (the packed model in
+    use so far) and blend_duration > 0 (s), the PREVIOUS slot holds the motion blended out of, seen
     at phase phi + phase_offset (s)."""
     m = model.cos.shape[1]
-    blend = np.zeros(1, BLEND_DTYPE)
-    blend[0]["weight"] = 1.0
-    if previous is not None and blend_duration > 0:
-        old = previous.active
-        M = max(m, int(old.const[0]["harmonics"]))
-        blend[0] = (True, 0.0, phase_offset, 0.0, blend_duration)
-        return Model(_slot(model, kind, M), _padded(old, M), blend)
-    active = _slot(model, kind, m)
-    idle = active._replace(const=np.zeros(1, SLOT_DTYPE))
-    return Model(active, idle, blend)
+    M = m
+    blending = previous is not None and blend_duration > 0
+    if blending:
+        M = max(m, int(previous.scal[ACTIVE, S_HARMONICS]))
+    n = model.offset.shape[0]
+    params = np.zeros((2, P_ROWS, n))
+    coef = np.zeros((2, n, 1 + 2 * M))
+    scal = np.zeros((2, S_SIZE))
+    blend = np.zeros(B_SIZE)
+    blend[B_WEIGHT] = 1.0
+    params[ACTIVE, P_Y_AVG], params[ACTIVE, P_D_Y], params[ACTIVE, P_D_V] = model.y_avg, model.d_y, model.d_v
+    params[ACTIVE, P_B], params[ACTIVE, P_K], params[ACTIVE, P_D] = model.B, model.K, model.D
+    coef[ACTIVE, :, C_OFFSET] = model.offset
+    coef[ACTIVE, :, C_COS:C_COS + m] = model.cos
+    coef[ACTIVE, :, C_COS + M:C_COS + M + m] = model.sin
+    scal[ACTIVE, S_OMEGA], scal[ACTIVE, S_GAMMA], scal[ACTIVE, S_P] = model.omega, model.gamma, model.p
+    scal[ACTIVE, S_KIND], scal[ACTIVE, S_HARMONICS] = kind, m
+    if blending:
+        pm = int(previous.scal[ACTIVE, S_HARMONICS])
+        pM = (previous.coef.shape[2] - 1) // 2
+        old = previous.coef[ACTIVE]
+        params[PREVIOUS] = previous.params[ACTIVE]
+        coef[PREVIOUS, :, C_OFFSET] = old[:, C_OFFSET]
+        coef[PREVIOUS, :, C_COS:C_COS + pm] = old[:, C_COS:C_COS + pm]
+        coef[PREVIOUS, :, C_COS + M:C_COS + M + pm] = old[:, C_COS + pM:C_COS + pM + pm]
+        scal[PREVIOUS] = previous.scal[ACTIVE]
+        blend[B_ACTIVE], blend[B_WEIGHT], blend[B_PHASE_OFFSET] = 1.0, 0.0, phase_offset
+        blend[B_ELAPSED], blend[B_DURATION] = 0.0, blend_duration
+    return Model(params, coef, scal, blend)
 
 
 def make_data(n: int, harmonics: int) -> Data:
     """Fresh work arrays for n joints and up to `harmonics` harmonics."""
     N = 2 * n + 1
-    M = max(int(harmonics), 1)
-    return Data(np.zeros(M), np.zeros(M), *(np.zeros(N) for _ in range(5)), np.zeros(1, AUX_DTYPE),
-                np.zeros(N), np.zeros(N), np.zeros(1, AUX_DTYPE), np.zeros(N), np.zeros(N),
-                np.zeros(1, AUX_DTYPE), np.zeros((N, N)), np.zeros(3 * n + 1))
+    return Data(np.zeros((2, max(int(harmonics), 1))), np.zeros((WORK_ROWS, N)), np.zeros((BACKUP_ROWS, N)),
+                np.zeros((N, N)))
 
 
 def harmonics_of(model: Model) -> int:
-    """Columns of the trig table a step with `model` needs."""
-    return int(model.active.cos.shape[1])
+    """Columns of the trig table a step with `model` needs (M)."""
+    return (model.coef.shape[2] - 1) // 2
 
 
-def make_aux(count: int = 1) -> np.ndarray:
-    """`count` zeroed AUX_DTYPE records (one per oscillator)."""
-    return np.zeros(count, AUX_DTYPE)
+def make_aux(count: int | None = None) -> np.ndarray:
+    """A zeroed aux vector (AUX_SIZE,), or (count, AUX_SIZE) for a batch."""
+    return np.zeros(AUX_SIZE if count is None else (count, AUX_SIZE))
 
 
 # -- accessors for the oscillators (Python side) ---------------------------------------------------
 def psi_exponent(model: Model) -> float:
     """The saturation exponent p of the active motion; 0.0 means the exact psi."""
-    return float(model.active.const[0]["p"])
+    return float(model.scal[ACTIVE, S_P])
 
 
 def blend_weight(model: Model) -> float:
     """Weight of the active motion during a blended switch; 1.0 when no blend is active."""
-    b = model.blend[0]
-    return float(b["weight"]) if b["active"] else 1.0
+    return float(model.blend[B_WEIGHT]) if model.blend[B_ACTIVE] else 1.0
 
 
 def set_gamma(model: Model, gamma: float) -> None:
     """Change gamma of both slots in place (a blend in progress goes on)."""
-    model.active.const[0]["gamma"] = gamma
-    model.previous.const[0]["gamma"] = gamma
+    model.scal[ACTIVE, S_GAMMA] = model.scal[PREVIOUS, S_GAMMA] = gamma
 
 
 def lyapunov(aux: np.ndarray) -> float:
     """V at the state `aux` was measured at."""
-    return float(aux[0]["V"])
+    return float(aux[A_V])
 
 
 def fast_rate(aux: np.ndarray) -> float:
     """The stiff rate (1/s) at the state `aux` was measured at (see `rhs`)."""
-    return float(aux[0]["fast"])
+    return float(aux[A_FAST])
 
 
 # -- compiled -------------------------------------------------------------------------------------
@@ -193,47 +178,45 @@ def smoothstep(u):
 def begin_step(blend, dt):
     """Set the blend weight for the coming step of dt (evaluated at its midpoint); returns True
     while a blend is active."""
-    b = blend[0]
-    if not b.active:
+    if blend[B_ACTIVE] == 0.0:
         return False
-    b.weight = smoothstep((b.elapsed + 0.5 * dt) / b.duration)
+    blend[B_WEIGHT] = smoothstep((blend[B_ELAPSED] + 0.5 * dt) / blend[B_DURATION])
     return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def end_step(blend, dt):
     """Account a finished step of dt in the blend; ends the blend when it is complete."""
-    b = blend[0]
-    if b.active:
-        b.elapsed += dt
-        if b.elapsed >= b.duration:
-            b.active = False
-            b.weight = 1.0
+    if blend[B_ACTIVE] != 0.0:
+        blend[B_ELAPSED] += dt
+        if blend[B_ELAPSED] >= blend[B_DURATION]:
+            blend[B_ACTIVE] = 0.0
+            blend[B_WEIGHT] = 1.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fill_trig(phi, omega, m, trig_cos, trig_sin):
+def _fill_trig(phi, omega, m, trig):
     # cos(k w phi), sin(k w phi) by the angle-addition recurrence: two libm calls per evaluation
     c1 = math.cos(omega * phi)
     s1 = math.sin(omega * phi)
     ck, sk = 1.0, 0.0
     for k in range(m):
         ck, sk = ck * c1 - sk * s1, sk * c1 + ck * s1
-        trig_cos[k] = ck
-        trig_sin[k] = sk
+        trig[TRIG_COS, k] = ck
+        trig[TRIG_SIN, k] = sk
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _desired_joint(j, offset, cos, sin, trig_cos, trig_sin, m, omega):
-    f = offset[j]
+def _desired_joint(j, coef, trig, m, M, omega):
+    f = coef[j, C_OFFSET]
     f1 = 0.0
     f2 = 0.0
     for k in range(m):
         w = omega * (k + 1)
-        ca = cos[j, k]
-        sa = sin[j, k]
-        c = trig_cos[k]
-        s = trig_sin[k]
+        ca = coef[j, C_COS + k]
+        sa = coef[j, C_COS + M + k]
+        c = trig[TRIG_COS, k]
+        s = trig[TRIG_SIN, k]
         f += ca * c + sa * s
         f1 += w * (sa * c - ca * s)
         f2 -= w * w * (ca * c + sa * s)
@@ -241,23 +224,22 @@ def _desired_joint(j, offset, cos, sin, trig_cos, trig_sin, m, omega):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rhs_single(x, slot, trig_cos, trig_sin, out, aux):
-    """dx/dt of one motion (one slot); see `rhs`."""
-    n = slot.offset.shape[0]
-    c = slot.const[0]
-    omega, gamma, p, kind, m = c.omega, c.gamma, c.p, c.kind, c.harmonics
-    offset, cos, sin = slot.offset, slot.cos, slot.sin
+def _rhs_single(x, params, coef, scal, trig, out, aux):
+    """dx/dt of one motion (one slot of the packed arrays); see `rhs`."""
+    n = params.shape[1]
+    M = (coef.shape[1] - 1) // 2
+    omega, gamma, p, kind, m = scal[S_OMEGA], scal[S_GAMMA], scal[S_P], scal[S_KIND], int(scal[S_HARMONICS])
     phi = x[2 * n]
-    _fill_trig(phi, omega, m, trig_cos, trig_sin)
+    _fill_trig(phi, omega, m, trig)
     V = 0.0
     W = 0.0
     umax = 0.0
     fast = 0.0
     if kind == UNBOUNDED:
         for j in range(n):
-            f, f1, f2 = _desired_joint(j, offset, cos, sin, trig_cos, trig_sin, m, omega)
-            B = slot.B[j]
-            K = slot.K[j]
+            f, f1, f2 = _desired_joint(j, coef, trig, m, M, omega)
+            B = params[P_B, j]
+            K = params[P_K, j]
             e_s = x[j] - f
             e_ds = x[n + j] - f1
             out[j] = x[n + j]
@@ -266,13 +248,13 @@ def _rhs_single(x, slot, trig_cos, trig_sin, out, aux):
             V += 0.5 * (K * e_s * e_s + e_ds * e_ds)
     else:
         for j in range(n):
-            f, f1, f2 = _desired_joint(j, offset, cos, sin, trig_cos, trig_sin, m, omega)
-            y_avg = slot.y_avg[j]
-            d_y = slot.d_y[j]
-            d_v = slot.d_v[j]
-            B = slot.B[j]
-            K = slot.K[j]
-            D = slot.D[j]
+            f, f1, f2 = _desired_joint(j, coef, trig, m, M, omega)
+            y_avg = params[P_Y_AVG, j]
+            d_y = params[P_D_Y, j]
+            d_v = params[P_D_V, j]
+            B = params[P_B, j]
+            K = params[P_K, j]
+            D = params[P_D, j]
             a = (f - y_avg) / d_y
             b = f1 / d_v
             g_p = math.atanh(a) if abs(a) < 1.0 else math.copysign(math.inf, a)
@@ -310,10 +292,9 @@ def _rhs_single(x, slot, trig_cos, trig_sin, out, aux):
             out[n + j] = psi_phi + psi_t - B * e1 - K * e2 - D / B * d_v / J_s1 * (t2 - sat_u)
             V += 0.5 * (D * e1 * e1 + 2.0 * B * e1 * e2 + K * e2 * e2)
     out[2 * n] = 1.0 + gamma * W
-    r = aux[0]
-    r.V = V
-    r.u_max = umax
-    r.fast = fast
+    aux[A_V] = V
+    aux[A_U_MAX] = umax
+    aux[A_FAST] = fast
     if kind == BOUNDED and p == 0.0 and umax >= 1.0:
         return PSI_DOMAIN
     for i in range(2 * n + 1):
@@ -325,36 +306,33 @@ def _rhs_single(x, slot, trig_cos, trig_sin, out, aux):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rhs(x, model, data, out, aux):
-    """dx/dt into `out`, V, max |u| and the fast rate into `aux`; returns a status.
+def rhs(x, params, coef, scal, blend, trig, out, aux):
+    """dx/dt into `out`, V, max |u| and the fast rate into aux (A_V, A_U_MAX, A_FAST); returns a status.
 
     The fast rate (1/s) is max_j (D_j / B_j) d_v,j / J_s1,j: the damping of s2 near a position limit,
     the stiff mode that explicit RK4 can only follow while dt times it stays below ~2.8.
 
-    During a blended switch (model.blend active) the right-hand side is w f_new + (1 - w) f_old,
-    both evaluated at the same shape state (the old motion at phase phi + its offset), with w rising
+    During a blended switch (blend[B_ACTIVE] = 1) the right-hand side is w f_new + (1 - w) f_old, both
+    evaluated at the same shape state (the old motion at phase phi + its offset), with w rising
     smoothly from 0 to 1: the acceleration reference ddy then changes continuously instead of
     jumping at the switch. V, the psi status and the convergence theory are those of the new motion.
     """
-    st = _rhs_single(x, model.active, data.trig_cos, data.trig_sin, out, aux)
-    b = model.blend[0]
-    if st != OK or not b.active:
+    st = _rhs_single(x, params[ACTIVE], coef[ACTIVE], scal[ACTIVE], trig, out, aux)
+    if st != OK or blend[B_ACTIVE] == 0.0:
         return st
     N = x.shape[0]
-    w = b.weight
-    xo = data.x_old
-    for i in range(N):
-        xo[i] = x[i]
-    xo[N - 1] += b.phase_offset
-    out_old = data.out_old
-    aux_old = data.aux_old
-    st = _rhs_single(xo, model.previous, data.trig_cos, data.trig_sin, out_old, aux_old)
+    w = blend[B_WEIGHT]
+    xo = x.copy()
+    xo[N - 1] += blend[B_PHASE_OFFSET]
+    out_old = np.empty(N)
+    aux_old = np.empty(AUX_SIZE)
+    st = _rhs_single(xo, params[PREVIOUS], coef[PREVIOUS], scal[PREVIOUS], trig, out_old, aux_old)
     if st != OK:
         return st
     for i in range(N):
         out[i] = w * out[i] + (1.0 - w) * out_old[i]
-    if aux_old[0].fast > aux[0].fast:
-        aux[0].fast = aux_old[0].fast
+    if aux_old[A_FAST] > aux[A_FAST]:
+        aux[A_FAST] = aux_old[A_FAST]
     return OK
 
 
@@ -365,44 +343,35 @@ RK4_STABLE = 2.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _copy_aux(dst, src):
-    d = dst[0]
-    s = src[0]
-    d.V = s.V
-    d.u_max = s.u_max
-    d.fast = s.fast
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _accept(x, k, aux, model, data):
-    """Evaluate rhs at the candidate data.xs; if it is OK, make it the state (and its derivative k)."""
-    xs, kn, aux_new = data.xs, data.kn, data.aux_new
-    st = rhs(xs, model, data, kn, aux_new)
+def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig):
+    """Evaluate rhs at the candidate xs; if it is OK, make xs the state (and its derivative k)."""
+    st = rhs(xs, params, coef, scal, blend, trig, kn, aux_new)
     if st != OK:
         return st
     for i in range(x.shape[0]):
         x[i] = xs[i]
         k[i] = kn[i]
-    _copy_aux(aux, aux_new)
+    for i in range(AUX_SIZE):
+        aux[i] = aux_new[i]
     return OK
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rk4_step(x, k, aux, dt, model, data, check_stiff=False):
+def rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, check_stiff=False):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
-    on return. On a non-OK status x, k, aux are left unchanged. With check_stiff, a step beyond
-    RK4's stability region returns STIFF instead."""
+    on return. work: (WORK_ROWS, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged.
+    With check_stiff, a step beyond RK4's stability region returns STIFF instead."""
     N = x.shape[0]
-    xs = data.xs
-    k2 = data.k2
-    k3 = data.k3
-    k4 = data.k4
-    kn = data.kn
-    aux_new = data.aux_new
+    xs = work[W_XS]
+    k2 = work[W_K2]
+    k3 = work[W_K3]
+    k4 = work[W_K4]
+    kn = work[W_KN]
+    aux_new = np.empty(AUX_SIZE)
     for i in range(N):
         if not math.isfinite(k[i]):
             # the cached derivative is bad (the state is stuck): re-evaluate to report why
-            st = rhs(x, model, data, kn, aux_new)
+            st = rhs(x, params, coef, scal, blend, trig, kn, aux_new)
             if st != OK:
                 return st
             for q in range(N):
@@ -410,12 +379,12 @@ def rk4_step(x, k, aux, dt, model, data, check_stiff=False):
             break
     for i in range(N):
         xs[i] = x[i] + 0.5 * dt * k[i]
-    st = rhs(xs, model, data, k2, aux_new)
+    st = rhs(xs, params, coef, scal, blend, trig, k2, aux_new)
     if st != OK:
         return st
     for i in range(N):
         xs[i] = x[i] + 0.5 * dt * k2[i]
-    st = rhs(xs, model, data, k3, aux_new)
+    st = rhs(xs, params, coef, scal, blend, trig, k3, aux_new)
     if st != OK:
         return st
     if check_stiff:
@@ -433,14 +402,14 @@ def rk4_step(x, k, aux, dt, model, data, check_stiff=False):
             return STIFF
     for i in range(N):
         xs[i] = x[i] + dt * k3[i]
-    st = rhs(xs, model, data, k4, aux_new)
+    st = rhs(xs, params, coef, scal, blend, trig, k4, aux_new)
     if st != OK:
         return st
     for i in range(N):
         xs[i] = x[i] + dt / 6.0 * (k[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if not math.isfinite(xs[i]):
             return NONFINITE
-    return _accept(x, k, aux, model, data)
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig)
 
 
 #: Most a step may advance the highest harmonic's angle (rad). At 1 ms a 60-harmonic, 2 s gait moves
@@ -453,23 +422,23 @@ MAX_SUBSTEPS = 4000
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def implicit_euler_step(x, k, aux, h, model, data):
+def implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac):
     """One linearly implicit (Rosenbrock) Euler step: solve (I - h J) dx = h f(x), J by differences.
 
     L-stable, so the fast mode of a near-limit state (eigenvalue ~ -(D/B) d_v / J_s1, up to 1e10/s)
     does not limit h. On success x, k (= f(x_new)) and aux are updated; otherwise left unchanged.
     """
     N = x.shape[0]
-    xs = data.xs
-    fc = data.k2
-    jac = data.jac
-    aux_new = data.aux_new
+    xs = work[W_XS]
+    fc = work[W_K2]
+    kn = work[W_KN]
+    aux_new = np.empty(AUX_SIZE)
     for c in range(N):
         for i in range(N):
             xs[i] = x[i]
         delta = 1e-7 * max(1.0, abs(x[c]))
         xs[c] = x[c] + delta
-        st = rhs(xs, model, data, fc, aux_new)
+        st = rhs(xs, params, coef, scal, blend, trig, fc, aux_new)
         if st == PSI_DOMAIN:
             return st
         for i in range(N):
@@ -483,56 +452,53 @@ def implicit_euler_step(x, k, aux, h, model, data):
         xs[i] = x[i] + dx[i]
         if not math.isfinite(xs[i]):
             return NONFINITE
-    return _accept(x, k, aux, model, data)
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def robust_step(x, k, aux, dt, model, data):
+def robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac):
     """One step of dt that survives stiff moments.
 
-    Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (docs/math.md, "Discrete time"):
-    from 1e-9 rad off a limit, moving towards it, s2 has a mode with a time constant below a
-    nanosecond while the motion itself stays O(1); with many harmonics and gamma >> 1 the phase
-    equation can be as stiff. When the plain RK4 step fails, is beyond RK4's stability region
-    (detected from its stages), or would move the highest harmonic's angle by more than
-    MAX_HARMONIC_ADVANCE (the phase running fast in an AOS transient: accuracy, not stability), dt
+    Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (docs/math.md, "What holds in discrete time"): from 1e-9 rad
+    off a limit, moving towards it, s2 has a mode with a time constant below a nanosecond while the
+    motion itself stays O(1); with many harmonics and gamma >> 1 the phase equation can be as stiff.
+    When the plain RK4 step fails, is beyond RK4's stability region (detected from its stages), or
+    would move the highest harmonic's angle by more than MAX_HARMONIC_ADVANCE (the phase running
+    fast in an AOS transient: accuracy, not stability), dt
     is covered by sub-steps sized so that no state component moves by more than MAX_SUBSTEP_CHANGE,
     each by RK4 at the largest stable fraction of it (down to dt * MIN_RK4_FRACTION) and by implicit
-    Euler only where even that is unstable. The same happens, without trying RK4 first, whenever dt
-    times the fast rate is beyond RK4's stability region. Returns a status; on failure x, k, aux
-    are as before the call.
+    Euler only where even that is unstable. The same happens, without
+    trying RK4 first, whenever dt times the fast rate (aux[A_FAST]) is beyond RK4's stability region. backup: (BACKUP_ROWS, 2n+1) and
+    jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
     """
-    blending = begin_step(model.blend, dt)
+    blending = begin_step(blend, dt)
     if blending:
         # k was evaluated with the previous step's weight: re-evaluate it with this step's
-        st = rhs(x, model, data, k, aux)
+        st = rhs(x, params, coef, scal, blend, trig, k, aux)
         if st != OK:
             return st
-    st = _robust_step(x, k, aux, dt, model, data)
+    st = _robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac)
     if st == OK and blending:
-        end_step(model.blend, dt)
+        end_step(blend, dt)
     return st
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _robust_step(x, k, aux, dt, model, data):
+def _robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac):
     N = x.shape[0]
     # the highest harmonic's angular rate (rad/s of phase) of the motions in use
-    ca = model.active.const[0]
-    wmax = ca.omega * ca.harmonics
-    if model.blend[0].active:
-        cp = model.previous.const[0]
-        if cp.omega * cp.harmonics > wmax:
-            wmax = cp.omega * cp.harmonics
-    if aux[0].fast * dt < RK4_STABLE and wmax * abs(k[N - 1]) * dt < MAX_HARMONIC_ADVANCE:
-        st = rk4_step(x, k, aux, dt, model, data, True)
+    wmax = scal[ACTIVE, S_OMEGA] * scal[ACTIVE, S_HARMONICS]
+    if blend[B_ACTIVE] != 0.0 and scal[PREVIOUS, S_OMEGA] * scal[PREVIOUS, S_HARMONICS] > wmax:
+        wmax = scal[PREVIOUS, S_OMEGA] * scal[PREVIOUS, S_HARMONICS]
+    if aux[A_FAST] * dt < RK4_STABLE and wmax * abs(k[N - 1]) * dt < MAX_HARMONIC_ADVANCE:
+        st = rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, True)
         if st != NONFINITE and st != STIFF:
             return st
-    backup_x, backup_k, backup_aux = data.backup_x, data.backup_k, data.backup_aux
     for i in range(N):
-        backup_x[i] = x[i]
-        backup_k[i] = k[i]
-    _copy_aux(backup_aux, aux)
+        backup[BK_X, i] = x[i]
+        backup[BK_K, i] = k[i]
+    for i in range(AUX_SIZE):
+        backup[BK_AUX, i] = aux[i]
     remaining = dt
     count = 0
     shrink = 1.0
@@ -550,13 +516,13 @@ def _robust_step(x, k, aux, dt, model, data):
         # faster than that (~1e5/s at 1 ms, e.g. next to a position limit) takes implicit Euler
         st = STIFF
         h_rk = h
-        if aux[0].fast * min(h, dt * MIN_RK4_FRACTION) < RK4_STABLE:   # else no RK4 fraction can be stable
-            st = rk4_step(x, k, aux, h_rk, model, data, True)
+        if aux[A_FAST] * min(h, dt * MIN_RK4_FRACTION) < RK4_STABLE:   # else no RK4 fraction can be stable
+            st = rk4_step(x, k, aux, h_rk, params, coef, scal, blend, trig, work, True)
             while (st == STIFF or st == NONFINITE) and h_rk > dt * MIN_RK4_FRACTION:
                 h_rk *= 0.5
-                st = rk4_step(x, k, aux, h_rk, model, data, True)
+                st = rk4_step(x, k, aux, h_rk, params, coef, scal, blend, trig, work, True)
         if st == STIFF or st == NONFINITE:
-            st = implicit_euler_step(x, k, aux, h, model, data)
+            st = implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac)
         else:
             h = h_rk
         count += 1
@@ -569,19 +535,19 @@ def _robust_step(x, k, aux, dt, model, data):
             break
     if remaining > 1e-12 * dt:
         for i in range(N):
-            x[i] = backup_x[i]
-            k[i] = backup_k[i]
-        _copy_aux(aux, backup_aux)
+            x[i] = backup[BK_X, i]
+            k[i] = backup[BK_K, i]
+        for i in range(AUX_SIZE):
+            aux[i] = backup[BK_AUX, i]
         return st if st != OK else NONFINITE
     return OK
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def outputs(x, k, aux, model, out):
+def outputs(x, k, aux, params, scal, out):
     """Fill out (3n+1,) = [y (n), dy (n), ddy (n), V] from the state and its derivative."""
-    slot = model.active
-    n = slot.offset.shape[0]
-    if slot.const[0].kind == UNBOUNDED:
+    n = params.shape[2]
+    if scal[ACTIVE, S_KIND] == UNBOUNDED:
         for j in range(n):
             out[j] = x[j]
             out[n + j] = x[n + j]
@@ -590,26 +556,27 @@ def outputs(x, k, aux, model, out):
         for j in range(n):
             t1 = math.tanh(x[j])
             t2 = math.tanh(x[n + j])
-            out[j] = slot.y_avg[j] + slot.d_y[j] * t1
-            out[n + j] = slot.d_v[j] * t2
-            out[2 * n + j] = slot.d_v[j] * (1.0 - t2 * t2) * k[n + j]
-    out[3 * n] = aux[0].V
+            out[j] = params[ACTIVE, P_Y_AVG, j] + params[ACTIVE, P_D_Y, j] * t1
+            out[n + j] = params[ACTIVE, P_D_V, j] * t2
+            out[2 * n + j] = params[ACTIVE, P_D_V, j] * (1.0 - t2 * t2) * k[n + j]
+    out[3 * n] = aux[A_V]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance(x, k, aux, dt, steps, model, data, sample_every, first_step, samples, row0):
-    """Run up to `steps` steps. After a step whose global index (first_step + i + 1) is a
+def advance(x, k, aux, dt, steps, params, coef, scal, blend, trig, work, backup, jac, sample_every, first_step,
+            samples, row0):
+    """Run up to `steps` RK4 steps. After a step whose global index (first_step + i + 1) is a
     multiple of sample_every, write a row [phase, y, dy, ddy, V] into samples[row], row from row0.
     Returns (steps done, rows written, status); stops at the first non-OK status."""
     row = row0
-    out = data.out
-    n = model.active.offset.shape[0]
+    out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
+    n = params.shape[2]
     for i in range(steps):
-        st = robust_step(x, k, aux, dt, model, data)
+        st = robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac)
         if st != OK:
             return i, row - row0, st
         if sample_every > 0 and (first_step + i + 1) % sample_every == 0 and row < samples.shape[0]:
-            outputs(x, k, aux, model, out)
+            outputs(x, k, aux, params, scal, out)
             samples[row, 0] = x[2 * n]
             for c in range(out.shape[0]):
                 samples[row, 1 + c] = out[c]
@@ -618,9 +585,8 @@ def advance(x, k, aux, dt, steps, model, data, sample_every, first_step, samples
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def step_batch(X, Kd, A, dt, model, data, status):
-    """One step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N,)
-    AUX_DTYPE records. (No blended switches in a batch: the blend clock would advance once per
-    oscillator.)"""
+def step_batch(X, Kd, A, dt, params, coef, scal, blend, trig, work, backup, jac, status):
+    """One step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, AUX_SIZE).
+    (No blended switches in a batch: the blend clock would advance once per oscillator.)"""
     for i in range(X.shape[0]):
-        status[i] = robust_step(X[i], Kd[i], A[i:i + 1], dt, model, data)
+        status[i] = robust_step(X[i], Kd[i], A[i], dt, params, coef, scal, blend, trig, work, backup, jac)

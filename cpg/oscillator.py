@@ -80,13 +80,13 @@ class _Oscillator:
         self._reference_model = model
         previous = self._model_k if blend > 0 else None
         self._model_k = kernel.pack(model, self._kind, previous, blend, phase_offset)
-        if self._data.trig_cos.shape[0] < kernel.harmonics_of(self._model_k):
+        if self._data.trig.shape[1] < kernel.harmonics_of(self._model_k):
             self._data = kernel.make_data(self.n, kernel.harmonics_of(self._model_k))
         self._motion, self._period = motion, period
         self._refresh()
 
     def _refresh(self) -> StepStatus:
-        st = kernel.rhs(self._x, self._model_k, self._data, self._k, self._aux)
+        st = kernel.rhs(self._x, *self._model_k, self._data.trig, self._k, self._aux)
         self._out_valid = False
         self.status = StepStatus(st)
         return self.status
@@ -94,7 +94,7 @@ class _Oscillator:
     # -- stepping ------------------------------------------------------------------------------
     def step(self) -> StepStatus:
         """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
-        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, self._model_k, self._data)
+        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, *self._model_k, *self._data)
         if st == kernel.OK:
             self._steps += 1
             self._out_valid = False
@@ -112,8 +112,8 @@ class _Oscillator:
         """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
         step whose global index is a multiple of sample_every (0: none). Returns (steps done, rows,
         status)."""
-        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), self._model_k,
-                                        self._data, int(sample_every), self._steps, samples, int(row0))
+        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), *self._model_k,
+                                        *self._data, int(sample_every), self._steps, samples, int(row0))
         self._steps += done
         self._out_valid = False
         if st != kernel.OK:
@@ -181,7 +181,7 @@ class _Oscillator:
     # -- outputs -------------------------------------------------------------------------------
     def _outputs(self) -> np.ndarray:
         if not self._out_valid:
-            kernel.outputs(self._x, self._k, self._aux, self._model_k, self._out)
+            kernel.outputs(self._x, self._k, self._aux, self._model_k.params, self._model_k.scal, self._out)
             self._out_valid = True
         return self._out
 

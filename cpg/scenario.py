@@ -7,17 +7,19 @@ The file format is a contract (see README, "Scenario files"). Units: rad, rad/s,
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any, Literal, Optional, Union
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from cpg.csvtable import Column, matrix_columns, write_csv
 from cpg.errors import CPGError
 from cpg.motion import FourierMotion, motion_from_dict
-from cpg.oscillator import BoundedOscillator, StepStatus, UnboundedOscillator
+from cpg.oscillator import BoundedOscillator, UnboundedOscillator
 from cpg.params import Gains, JointLimits
+from cpg.status import StepStatus
+from cpg.timeline import Entry, Timeline, play
 
 Number = float
 Vector = list[float]
@@ -140,9 +142,6 @@ class LoadedScenario:
                     self.motions[e.motion].check(self.limits, e.period)
                 except CPGError as exc:
                     raise CPGError(f"timeline[{i}] ({e.motion}): {exc}") from None
-        self.steps = int(round(spec.duration / spec.dt))
-        # an entry at time t governs the first step whose start time is >= t - dt/2
-        self.switch_steps = [int(math.ceil(e.t / spec.dt - 0.5)) for e in entries]
 
     def build_oscillator(self):
         spec, first = self.spec, self.spec.timeline[0]
@@ -191,20 +190,16 @@ class SimulationResult:
         self.t, self.phase, self.motion = t, phase, motion
         self.q, self.dq, self.ddq, self.lyapunov = q, dq, ddq, lyapunov
         self.psi_modes = psi_modes
-        self.columns = (["t", "phase", "motion"] + [f"q{i + 1}" for i in range(n)]
-                        + [f"dq{i + 1}" for i in range(n)] + [f"ddq{i + 1}" for i in range(n)] + ["lyapunov"])
+        self.columns = [c.name for c in self._table()]
+
+    def _table(self) -> list[Column]:
+        return [Column("t", self.t, ".6f"), Column("phase", self.phase, ".9f"), Column("motion", self.motion, ""),
+                *matrix_columns("q", self.q), *matrix_columns("dq", self.dq), *matrix_columns("ddq", self.ddq),
+                Column("lyapunov", self.lyapunov)]
 
     def to_csv(self, path: Union[str, Path, None] = None) -> str:
         """Write the CSV to `path` (or return it as text when path is None)."""
-        numeric = np.column_stack([self.q, self.dq, self.ddq, self.lyapunov])
-        lines = [",".join(self.columns)]
-        for i in range(self.t.shape[0]):
-            vals = ",".join(f"{v:.10g}" for v in numeric[i])
-            lines.append(f"{self.t[i]:.6f},{self.phase[i]:.9f},{self.motion[i]},{vals}")
-        text = "\n".join(lines) + "\n"
-        if path is not None:
-            Path(path).write_text(text)
-        return text
+        return write_csv(self._table(), path)
 
 
 def simulate(scenario: Union[LoadedScenario, str, Path, dict]) -> SimulationResult:
@@ -214,31 +209,21 @@ def simulate(scenario: Union[LoadedScenario, str, Path, dict]) -> SimulationResu
     sc = scenario if isinstance(scenario, LoadedScenario) else load_scenario(scenario)
     spec, n = sc.spec, sc.n
     osc = sc.build_oscillator()
-    rows = sc.steps // spec.sample_every + 1
-    samples = np.zeros((rows, 3 * n + 2))
-    names = np.empty(rows, dtype=object)
-    samples[0, 0] = osc.phase
-    samples[0, 1:] = np.concatenate([osc.y, osc.dy, osc.ddy, [osc.lyapunov]])
-    names[0] = spec.timeline[0].motion
-    row = 1
-    bounds = sc.switch_steps[1:] + [sc.steps]
-    psi_modes = []
-    for i, entry in enumerate(spec.timeline):
-        start, stop = sc.switch_steps[i], max(bounds[i], sc.switch_steps[i])
-        if i:
-            osc.set_motion(sc.motions[entry.motion], entry.period, spec.phase_on_switch, blend=entry.blend)
-        psi_modes.append(getattr(osc, "psi_mode", None))
-        count = min(stop, sc.steps) - start
-        if count <= 0:
-            continue
-        done, written, status = osc.advance_sampled(count, spec.sample_every, samples, row)
-        names[row: row + written] = entry.motion
-        row += written
-        if status != StepStatus.OK:
-            raise CPGError(_fault_message(osc, status))
-    t = np.arange(rows) * spec.sample_every * spec.dt
+    first = spec.timeline[0]
+    # the oscillator starts on entry 0; play applies the others
+    switches = tuple(Entry(e.t, sc.motions[e.motion], e.period, e.blend, spec.phase_on_switch)
+                     for e in spec.timeline[1:])
+    first_psi = getattr(osc, "psi_mode", None)
+    run = play(osc, Timeline(switches, spec.duration), sample_every=spec.sample_every)
+    if run.status != StepStatus.OK:
+        raise CPGError(_fault_message(osc, run.status))
+    samples = run.samples
+    labels = [first.motion] + [e.motion for e in spec.timeline[1:]]
+    names = np.array(labels, dtype=object)[run.row_entry + 1]
+    t = np.arange(samples.shape[0]) * spec.sample_every * spec.dt
     return SimulationResult(n, t, samples[:, 0], names, samples[:, 1:n + 1], samples[:, n + 1:2 * n + 1],
-                            samples[:, 2 * n + 1:3 * n + 1], samples[:, 3 * n + 1], psi_modes)
+                            samples[:, 2 * n + 1:3 * n + 1], samples[:, 3 * n + 1],
+                            [first_psi] + run.psi_modes)
 
 
 def _fault_message(osc, status: StepStatus) -> str:

@@ -5,7 +5,7 @@ Each subcommand lives with the package it belongs to and is imported only when i
 
     icpg simulate SCENARIO.json -o OUT.csv     -> cpg.cli
     icpg motions build [--robot iiwa|biped]    -> motions.cli
-    icpg scenario rehab|biped|biped-modes -o DIR -> motions.scenarios
+    icpg scenario rehab|biped|biped-modes -o DIR -> experiments.cli
     icpg serve [--host H] [--port P] ...       -> server.cli
     icpg db status|upgrade|export|import|backup -> server.storage.cli
 """
@@ -19,7 +19,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("cpg.cli", "run a CPG scenario file and write the sampled outputs as CSV"),
     "motions": ("motions.cli", "build or list the motion library"),
-    "scenario": ("motions.scenarios", "run one of the paper's experiments and write CSV + figures"),
+    "scenario": ("experiments.cli", "run one of the paper's experiments and write CSV + figures"),
     "serve": ("server.cli", "start the REST/websocket service and the therapist console"),
     "db": ("server.storage.cli", "the history database: status, upgrade, export, import, backup"),
 }

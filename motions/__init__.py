@@ -9,5 +9,7 @@ Submodules (import them directly; this package import stays light, no Pinocchio)
 - `motions.build`: spec files -> library JSON (`icpg motions build`).
 - `motions.library`: `load_library(robot)` reads the generated JSON.
 - `motions.sim`: `SimulatedRobot`, rigid-body dynamics under a computed-torque controller.
-- `motions.rehab`: the paper's rehabilitation scenario (`icpg scenario rehab`).
+
+The paper's experiments (rehabilitation, biped walking) live in the `experiments` package, on top
+of this one; nothing here imports them.
 """

@@ -1,34 +1,23 @@
 """`icpg motions build|list`: regenerate or inspect a robot's motion library.
 
-    icpg motions build [--robot iiwa|panda|biped] [--specs DIR] [--out DIR]
+    icpg motions build [--robot iiwa|panda] [--specs DIR] [--out DIR]
     icpg motions list  [--robot R]
 
-`--robot biped` is handed to `motions.biped.build.main(argv)` (the biped's own builder).
+(The biped's gaits belong to the walking experiment: `icpg scenario biped-gaits`.)
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import sys
 
 ARM_ROBOTS = ("iiwa", "panda")
 
 
-def _robot_of(argv: list[str]) -> str:
-    for i, a in enumerate(argv):
-        if a == "--robot" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--robot="):
-            return a.split("=", 1)[1]
-    return "iiwa"
-
-
 def build_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="icpg motions build",
                                      description="regenerate the motion library from the spec files")
-    parser.add_argument("--robot", default="iiwa", choices=[*ARM_ROBOTS, "biped"])
+    parser.add_argument("--robot", default="iiwa", choices=list(ARM_ROBOTS))
     parser.add_argument("--specs", default=None, help="spec folder (default motions/specs/ROBOT)")
     parser.add_argument("--out", default=None, help="output folder (default motions/library/ROBOT)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -81,15 +70,9 @@ def main(argv: list[str]) -> int:
         print(__doc__.strip())
         return 0 if argv else 2
     sub, rest = argv[0], argv[1:]
-    if sub == "build" and _robot_of(rest) == "biped":
-        return int(importlib.import_module("motions.biped.build").main(rest) or 0)
     if sub == "build":
         return build_main(rest)
     if sub == "list":
-        if _robot_of(rest) == "biped" and importlib.util.find_spec("motions.biped.build") is not None:
-            module = importlib.import_module("motions.biped.build")
-            if hasattr(module, "list_main"):
-                return int(module.list_main(rest) or 0)
         return list_main(rest)
     print(f"icpg motions: unknown subcommand {sub!r}; valid: build, list", file=sys.stderr)
     return 2

@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from motions.biped import build, catalog, contact, gait
-from motions.biped import model as M
+from experiments.biped import build, catalog, contact, gait
+from experiments.biped import model as M
 
 LIB = catalog.load_gaits()
 GAIT_NAMES = [s.name for s in gait.PAPER_GAITS]

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from motions.biped import gait
-from motions.biped import model as M
+from experiments.biped import gait
+from experiments.biped import model as M
 
 RNG = np.random.default_rng(7)
 

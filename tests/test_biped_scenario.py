@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from motions.biped import model as M
-from motions.biped import run, scenario
+from experiments.biped import model as M
+from experiments.biped import run, scenario
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +178,7 @@ def test_aos_converges_faster_than_as_with_no_more_effort():
 def test_shifted_and_interpolated_gaits():
     """shifted(f, s)(phi) = f(phi + s); interpolate at alpha 0 / 1 is the old / new gait as a
     function of the stride share, and in between the mix at the mixed stride."""
-    from motions.biped import catalog
+    from experiments.biped import catalog
 
     lib = catalog.load_gaits()
     old, new = lib["walk_L50_T2"], lib["walk_L80_T1.7"]

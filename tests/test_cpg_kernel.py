@@ -15,7 +15,7 @@ from tests.cpg_strategies import feasible_motion, inside_state, limits
 def plain_rk4(osc) -> int:
     """One classic RK4 step of the kernel on the oscillator's state, without the stiff fallback
     (which `osc.step()` may take, legitimately leaving the pure RK4 path)."""
-    return kernel.rk4_step(osc._x, osc._k, osc._aux, osc.dt, osc._model_k, osc._data)
+    return kernel.rk4_step(osc._x, osc._k, osc._aux, osc.dt, *osc._model_k, *osc._data[:2])
 
 
 @st.composite
@@ -130,11 +130,11 @@ def test_batch_step_equals_single_steps():
                                   velocity=rng.uniform(-1, 1, 3)) for _ in range(5)]
     X = np.array([o._x for o in oscs])
     Kd = np.array([o._k for o in oscs])
-    A = np.concatenate([o._aux for o in oscs])  # (N,) AUX_DTYPE records
+    A = np.array([o._aux for o in oscs])  # (N, AUX_SIZE)
     status = np.zeros(5, dtype=np.int64)
     o0 = oscs[0]
     for _ in range(50):
-        kernel.step_batch(X, Kd, A, o0.dt, o0._model_k, o0._data, status)
+        kernel.step_batch(X, Kd, A, o0.dt, *o0._model_k, *o0._data, status)
         for o in oscs:
             o.step()
     assert not status.any()
@@ -160,7 +160,7 @@ def test_stiffness_detection_declines_an_unstable_rk4_step():
         osc = cpg.UnboundedOscillator(cpg.Gains(B=B, K=1.0, D=None, gamma=0.0), motion,
                                       position=[0.5], velocity=[0.0])
         x = osc._x.copy(), osc._k.copy(), osc._aux.copy()
-        st_ = kernel.rk4_step(*x, osc.dt, osc._model_k, osc._data, True)
+        st_ = kernel.rk4_step(*x, osc.dt, *osc._model_k, *osc._data[:2], True)
         assert (st_ == kernel.STIFF) == stiff
         for _ in range(2000):
             assert osc.step() == cpg.StepStatus.OK

@@ -11,11 +11,11 @@ import pytest
 
 import cpg
 
-biped = pytest.importorskip("motions.biped.catalog")
+biped = pytest.importorskip("experiments.biped.catalog")
 
 
 def run(dt: float):
-    from motions.biped.model import joint_limits
+    from experiments.biped.model import joint_limits
 
     lib = biped.load_gaits()
     osc = cpg.BoundedOscillator(joint_limits(), cpg.Gains(B=40, K=30, D=60, gamma=10), lib["standing"].motion, dt=dt)

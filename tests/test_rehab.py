@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from motions import scenarios
-from motions.rehab import (PAPER_TIMELINE, SHORT_TIMELINE, CheckWindow, Timeline, check_rehab, csv_columns,
+from experiments import cli as scenarios
+from experiments.rehab import (PAPER_TIMELINE, SHORT_TIMELINE, CheckWindow, Timeline, check_rehab, csv_columns,
                            distance_to_path, run_rehab, write_csv)
 
 
@@ -85,7 +85,7 @@ def test_csv_and_figures(short_run, tmp_path):
     assert np.allclose(data[:, 16:19], short_run.ee, atol=1e-8)
     assert {r[2] for r in body} == {"horizontal_circle", "vertical_circle", "centre"}
 
-    from motions.rehab_figures import write_figures
+    from experiments.rehab_figures import write_figures
 
     for p in write_figures(short_run, str(tmp_path)):
         assert os.path.getsize(p) > 10_000 and open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"

@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from motions.biped import contact, figures, run
-from motions.biped import model as M
+from experiments.biped import contact, figures, run
+from experiments.biped import model as M
 
 CSV_RATE = 100.0          # rows per second
 CONVERGED = 0.01          # |e1| below this counts as converged
@@ -206,7 +206,7 @@ def main(argv: list[str]) -> int:
     """argv[0] is 'biped' or 'biped-modes'; returns the exit status."""
     argv = list(argv)
     if not argv or argv[0] not in ("biped", "biped-modes"):
-        print(f"motions.biped.scenario: first argument is {argv[:1]}; allowed: 'biped', 'biped-modes'", file=sys.stderr)
+        print(f"experiments.biped.scenario: first argument is {argv[:1]}; allowed: 'biped', 'biped-modes'", file=sys.stderr)
         return 2
     return biped_main(argv[1:]) if argv[0] == "biped" else modes_main(argv[1:])
 

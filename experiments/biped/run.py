@@ -1,7 +1,7 @@
 """Run the integrated CPG on the biped over a timeline of library motions and replay the
 support: the numbers behind `icpg scenario biped` and `biped-modes`.
 
-    from motions.biped.run import PAPER_TIMELINE, run_timeline
+    from experiments.biped.run import PAPER_TIMELINE, run_timeline
     result = run_timeline(PAPER_TIMELINE, t_end=70.0)
     result.replay.zmp_margin.min()      # > 0: the ZMP stayed inside the support polygon
 """
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motions.biped import catalog, contact
-from motions.biped import model as M
+from experiments.biped import catalog, contact
+from experiments.biped import model as M
 
 #: the paper's timeline: (switch time s, library motion)
 PAPER_TIMELINE: tuple[tuple[float, str], ...] = (

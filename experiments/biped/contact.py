@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motions.biped import model as M
+from experiments.biped import model as M
 
 CONTACT_TOLERANCE = 0.002   # m: a sole this close to the ground (or below it) touches it, whatever it does
 HOVER_TOLERANCE = 0.008     # m: a sole this close that stands still relative to the root is on it too

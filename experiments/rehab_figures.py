@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from motions.rehab import RehabRun  # noqa: E402
+from experiments.rehab import RehabRun  # noqa: E402
 
 DPI = 90
 #: Joint plots draw every k-th sample so that a 120 s run has at most this many points per line

@@ -1,11 +1,11 @@
-"""The biped's gait library on disk: one JSON file per motion under `motions/biped/library/`.
+"""The biped's gait library on disk: one JSON file per motion under `experiments/biped/library/`.
 
-    from motions.biped.catalog import load_gaits
+    from experiments.biped.catalog import load_gaits
     gaits = load_gaits()                 # name -> GaitEntry, in timeline order
     gaits["walk_L50_T2"].motion          # cpg.FourierMotion, nominal period 2 T (one stride)
     gaits.by_step(0.5, 2.0)              # the same entry by (step length m, step time s)
 
-Files are written by `icpg motions build --robot biped` (motions.biped.build).
+Files are written by `icpg motions build --robot biped` (experiments.biped.build).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from motions.biped import model as M
+from experiments.biped import model as M
 
 FORMAT = 1
 DEFAULT_DIRECTORY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "library")
@@ -104,7 +104,7 @@ def entry_of(record: dict, source: str = "record") -> GaitEntry:
 
 
 def load_gaits(directory: str | None = None) -> GaitLibrary:
-    """Read every *.json of the biped library (default motions/biped/library), ordered by
+    """Read every *.json of the biped library (default experiments/biped/library), ordered by
     the `order` key of each design (timeline order), the posture last."""
     from motions.library import read_json_records
 

@@ -1,7 +1,7 @@
 """ZMP gait design for the seven-link biped (the paper's recipe), and the standing posture.
 
 One gait is one *stride* (two steps, period 2 T) in the stride-periodic coordinates of
-`motions.biped.model`: leg A supports in the first step, leg B in the second, and at the end of
+`experiments.biped.model`: leg A supports in the first step, leg B in the second, and at the end of
 the stride the robot is where it started, 2 L further on, so every angle is periodic and
 continuous (no relabelling at the support exchange).
 
@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motions.biped import model as M
-from motions.biped import spectral
+from experiments.biped import model as M
+from experiments.biped import spectral
 
 SAMPLES_PER_STRIDE = 1024
 EXTENSION_MAX = 0.98          # hip-ankle distance at most this fraction of the leg length

@@ -1,5 +1,5 @@
 """`icpg motions build --robot biped`: design the five gaits and the standing posture and write
-them as JSON under motions/biped/library/ (or --out DIR).
+them as JSON under experiments/biped/library/ (or --out DIR).
 
     icpg motions build --robot biped [--out DIR]
     icpg motions list --robot biped [--dir DIR]
@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from motions.biped import catalog, gait
-from motions.biped import model as M
+from experiments.biped import catalog, gait
+from experiments.biped import model as M
 
 
 def build_library(out_dir: str | None = None) -> list[tuple[dict, str]]:
@@ -74,7 +74,7 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="icpg motions build --robot biped",
                                      description="design the biped's ZMP gaits and write the library JSON")
     parser.add_argument("--robot", default="biped", choices=["biped"])
-    parser.add_argument("--out", default=None, help="output folder (default motions/biped/library)")
+    parser.add_argument("--out", default=None, help="output folder (default experiments/biped/library)")
     parser.add_argument("--specs", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from motions.biped import model as M  # noqa: E402
+from experiments.biped import model as M  # noqa: E402
 
 DPI = 100
 SNAPSHOT_TIMES = ((0.0, 0.9), (12.0, 12.9), (23.0, 23.9), (68.0, 68.5))

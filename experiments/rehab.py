@@ -17,7 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpg import BoundedOscillator, Gains, StepStatus
+from cpg import BoundedOscillator, Gains
+from cpg import timeline as tl
+from cpg.csvtable import Column, matrix_columns
+from cpg.csvtable import write_csv as write_csv_table
 from motions.library import Library, MotionEntry, load_library
 from motions.robots import Robot, load_robot
 from motions.sim import SimulatedRobot
@@ -168,60 +171,21 @@ def run_rehab(
     sim = SimulatedRobot(robot, dt=dt, q0=q0, payload_mass=payload_mass)
     sim.settle(q0)  # the arm holds the start posture, payload carried, before t = 0
 
+    entries = []
+    for ev in events:
+        entry = library.get(ev.motion)
+        period = None if not entry.periodic else (ev.period or entry.nominal_period)
+        entries.append(tl.Entry(ev.t, entry.motion, period))
     total_steps = int(round(timeline.duration / dt))
-    rows = total_steps // sample_every + 1
-    n = robot.n
-    out = {k: np.empty((rows, n)) for k in ("q", "dq", "ddq", "mq", "mdq")}
-    t_arr, phase, motion_idx, period = (np.empty(rows), np.empty(rows), np.empty(rows, dtype=np.int64), np.empty(rows))
-    event_steps = [(int(round(ev.t / dt)), ev) for ev in events]
-    current = start.name
-    current_period = math.nan
-    faults = 0
-
-    def record(row: int, step: int, mq, mdq) -> None:
-        t_arr[row] = step * dt
-        phase[row] = osc.phase
-        motion_idx[row] = code[current]
-        period[row] = current_period
-        out["q"][row], out["dq"][row], out["ddq"][row] = osc.y, osc.dy, osc.ddy
-        out["mq"][row], out["mdq"][row] = mq, mdq
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(timeline.duration), desc="rehab scenario", unit="sim s", disable=None,
-                   bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}]")
+    hook = _ArmHook(osc, sim, total_steps // sample_every + 1, sample_every, dt,
+                    [code[e.motion] for e in events], code[start.name], progress and timeline.duration)
     wall0 = time.perf_counter()
-    next_event = 0
-    mq, mdq = sim.q, sim.dq
-    row = 0
-    for step in range(total_steps + 1):
-        while next_event < len(event_steps) and event_steps[next_event][0] == step:
-            ev = event_steps[next_event][1]
-            entry = library.get(ev.motion)
-            period_now = None if not entry.periodic else (ev.period or entry.nominal_period)
-            if ev.motion == current and entry.periodic:
-                osc.set_period(period_now)
-            else:
-                osc.set_motion(entry.motion, period_now)
-            current, current_period = ev.motion, (math.nan if period_now is None else period_now)
-            next_event += 1
-        if step % sample_every == 0:
-            record(row, step, mq, mdq)
-            row += 1
-            if bar is not None and int(step * dt) > bar.n:
-                bar.update(int(step * dt) - bar.n)
-        if step == total_steps:
-            break
-        if osc.step() != StepStatus.OK:
-            faults += 1
-        mq, mdq = sim.step(osc.y, osc.dy, osc.ddy)
-    if bar is not None:
-        bar.update(bar.total - bar.n)
-        bar.close()
+    playback = tl.play(osc, tl.Timeline(tuple(entries), timeline.duration), hook=hook, stop_on_fault=False)
+    hook.close()
+    faults = playback.faults
+    rows, out = hook.row, hook.out
+    t_arr, phase, motion_idx, period = hook.t, hook.phase, hook.motion, hook.period
     wall = time.perf_counter() - wall0
-    rows = row
     ee = robot.forward_kinematics_many(out["q"][:rows])
     mee = robot.forward_kinematics_many(out["mq"][:rows])
     return RehabRun(
@@ -231,6 +195,54 @@ def run_rehab(
         mq=out["mq"][:rows], mdq=out["mdq"][:rows], mee=mee, faults=faults, wall_s=wall, dt=dt,
         payload_mass=payload_mass,
     )
+
+
+class _ArmHook(tl.Hook):
+    """The simulated arm follows the CPG's reference after every step; a row (reference, measured
+    state, motion in force) is recorded at every `every`-th boundary, after the switches there."""
+
+    per_step = True
+
+    def __init__(self, osc, sim: SimulatedRobot, rows: int, every: int, dt: float, codes: list[int], start_code: int,
+                 progress_s: float | bool = False):
+        n = osc.n
+        self.sim, self.every, self.dt, self.codes = sim, every, dt, codes
+        self.out = {k: np.empty((rows, n)) for k in ("q", "dq", "ddq", "mq", "mdq")}
+        self.t, self.phase = np.empty(rows), np.empty(rows)
+        self.motion, self.period = np.empty(rows, dtype=np.int64), np.empty(rows)
+        self.current, self.current_period = start_code, math.nan
+        self.mq, self.mdq = sim.q, sim.dq
+        self.row = 0
+        self.bar = None
+        if progress_s:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=round(progress_s), desc="rehab scenario", unit="sim s", disable=None,
+                            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}]")
+
+    def switch(self, osc, index, entry, step):
+        super().switch(osc, index, entry, step)
+        self.current = self.codes[index]
+        self.current_period = math.nan if entry.period is None else entry.period
+
+    def at(self, osc, step):
+        if step % self.every:
+            return
+        r = self.row
+        self.t[r], self.phase[r], self.motion[r], self.period[r] = step * self.dt, osc.phase, self.current, self.current_period
+        self.out["q"][r], self.out["dq"][r], self.out["ddq"][r] = osc.y, osc.dy, osc.ddy
+        self.out["mq"][r], self.out["mdq"][r] = self.mq, self.mdq
+        self.row += 1
+        if self.bar is not None and int(step * self.dt) > self.bar.n:
+            self.bar.update(int(step * self.dt) - self.bar.n)
+
+    def after_step(self, osc, step, status):
+        self.mq, self.mdq = self.sim.step(osc.y, osc.dy, osc.ddy)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.update(self.bar.total - self.bar.n)
+            self.bar.close()
 
 
 def distance_to_path(points: np.ndarray, entry: MotionEntry, count: int = 4096) -> np.ndarray:
@@ -335,12 +347,11 @@ def csv_columns(n: int) -> list[str]:
 
 def write_csv(run: RehabRun, path: str) -> None:
     """Write the run as CSV (units: s, s, name, rad, rad/s, m, rad, rad/s)."""
-    numeric = np.hstack([run.q, run.dq, run.ee, run.mq, run.mdq])
+    n = run.robot.n
     names = np.asarray(run.motion_names)[run.motion]
-    with open(path, "w") as fh:
-        fh.write(",".join(csv_columns(run.robot.n)) + "\n")
-        fmt = ",".join(["%.10g"] * numeric.shape[1])
-        for k in range(numeric.shape[0]):
-            fh.write(f"{run.t[k]:.3f},{run.phase[k]:.9g},{names[k]},")
-            fh.write(fmt % tuple(numeric[k]))
-            fh.write("\n")
+    columns = [Column("t", run.t, ".3f"), Column("phase", run.phase, ".9g"), Column("motion", names, ""),
+               *matrix_columns("q", run.q), *matrix_columns("dq", run.dq),
+               *(Column(f"ee_{a}", run.ee[:, i]) for i, a in enumerate("xyz")),
+               *matrix_columns("mq", run.mq), *matrix_columns("mdq", run.mdq)]
+    assert [c.name for c in columns] == csv_columns(n)
+    write_csv_table(columns, path)

@@ -1,8 +1,8 @@
 """`icpg scenario NAME -o DIR`: run one of the paper's experiments and write CSV + figures.
 
     icpg scenario rehab -o DIR [--payload KG] [--no-figures] [--quiet]
-    icpg scenario biped -o DIR ...          (motions.biped.scenario)
-    icpg scenario biped-modes -o DIR ...    (motions.biped.scenario)
+    icpg scenario biped -o DIR ...          (experiments.biped.scenario)
+    icpg scenario biped-modes -o DIR ...    (experiments.biped.scenario)
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def _usage() -> str:
 
 def rehab_main(argv: list[str]) -> int:
     """`icpg scenario rehab`: run, check, write DIR/rehab.csv and the PNG figures. Exit 1 if a check fails."""
-    from motions.rehab import DEFAULT_PAYLOAD_KG
+    from experiments.rehab import DEFAULT_PAYLOAD_KG
 
     parser = argparse.ArgumentParser(prog="icpg scenario rehab", description=SCENARIOS["rehab"])
     parser.add_argument("-o", "--out", required=True, help="output folder (created if missing)")
@@ -42,7 +42,7 @@ def rehab_main(argv: list[str]) -> int:
     if args.payload < 0:
         parser.error(f"--payload is {args.payload}; it must be >= 0 kg")
 
-    from motions.rehab import TIMELINES, check_rehab, run_rehab, write_csv
+    from experiments.rehab import TIMELINES, check_rehab, run_rehab, write_csv
 
     start = time.perf_counter()
     os.makedirs(args.out, exist_ok=True)
@@ -52,7 +52,7 @@ def rehab_main(argv: list[str]) -> int:
     write_csv(run, csv_path)
     written = [csv_path]
     if not args.no_figures:
-        from motions.rehab_figures import write_figures
+        from experiments.rehab_figures import write_figures
 
         written += write_figures(run, args.out)
     for line in report.lines():
@@ -73,7 +73,7 @@ def main(argv: list[str]) -> int:
     if name == "rehab":
         return rehab_main(rest)
     if name in ("biped", "biped-modes"):
-        module = importlib.import_module("motions.biped.scenario")
+        module = importlib.import_module("experiments.biped.scenario")
         return int(module.main([name, *rest]) or 0)
     print(f"icpg scenario: unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
     return 2
