@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 from typing import Any
 
@@ -11,31 +12,44 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.controller import CommandError, Controller, _jsonable
+from server.controller import CommandError, Controller
 from server.routes import commands, status
-from server.routes.deps import client_id, require_token
+from server.routes.deps import client_id, kind_of_path, require_token
+from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, ConnectionLimits,
+                             HeaderGuard, HostGuard, OriginGuard, SafeJSONResponse,
+                             capped_protocol, connection_cap, install_flood_filters,
+                             safe_jsonable, safe_text, served_hosts)
 from server.ws import FrameEncoder
 from server.ws import router as ws_router
 
-_STATE_CHANGING = {"POST", "PUT", "DELETE", "PATCH"}
-_KIND_OF_PATH = {"/api/command": "command", "/api/mode": "mode", "/api/program": "program",
-                 "/api/hold": "hold", "/api/resume": "resume"}
+log = logging.getLogger(__name__)
+
+#: most validation errors answered (and stored) for one body
+_MAX_ERRORS = 5
+#: most path elements of an error's location echoed
+ECHO_LOC = 8
 
 
 def _clean_errors(errors: list[Any]) -> list[dict[str, Any]]:
-    """Pydantic errors made JSON-safe (a NaN input would otherwise fail to serialise)."""
+    """Pydantic errors made JSON-safe and bounded: at most _MAX_ERRORS, each echoed input cut
+    by `server.security.safe_jsonable` (a NaN, a lone surrogate or a huge value would otherwise
+    fail to serialise or be echoed whole)."""
     out = []
-    for err in errors:
-        item = {"type": err.get("type"), "loc": list(err.get("loc", ())), "msg": err.get("msg")}
+    for err in errors[:_MAX_ERRORS]:
+        item = {"type": safe_text(str(err.get("type")), 60),
+                "loc": [safe_jsonable(p) for p in list(err.get("loc", ()))[:ECHO_LOC]],
+                "msg": safe_text(str(err.get("msg", "")))}
         if "input" in err:
-            item["input"] = _jsonable(err["input"])
+            item["input"] = safe_jsonable(err["input"])
         out.append(item)
     return out
+
 
 
 def create_app(controller: Controller) -> FastAPI:
     """Build the app. Routes: see `server.routes`; websocket: `server.ws`."""
     app = FastAPI(
+        default_response_class=SafeJSONResponse,
         title="icpg",
         version="0.1.0",
         summary="Integrated programmable CPG with bounded output: safe cyclic joint references.",
@@ -49,21 +63,29 @@ def create_app(controller: Controller) -> FastAPI:
     app.state.frame_encoder = FrameEncoder()
     app.state.stream_clients = set()
 
-    origins = controller.settings.cors_origins
+    settings = controller.settings
+    origins = settings.cors_origins
+    # added innermost first; a request meets: header size, Host, CORS, Origin, body, routes
+    app.add_middleware(BodyGuard, max_bytes=settings.max_body_bytes, refuser=controller)
+    app.add_middleware(OriginGuard, listed=origins, refuser=controller)
     if origins:
         app.add_middleware(CORSMiddleware, allow_origins=origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type", "X-ICPG-Client"])
+    app.add_middleware(HostGuard, allowed=served_hosts(settings.host, settings.allowed_hosts),
+                       refuser=controller)
+    app.add_middleware(HeaderGuard, max_bytes=MAX_HEADER_BYTES)
 
     @app.exception_handler(CommandError)
     async def _command_error(request: Request, exc: CommandError) -> JSONResponse:
         headers = {"WWW-Authenticate": "Bearer"} if exc.status_code == 401 else None
-        body = {"detail": exc.message, **_jsonable({k: v for k, v in exc.detail.items() if k != "detail"})}
-        return JSONResponse(body, status_code=exc.status_code, headers=headers)
+        facts = safe_jsonable({k: v for k, v in exc.detail.items() if k != "detail"})
+        body = {"detail": safe_text(exc.message, 4 * 1024), **facts}
+        return SafeJSONResponse(body, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = _clean_errors(exc.errors())
-        if request.method in _STATE_CHANGING:
+        if request.method in STATE_CHANGING:
             # the body is parsed before the route's dependencies run: check the token first,
             # so a caller without it learns nothing about the body
             try:
@@ -73,19 +95,19 @@ def create_app(controller: Controller) -> FastAPI:
             first = errors[0] if errors else {}
             where = ".".join(str(p) for p in first.get("loc", []))
             controller.refuse(
-                _KIND_OF_PATH.get(request.url.path, "request"), client=client_id(request),
-                status_code=422, message=f"{where}: {first.get('msg', 'invalid request')}",
-                request={"errors": errors[:5]})
-        return JSONResponse({"detail": errors}, status_code=422)
+                kind_of_path(request.url.path), client=client_id(request),
+                status_code=422, message=safe_text(f"{where}: {first.get('msg', 'invalid request')}"),
+                request={"errors": errors})
+        return SafeJSONResponse({"detail": errors}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code != 400:
-            return JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
-                                headers=getattr(exc, "headers", None))
+            return SafeJSONResponse({"detail": safe_jsonable(exc.detail)}, status_code=exc.status_code,
+                                    headers=getattr(exc, "headers", None))
         # FastAPI answers 400 for a body it cannot decode (not UTF-8): that is malformed input
         # like any other, so it is a 422 and a recorded refusal
-        errors = [{"type": "body_decode", "loc": ["body"], "msg": str(exc.detail)}]
+        errors = [{"type": "body_decode", "loc": ["body"], "msg": safe_text(str(exc.detail))}]
         return await _validation_error(request, RequestValidationError(errors))
 
     app.include_router(status.router)
@@ -117,12 +139,28 @@ def bind_socket(host: str, port: int, send_buffer_bytes: int) -> socket.socket:
 
 def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any, socket.socket]:
     """The uvicorn.Server for `create_app(controller)` and its bound listening socket
-    (bound now, so a busy port fails here with a clear error and port 0 gets a real one)."""
+    (bound now, so a busy port fails here with a clear error and port 0 gets a real one).
+
+    Bounded: at most ICPG_MAX_CONNECTIONS connections (lowered to what the open-file limit
+    leaves; see `server.security.capped_protocol`), idle HTTP connections closed after
+    ICPG_KEEP_ALIVE_TIMEOUT_S, request target and headers at most MAX_HEADER_BYTES (h11 for an
+    incomplete head, `server.security.HeaderGuard` for a complete one), at most as many request tasks as connections; repeated log lines about
+    floods are rate-limited (`server.security.install_flood_filters`).
+    """
     import uvicorn
 
     settings = controller.settings
+    cap = connection_cap(settings.max_connections)
+    if cap < settings.max_connections:
+        log.warning("ICPG_MAX_CONNECTIONS=%d lowered to %d: the open-file limit (ulimit -n) "
+                    "leaves no more", settings.max_connections, cap)
+    limits = ConnectionLimits(max_connections=cap, idle_timeout_s=settings.keep_alive_timeout_s)
     sock = bind_socket(settings.host, settings.port, settings.send_buffer_bytes)
+    install_flood_filters()
     config = uvicorn.Config(create_app(controller), log_level=log_level, lifespan="on",
-                            ws_ping_interval=20.0, ws_ping_timeout=20.0,
-                            timeout_graceful_shutdown=3)
+                            http=capped_protocol(limits), ws_ping_interval=20.0,
+                            ws_ping_timeout=20.0, timeout_graceful_shutdown=3,
+                            timeout_keep_alive=settings.keep_alive_timeout_s,
+                            limit_concurrency=cap + 1, h11_max_incomplete_event_size=MAX_HEADER_BYTES,
+                            ws_max_size=settings.max_body_bytes)
     return uvicorn.Server(config), sock

@@ -103,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     settings = settings_from_args(list(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=settings.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from server.security import exposure_warnings
+    for warning in exposure_warnings(settings):
+        log.warning("%s", warning)
     from server.app import make_server
     from server.controller import Controller
 

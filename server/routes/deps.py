@@ -10,6 +10,16 @@ from fastapi import Depends, Request
 from server.controller import CommandError, Controller
 
 
+#: the history's `kind` of a refusal on each state-changing path
+KIND_OF_PATH = {"/api/command": "command", "/api/mode": "mode", "/api/program": "program",
+                "/api/hold": "hold", "/api/resume": "resume"}
+
+
+def kind_of_path(path: str) -> str:
+    """The history `kind` a refused call to `path` is recorded under ("request" for others)."""
+    return KIND_OF_PATH.get(path, "request")
+
+
 def get_controller(request: Request) -> Controller:
     return request.app.state.controller
 
@@ -28,8 +38,9 @@ ClientDep = Annotated[str, Depends(client_id)]
 
 
 def require_token(request: Request, controller: ControllerDep, client: ClientDep) -> None:
-    """When ICPG_TOKEN is set, refuse (401) a state-changing call without the right
-    `Authorization: Bearer <token>`; the refusal is recorded in the history."""
+    """When ICPG_TOKEN is set, refuse (401) a call without the right
+    `Authorization: Bearer <token>` (every state-changing call, and the reads that show who
+    called and what they sent: the history and the recording); the refusal is recorded."""
     token = controller.settings.token
     if not token:
         return

@@ -8,16 +8,22 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse
 
 from server.routes import schemas
-from server.routes.deps import ControllerDep
+from server.routes.deps import AuthDep, ControllerDep
+from server.security import exposure_warnings
 
 router = APIRouter(prefix="/api", tags=["status"])
+
+#: the reads that show who called and what they sent need the token when one is set
+_UNAUTHORIZED = {401: {"model": schemas.Error, "description": "missing or wrong bearer token"}}
 
 
 @router.get("/health", response_model=schemas.Health)
 def health(controller: ControllerDep, request: Request) -> dict:
     """`ok`, or `degraded` with the reasons (loop fault in the last ICPG_FAULT_HOLD_S s, loop
-    thread not running, history write errors); also the number of stream clients."""
-    return controller.health() | {"stream_clients": len(request.app.state.stream_clients)}
+    thread not running, history write errors); also the number of stream clients, and
+    `warnings`: settings that expose the robot (a non-loopback bind without ICPG_TOKEN, ...)."""
+    return controller.health() | {"stream_clients": len(request.app.state.stream_clients),
+                                  "warnings": exposure_warnings(controller.settings)}
 
 
 @router.get("/robot", response_model=schemas.Robot)
@@ -39,25 +45,27 @@ def state(controller: ControllerDep) -> dict:
     return controller.state()
 
 
-@router.get("/recording.csv", response_class=PlainTextResponse,
-            responses={200: {"content": {"text/csv": {}}}})
+@router.get("/recording.csv", response_class=PlainTextResponse, dependencies=[AuthDep],
+            responses={200: {"content": {"text/csv": {}}}, **_UNAUTHORIZED})
 def recording(controller: ControllerDep,
               seconds: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
                                                      description="only the last this many s")] = None
               ) -> PlainTextResponse:
     """The last ICPG_RECORD_SECONDS s of reference (q, dq, ddq, ee) and measured (mq, mdq)
-    trajectory at ICPG_RECORD_RATE Hz, one row per sample."""
+    trajectory at ICPG_RECORD_RATE Hz, one row per sample. Needs the token when one is set."""
     text = controller.recording.to_csv(seconds)
     return PlainTextResponse(text, media_type="text/csv",
                              headers={"Content-Disposition": 'attachment; filename="recording.csv"'})
 
 
-@router.get("/history", response_model=schemas.HistoryPage)
+@router.get("/history", response_model=schemas.HistoryPage, dependencies=[AuthDep],
+            responses=_UNAUTHORIZED)
 def history(controller: ControllerDep,
             limit: Annotated[int, Query(ge=1, le=1000)] = 50,
             offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
             kind: Annotated[str | None, Query(max_length=40)] = None,
             accepted: Annotated[Literal["true", "false"] | None, Query()] = None) -> dict:
-    """The session record, newest first: every accepted command and every refusal."""
+    """The session record, newest first: every accepted command and every refusal (with the
+    callers' addresses and what they sent: needs the token when one is set)."""
     flag = None if accepted is None else accepted == "true"
     return controller.history_page(limit=limit, offset=offset, kind=kind, accepted=flag)
