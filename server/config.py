@@ -84,9 +84,9 @@ class Settings(BaseSettings):
     timing_window_s: float = Field(
         10.0, gt=0, le=600, description="loop timing statistics cover the last this many seconds")
     max_overrun_share: float = Field(
-        0.001, ge=0, le=1,
+        0.01, ge=0, le=1,
         description="/api/health turns `degraded` when more than this share of the loop's "
-                    "periods over its timing window overran (0.001 = 1 in 1,000)")
+                    "periods over its timing window overran (0.01 = 1 in 100)")
     fault_hold_s: float = Field(
         10.0, ge=0, description="health stays `degraded` this long after the last loop fault, s")
     loop_priority: int = Field(

@@ -555,12 +555,15 @@ class Controller:
         self._last_fault = {"message": f"the runtime process died (exit code {exitcode})",
                             "t": snapshot.frame.t if snapshot else 0.0, "wall": time.time(),
                             "count": 0}
+        message = (f"the runtime process died (exit code {exitcode}); starting a new one that "
+                   "holds the last posture" if exitcode != 0 else
+                   "the runtime process was stopped from outside (SIGTERM); not restarted")
         self._record_quietly(Event(kind="runtime_died", accepted=False, client="server",
-                                   status_code=503,
-                                   message=f"the runtime process died (exit code {exitcode}); "
-                                           "starting a new one that holds the last posture",
+                                   status_code=503, message=message,
                                    previous=self._setpoint().model_dump()))
-        if self._stopped:
+        if self._stopped or exitcode == 0:
+            # a clean exit nobody here asked for is a SIGTERM to the runtime (e.g. a service
+            # manager stopping the whole group): the service is going down, do not restart
             return None
         if snapshot is None:
             return self._initial

@@ -17,7 +17,8 @@ from websockets.sync.client import connect
 
 from tests.server_support import ServerThread
 
-FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq"}
+FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq", "status",
+          "lyapunov"}
 
 
 @pytest.fixture(scope="module")
