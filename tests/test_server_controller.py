@@ -218,8 +218,8 @@ def test_every_published_frame_is_finite_and_inside_the_limits(ctl):
 
 
 def test_the_recording_comes_from_the_runtime_at_the_recording_rate(ctl):
-    time.sleep(0.3)
-    text = ctl.recording.to_csv(seconds=0.2)
+    time.sleep(0.6)
+    text = ctl.recording.to_csv(seconds=0.5)
     lines = text.strip().splitlines()
     assert lines[0].startswith("t,phase,motion,period,q_")
     t = np.array([float(line.split(",")[0]) for line in lines[1:]])
