@@ -182,3 +182,49 @@ def test_a_recovered_runtime_holds_the_posture_it_is_given(tmp_path):
         assert snap.resume_motion == rt.names[0]
     finally:
         rt.close()
+
+
+def test_new_limits_take_effect_only_once_the_arm_is_inside_them_and_bound_every_frame(rt):
+    from server.runtime.commands import SetLimits
+    from server.runtime.shared import FLAG_LIMITS_PENDING
+
+    rt.tick(1, 3000)                                        # playing the first circle
+    q = rt.reader.latest().frame.q
+    # a patient's range: a narrow band around a posture away from the current one
+    centre = q + np.array([0.25, -0.2, 0.15, 0.2, -0.1, 0.1, 0.0])
+    lower, upper = centre - 0.1, centre + 0.1
+    vmax = 0.5 * rt.runtime.limits.max_velocity
+    rt.send(SetLimits(id=rt.next_id(), limits_id=7, lower=tuple(lower), upper=tuple(upper),
+                      max_velocity=tuple(vmax)))
+    rt.tick()
+    [ack] = acks(rt)
+    assert ack.accepted and "moving inside" in ack.message
+    snap = rt.reader.latest()
+    assert snap.flags & FLAG_LIMITS_PENDING and snap.held
+    # while moving inside, a motion is refused
+    rt.send(SwitchMotion(id=rt.next_id(), motion=rt.id(periodic(rt)[0]), period=10.0))
+    rt.tick()
+    assert [(a.accepted, a.status_code) for a in acks(rt)] == [(False, 409)]
+    frames = []
+    for _ in range(20000):                                  # at most 20 s of CPG time
+        rt.tick()
+        frames.append(rt.reader.latest())
+        if not frames[-1].flags & FLAG_LIMITS_PENDING:
+            break
+    assert not frames[-1].flags & FLAG_LIMITS_PENDING, "new limits never took effect"
+    events = [m for m in rt.messages() if isinstance(m, RuntimeEvent) and m.kind == "limits"]
+    assert len(events) == 1
+    assert rt.runtime.limits_id == 7
+    assert np.array_equal(rt.runtime.limits.lower, lower)
+    # from the switch on, every output is inside the patient's bounds and speed limit
+    after = []
+    for _ in range(3000):
+        rt.tick()
+        after.append(rt.reader.latest().frame)
+    q = np.array([f.q for f in [frames[-1].frame, *after]])
+    dq = np.array([f.dq for f in [frames[-1].frame, *after]])
+    assert np.all(q > lower) and np.all(q < upper)
+    assert np.all(np.abs(dq) < vmax)
+    # and the switch itself was continuous: no jump in position across it
+    jumps = np.abs(np.diff(np.array([f.frame.q for f in frames[-5:]] + [after[0].q]), axis=0))
+    assert jumps.max() < 1e-3

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from server.runtime.shared import HOLD_ID
 
 __all__ = ["HOLD_ID", "Ack", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry",
-           "Ready", "Resume", "RuntimeConfig", "RuntimeEvent", "SetGamma", "Setpoint",
-           "Shutdown", "StartProgram", "SwitchMotion"]
+           "Ready", "Resume", "RuntimeConfig", "RuntimeEvent", "SetGamma", "SetLimits",
+           "Setpoint", "Shutdown", "StartProgram", "SwitchMotion"]
 
 
 @dataclass(frozen=True)
@@ -91,13 +91,32 @@ class CancelProgram:
 
 
 @dataclass(frozen=True)
+class SetLimits:
+    """Make `lower`, `upper` (rad) and `max_velocity` (rad/s), each per joint and inside the
+    robot's, the oscillator's bounds (a patient's range of motion), as limit set `limits_id`.
+
+    Switched safely: the arm first holds a posture inside the new bounds (moving there under the
+    bounds in force when it is outside them), and only once it is there and nearly still is the
+    oscillator rebuilt on the new bounds from its current output. The arm stays held; a running
+    program is cancelled. Acknowledged at once; a `RuntimeEvent` of kind "limits" reports when
+    the new bounds took effect (the frames' LIMITS field then shows `limits_id`)."""
+
+    id: int
+    limits_id: int
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    max_velocity: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class Shutdown:
     """Stop the loop and exit (the API process is shutting down)."""
 
     id: int = 0
 
 
-Command = SwitchMotion | SetGamma | Hold | Resume | StartProgram | CancelProgram | Shutdown
+Command = (SwitchMotion | SetGamma | Hold | Resume | StartProgram | CancelProgram | SetLimits
+           | Shutdown)
 
 
 @dataclass(frozen=True)

@@ -39,11 +39,11 @@ from typing import Any
 import numpy as np
 
 from server.runtime.commands import (Ack, CancelProgram, Command, Hold, ProgramEntry, Ready,
-                                     Resume, RuntimeConfig, RuntimeEvent, SetGamma, Setpoint,
-                                     Shutdown, StartProgram, SwitchMotion)
-from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_PROGRAM,
-                                   FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES, PSI_MODES, Header,
-                                   SharedState)
+                                     Resume, RuntimeConfig, RuntimeEvent, SetGamma, SetLimits,
+                                     Setpoint, Shutdown, StartProgram, SwitchMotion)
+from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
+                                   FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES,
+                                   PSI_MODES, Header, SharedState)
 
 log = logging.getLogger("icpg.runtime")
 
@@ -51,6 +51,11 @@ log = logging.getLogger("icpg.runtime")
 FAULT_REPORT_INTERVAL_S = 1.0
 #: How often the receiver thread checks that the API process still exists (s).
 PARENT_CHECK_S = 0.1
+#: New bounds: the posture held while switching keeps this share of each joint's new range
+#: from either bound, and they take effect once the output is within half that margin of the
+#: posture and every joint moves slower than LIMITS_STILL of its new speed limit.
+LIMITS_MARGIN = 0.02
+LIMITS_STILL = 0.05
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
@@ -62,6 +67,15 @@ class _Program:
     next_index: int = 0
     elapsed: float = 0.0
     state: str = "running"          # running | paused | finished | cancelled
+
+
+@dataclass(frozen=True)
+class _PendingLimits:
+    """New bounds waiting for the arm to be inside them: the posture held meanwhile (rad)."""
+
+    command: SetLimits
+    limits: Any                     # cpg.JointLimits
+    posture: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -122,6 +136,8 @@ class Runtime:
         self.program: _Program | None = None
         self.recovered = initial.recovered
         self.applied = -1
+        self.limits_id = 0
+        self._pending_limits: _PendingLimits | None = None
         self.sim = None
         if settings.simulate:
             from motions.sim import SimulatedRobot
@@ -174,6 +190,12 @@ class Runtime:
             self._fault(f"CPG step raised {exc!r}; holding the last valid output")
             self.dy[:] = 0.0
             self.ddy[:] = 0.0
+        if self._pending_limits is not None:
+            try:
+                self._maybe_apply_limits()
+            except Exception as exc:  # noqa: BLE001
+                self._fault(f"switching to new limits failed: {exc!r}; keeping the old ones")
+                self._pending_limits = None
         if self.sim is not None:
             try:
                 for _ in range(steps):
@@ -208,6 +230,8 @@ class Runtime:
             flags |= FLAG_RECOVERED
         if self.lyapunov < self.settings.converged_threshold:
             flags |= FLAG_CONVERGED
+        if self._pending_limits is not None:
+            flags |= FLAG_LIMITS_PENDING
         t, phase = float(osc.t), float(osc.phase)
         period = math.nan if setpoint.period is None else setpoint.period
         row = shared.begin_frame(self.seq)
@@ -226,6 +250,7 @@ class Runtime:
         row[L.RESUME_PERIOD] = math.nan if resume is None or resume.period is None else resume.period
         row[L.PSI_MODE] = self._psi_codes.get(str(getattr(osc, "psi_mode", "unknown")), 2)
         row[L.APPLIED] = self.applied
+        row[L.LIMITS] = self.limits_id
         row[L.q] = self.y
         row[L.dq] = self.dy
         row[L.ddq] = self.ddy
@@ -262,7 +287,13 @@ class Runtime:
         command = ready.command
         previous = self.setpoint
         try:
-            if isinstance(command, SwitchMotion):
+            if self._pending_limits is not None and isinstance(
+                    command, (SwitchMotion, Resume, StartProgram)):
+                self._ack(command, False, "the arm is moving inside the new limits; they take "
+                                          "effect once it is there (a few seconds)", previous, 409)
+            elif isinstance(command, SetLimits):
+                self._set_limits(command, ready.posture, previous)
+            elif isinstance(command, SwitchMotion):
                 self._switch(command, previous)
             elif isinstance(command, SetGamma):
                 self.osc.set_gamma(command.gamma)
@@ -374,6 +405,48 @@ class Runtime:
                                                       if target.period is not None else "")
                   + ("; program continues" if resumed else ""), previous)
 
+    def _set_limits(self, command: SetLimits, limits: Any, previous: Setpoint) -> None:
+        """Hold a posture inside the new bounds; `_maybe_apply_limits` switches once there."""
+        lower, upper = limits.lower, limits.upper
+        margin = LIMITS_MARGIN * (upper - lower)
+        posture = np.clip(self.y, lower + margin, upper - margin)
+        self._cancel_program("new limits")
+        hold = self._cpg.ConstantMotion(posture, name="hold")
+        self.osc.set_motion(hold, None, phase_on_switch="keep",
+                            blend=self.settings.switch_blend_s)
+        self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=previous.gamma, held=True)
+        self.resume_to = None
+        self._pending_limits = _PendingLimits(command, limits, posture)
+        inside = bool(np.all(np.abs(self.y - posture) < 0.5 * margin))
+        self._ack(command, True, "new limits: holding inside them" if inside else
+                  "new limits: moving inside them first", previous)
+        self._maybe_apply_limits()
+
+    def _maybe_apply_limits(self) -> None:
+        """Rebuild the oscillator on the pending bounds once the arm is inside them and still."""
+        pending = self._pending_limits
+        limits = pending.limits
+        margin = LIMITS_MARGIN * (limits.upper - limits.lower)
+        if not (np.all(np.abs(self.y - pending.posture) < 0.5 * margin)
+                and np.all(np.abs(self.dy) < LIMITS_STILL * limits.max_velocity)):
+            return
+        cpg = self._cpg
+        y, dy = self.y.copy(), self.dy.copy()
+        hold = cpg.ConstantMotion(y, name="hold")
+        cpg.prepare(hold, limits, None)
+        t0 = float(self.osc.t)
+        # CPG time and phase carry on; the shape states are rebuilt from (y, dy) on the new bounds
+        self.osc = cpg.BoundedOscillator(limits, self.osc.gains, hold, period=None, dt=self.dt,
+                                         position=y, velocity=dy, phase=float(self.osc.phase),
+                                         t=t0)
+        self.limits = limits
+        self.limits_id = pending.command.limits_id
+        self._pending_limits = None
+        self.outbox.put(RuntimeEvent(
+            kind="limits", accepted=True, seq=self.seq, t=float(t0),
+            message=f"limits {self.limits_id} in effect", previous=self.setpoint,
+            new=self.setpoint, request={"limits_id": self.limits_id}))
+
     def _run_program(self, steps: int) -> None:
         """Advance program time by `steps` loop periods and apply every entry that is due."""
         program = self.program
@@ -434,6 +507,9 @@ class Runtime:
                 cpg.prepare(self.motions[entry.motion], self.limits, entry.period)
         elif isinstance(command, Resume) and self.resume_to is not None:
             cpg.prepare(self.motions[self.resume_to.motion], self.limits, self.resume_to.period)
+        elif isinstance(command, SetLimits):
+            return _Ready(command, cpg.JointLimits(command.lower, command.upper,
+                                                   command.max_velocity))
         elif isinstance(command, Hold):
             # the newest output, at most one loop period old, as the posture to hold
             posture = cpg.ConstantMotion(self.y.copy(), name="hold")

@@ -40,6 +40,7 @@ FLAG_FAULT = 2           # the last tick had a fault (non-OK step, simulator fai
 FLAG_PROGRAM = 4         # a program is running (not paused)
 FLAG_RECOVERED = 8       # this runtime was started after the previous one died
 FLAG_CONVERGED = 16      # Lyapunov value below the converged threshold
+FLAG_LIMITS_PENDING = 32 # moving inside new bounds before they take effect
 
 #: Frame.motion id of the hold posture (library motions are 0..m-1).
 HOLD_ID = -1
@@ -77,12 +78,12 @@ class FrameLayout:
     posture), GAMMA, LYAPUNOV, FLAGS (FLAG_* bits), PROGRAM_STATE (index into PROGRAM_STATES),
     PROGRAM_INDEX (next entry), PROGRAM_ELAPSED (s of program time), RESUME_MOTION (id, or NaN),
     RESUME_PERIOD (s or NaN), PSI_MODE (index into PSI_MODES), APPLIED (id of the newest command
-    applied, -1 none). Vectors: slices q, dq, ddq, ee, mq, mdq.
+    applied, -1 none), LIMITS (id of the bounds in force: 0 the robot's). Vectors: slices q, dq, ddq, ee, mq, mdq.
     """
 
     SCALARS = ("SEQ", "T", "PHASE", "MOTION", "PERIOD", "GAMMA", "LYAPUNOV", "FLAGS",
                "PROGRAM_STATE", "PROGRAM_INDEX", "PROGRAM_ELAPSED", "RESUME_MOTION",
-               "RESUME_PERIOD", "PSI_MODE", "APPLIED")
+               "RESUME_PERIOD", "PSI_MODE", "APPLIED", "LIMITS")
 
     def __init__(self, n: int) -> None:
         self.n = int(n)
