@@ -148,6 +148,17 @@ def test_mark_applied_sets_seq_and_t(backend):
         (12346, "applied", {"motion": "m"}, ["motion"])
 
 
+def test_mark_refused_turns_a_recorded_command_into_a_refusal(backend):
+    history = backend.open()
+    row = history.record(Event(kind="command", accepted=True, client="x", message="requested"))
+    history.mark_refused(row, 503, "not applied: the runtime did not answer \ud800")
+    history.mark_refused(row + 1000, 503, "no such row")           # nothing happens, no raise
+    item = history.page()["items"][0]
+    assert (item["accepted"], item["status_code"], item["message"]) == \
+        (False, 503, "not applied: the runtime did not answer \ufffd")
+    assert history.page(accepted=True)["total"] == 0
+
+
 def test_refusal_flood_is_counted_and_sampled_not_stored(backend):
     history = backend.open()
     # a 10-minute flood, time-stamped from the next window on (the store also closes windows

@@ -169,9 +169,11 @@ class History:
                 engine.dispose()
                 raise StorageError(f"cannot open or upgrade the history file {path}: "
                                    f"{_short(exc)}") from None
-            if result.changed:
-                log.info("history %s upgraded %s -> %s%s", path, result.before, result.after,
-                         f" (backup: {result.backup})" if result.backup else "")
+            if result.before is None:
+                log.info("history %s created (schema %s)", path, result.after)
+            elif result.changed:
+                log.info("history %s upgraded %s -> %s (backup: %s)", path, result.before,
+                         result.after, result.backup)
             return cls(engine, where=str(path), options=options, lock=lock, sqlite_path=path)
         except BaseException:
             lock.release()
@@ -230,6 +232,18 @@ class History:
                 conn.execute(update(EventRow).where(EventRow.id == int(row_id)).values(**values))
         except (SQLAlchemyError, OSError, ValueError, TypeError) as exc:
             log.warning("history: could not mark row %s applied: %s", row_id, _short(exc))
+
+    def mark_refused(self, row_id: int, status_code: int, message: str) -> None:
+        """Best effort: turn row `row_id` (recorded as accepted before the command was sent)
+        into a refusal with `status_code` and `message`, when the command was refused after its
+        row was written (the runtime said no, or did not answer). Never raises."""
+        values = {"accepted": False, "status_code": int(status_code),
+                  "message": clean_text(message, MAX_MESSAGE_CHARS)}
+        try:
+            with self._engine.begin() as conn:
+                conn.execute(update(EventRow).where(EventRow.id == int(row_id)).values(**values))
+        except (SQLAlchemyError, OSError, ValueError, TypeError) as exc:
+            log.warning("history: could not mark row %s refused: %s", row_id, _short(exc))
 
     def record_refusal(self, event: Event) -> None:
         """Count an unauthenticated refusal; store it as an event only when it is among the
