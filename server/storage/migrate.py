@@ -15,22 +15,22 @@ import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
-from sqlalchemy import Connection, Engine, inspect, text
+# Alembic names its plugins (on import) and says "Context impl SQLiteImpl" at INFO on every
+# start; keep the service log to what changed (the store logs an upgrade itself)
+if logging.getLogger("alembic").level == logging.NOTSET:
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+
+from alembic import command  # noqa: E402
+from alembic.config import Config  # noqa: E402
+from alembic.runtime.migration import MigrationContext  # noqa: E402
+from alembic.script import ScriptDirectory  # noqa: E402
+from sqlalchemy import Connection, Engine, inspect, text  # noqa: E402
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 #: the revision of the pre-Alembic schema
 LEGACY_REVISION = "0001"
 #: pg_advisory_lock key held while upgrading a PostgreSQL database ("icpg" in ASCII)
 PG_UPGRADE_LOCK = 0x69637067
-
-# Alembic says "Context impl SQLiteImpl" and names its plugins at INFO on every start; keep the
-# service log to what changed (the store logs an upgrade itself)
-if logging.getLogger("alembic").level == logging.NOTSET:
-    logging.getLogger("alembic").setLevel(logging.WARNING)
 
 
 @dataclass(frozen=True)
