@@ -106,6 +106,8 @@ def test_any_string_or_size_is_stored_cleaned_and_cut(backend):
                          new={"n": math.nan}))
     item = history.page()["items"][0]
     json.dumps(item, ensure_ascii=False, allow_nan=False).encode("utf-8")   # never raises
+    assert history.page(kind="command\ud800")["total"] == 1      # a filter is cleaned the same
+    assert history.page(kind="\x00\udfff")["total"] == 0
     assert "\x00" not in item["message"] and "\ud800" not in item["message"]
     assert item["message"].startswith("a\ufffdb\ufffdc\ufffdd\U0001F600")
     assert len(item["message"]) <= MAX_MESSAGE_CHARS and len(item["client"]) <= MAX_CLIENT_CHARS

@@ -204,11 +204,11 @@ class History:
         """Store `event` (cleaned and cut, see server.storage.events) and return its row id once
         the row is committed. Safe from any thread. Raises StorageError naming the database
         when it cannot be written within the storage timeout."""
-        values = self._values(event)
         try:
+            values = self._values(event)
             with self._engine.begin() as conn:
                 row_id = conn.execute(insert(EventRow).values(**values)).inserted_primary_key[0]
-        except (SQLAlchemyError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever failed, the row is not durable
             reason = self._describe(exc)
             self._set_status(False, reason)
             raise StorageError(reason) from None
@@ -303,8 +303,8 @@ class History:
         where = []
         if not all_stations:
             where.append(EventRow.station == self.station)
-        if kind is not None:
-            where.append(EventRow.kind == kind)
+        if kind is not None:                  # stored kinds are cleaned: so is the filter
+            where.append(EventRow.kind == clean_text(kind, MAX_KIND_CHARS))
         if accepted is not None:
             where.append(EventRow.accepted == bool(accepted))
         try:
@@ -312,7 +312,7 @@ class History:
                 total = conn.execute(select(func.count()).select_from(EventRow).where(*where)).scalar_one()
                 rows = conn.execute(select(EventRow.__table__).where(*where)
                                     .order_by(EventRow.id.desc()).limit(limit).offset(offset)).all()
-        except (SQLAlchemyError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - one line naming the database, never a 500
             raise StorageError(f"cannot read the history from {self.where}: {_short(exc)}") from None
         return {"total": int(total), "offset": offset, "limit": limit,
                 "items": [row_item(row._mapping) for row in rows]}
@@ -420,7 +420,7 @@ class History:
             with self._engine.connect() as conn:
                 conn.execute(update(EventRow).where(EventRow.id == -1).values(seq=None))
                 conn.rollback()
-        except (SQLAlchemyError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - any failure means not writable
             self._set_status(False, self._describe(exc))
             return
         self._set_status(True, None)
@@ -428,13 +428,16 @@ class History:
     def _maintain(self) -> None:
         """Background: probe while not writable, store ended refusal windows, retention."""
         while not self._closed.is_set():
-            ok, _ = self.status()
-            if not ok:
-                self._probe()
-            self._flush_windows(only_ended=True)
-            if time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S and self.status()[0]:
-                self._last_prune = time.monotonic()
-                self.prune()
+            try:
+                ok, _ = self.status()
+                if not ok:
+                    self._probe()
+                self._flush_windows(only_ended=True)
+                if time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S and self.status()[0]:
+                    self._last_prune = time.monotonic()
+                    self.prune()
+            except Exception:  # noqa: BLE001 - the thread must keep probing
+                log.exception("history: background maintenance failed; retrying")
             self._wake.wait(PROBE_INTERVAL_S if not self.status()[0] else REFUSAL_WINDOW_S / 4)
             self._wake.clear()
 
