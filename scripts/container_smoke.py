@@ -2,6 +2,7 @@
 """Build the icpg image with podman, run it, and check it from the host; then remove it all.
 
     .venv/bin/python scripts/container_smoke.py            # what tests/test_container.py runs
+    .venv/bin/python scripts/container_smoke.py --compare-cold   # and a container without the cache
 
 Steps (each timed in the output):
 1. a private podman store in a temp dir (podman_sandbox.py, settings from shared/notes/docker.md);
@@ -66,6 +67,7 @@ class SmokeReport:
     console_bytes: int = 0
     image_bytes: int = 0
     serve_after_s: float | None = None   # from `podman run` to /api/health with the loop running
+    cold_serve_after_s: float | None = None   # the same with an empty numba cache (--compare-cold)
     base_is_standin: bool = False
     cleanup_problems: list[str] = field(default_factory=list)
     sandbox_root: Path | None = None
@@ -186,8 +188,42 @@ def check_image_config(pm: PodmanSandbox, report: SmokeReport) -> None:
         raise AssertionError("image metadata: " + "; ".join(problems))
 
 
-def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> SmokeReport:
-    """The whole smoke run; raises on the first failed check (after cleaning up)."""
+def service_log(pm: PodmanSandbox, container: str, lines: int = 40) -> str:
+    """The container's last log lines, without alembic's plugin chatter and viser's banner."""
+    logs = pm.podman("logs", "--tail", str(lines), container, check=False)
+    text = (logs.stdout + logs.stderr).decode(errors="replace")
+    noise = ("alembic.runtime.plugins", "│", "╭", "╰")
+    return "\n".join(line for line in text.splitlines() if not any(n in line for n in noise))
+
+
+def time_to_serve(pm: PodmanSandbox, report: SmokeReport, options: list[str]) -> tuple[str, float, dict]:
+    """`podman run -d` of the image's CMD with OPTIONS (plus free API/console ports); returns
+    (container id, seconds from `podman run` until /api/health reports the loop, the health)."""
+    api_port, console_port = free_port(), free_port()
+    while console_port == api_port:
+        console_port = free_port()
+    start = time.monotonic()
+    container = pm.run_detached(IMAGE_TAG, options=[
+        "-e", f"ICPG_PORT={api_port}", "-e", f"ICPG_CONSOLE_PORT={console_port}", *options])
+    report.log(f"container {container[:12]}: image CMD {' '.join(options)}, API on :{api_port}, "
+               f"console on :{console_port}")
+
+    def alive() -> bool:
+        state = pm.podman("inspect", "--format", "{{.State.Running}}", container, check=False)
+        return state.stdout.decode().strip() == "true"
+
+    health = wait_for_health(f"http://127.0.0.1:{api_port}/api/health", start + STARTUP_TIMEOUT_S, alive)
+    return container, time.monotonic() - start, health
+
+
+def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None,
+          compare_cold: bool = False) -> SmokeReport:
+    """The whole smoke run; raises on the first failed check (after cleaning up).
+
+    With COMPARE_COLD, a second container of the same image is started with an empty numba
+    cache (what every new container did before the cache was compiled into the image) and its
+    time to serve reported beside the first one's.
+    """
     report = report or SmokeReport()
     cache_dir = cache_dir if cache_dir is not None else default_cache_dir()
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -236,26 +272,13 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         step("podman build --pull=never --network none --build-arg WHEELHOUSE=wheelhouse", start)
         check_image_config(pm, report)
 
-        api_port, console_port = free_port(), free_port()
-        while console_port == api_port:
-            console_port = free_port()
         start = time.monotonic()
-        container = pm.run_detached(IMAGE_TAG, options=[
-            "-e", f"ICPG_PORT={api_port}", "-e", f"ICPG_CONSOLE_PORT={console_port}"])
-        report.log(f"container {container[:12]}: image CMD, API on :{api_port}, console on :{console_port}")
-
-        def alive() -> bool:
-            state = pm.podman("inspect", "--format", "{{.State.Running}}", container, check=False)
-            return state.stdout.decode().strip() == "true"
-
-        base = f"http://127.0.0.1:{api_port}"
-        report.health = wait_for_health(base + "/api/health", start + STARTUP_TIMEOUT_S, alive)
-        report.serve_after_s = time.monotonic() - start
+        container, report.serve_after_s, report.health = time_to_serve(pm, report, [])
+        api_port = int(pm.out("exec", container, "printenv", "ICPG_PORT"))
+        console_port = int(pm.out("exec", container, "printenv", "ICPG_CONSOLE_PORT"))
         report.log(f"GET /api/health -> {json.dumps(report.health)}")
+        report.log(f"the service's start, as it logged it:\n{service_log(pm, container)}")
         step("podman run until /api/health reports the loop running", start)
-        if report.serve_after_s > SERVE_WITHIN_S:
-            raise AssertionError(f"the new container served after {report.serve_after_s:.1f} s, "
-                                 f"not within {SERVE_WITHIN_S:.0f} s of `podman run`")
         # "degraded" only for missed deadlines is the 2 shared cores of a test machine, not the image
         other = [r for r in report.health.get("reasons", []) if "deadlines" not in r]
         if report.health.get("status") != "ok" and other:
@@ -291,6 +314,20 @@ def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None) -> S
         if writable.returncode != 0:
             raise AssertionError("/home/icpg/data is not writable by the service user")
         step("checks from the host (health, websocket, console, healthcheck)", start)
+        if compare_cold:
+            start = time.monotonic()
+            pm.podman("stop", "-t", "10", container, check=False, timeout=60)
+            cold, report.cold_serve_after_s, _ = time_to_serve(
+                pm, report, ["-e", "NUMBA_CACHE_DIR=/tmp/numba-empty"])
+            report.log(f"with an empty numba cache the container served after "
+                       f"{report.cold_serve_after_s:.1f} s (with the image's cache: "
+                       f"{report.serve_after_s:.1f} s)")
+            pm.podman("stop", "-t", "10", cold, check=False, timeout=60)
+            step("peer: a container with an empty numba cache", start)
+        # checked last, so a slow start still reports everything else
+        if report.serve_after_s > SERVE_WITHIN_S:
+            raise AssertionError(f"the new container served after {report.serve_after_s:.1f} s, "
+                                 f"not within {SERVE_WITHIN_S:.0f} s of `podman run`")
     except BaseException:
         if container is not None:
             logs = pm.podman("logs", "--tail", "60", container, check=False)
@@ -324,7 +361,7 @@ def main() -> int:
     if reason:
         print(f"container smoke test cannot run: {reason}", file=sys.stderr)
         return 2
-    smoke()
+    smoke(compare_cold="--compare-cold" in sys.argv[1:])
     return 0
 
 

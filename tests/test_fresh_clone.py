@@ -9,9 +9,10 @@ temp dir, then
    the console page loads; then SIGTERM to its process group.
 
 `test_pip_install_in_a_fresh_venv_shows_the_robot` is what a new user does: `python3 -m venv`,
-`pip install .` (not editable, from a clone of HEAD, dependencies from the package index pip is
-configured for), then `icpg serve` from that venv in an empty folder, and headless Chromium
-shows the console with the robot drawn (screenshots in artifacts/fresh-venv-*.png).
+`pip install .` (not editable, from a copy of the checkout's files -- tracked and untracked,
+not ignored -- with dependencies from the package index pip is configured for), then
+`icpg serve` from that venv in an empty folder, and headless Chromium shows the console with the
+robot drawn (screenshots in artifacts/fresh-venv-*.png).
 
 About 1-3 minutes each (the installs from the local package mirror / pip cache are most of it);
 marked `slow` (the second also `browser`). Under CI=true a missing git checkout or Chromium is a
@@ -32,6 +33,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,6 +80,22 @@ def _serving(health: dict) -> bool:
     return bool(health.get("loop_alive")) and (not isinstance(console, dict) or bool(console.get("running")))
 
 
+def _copy_checkout(dest: Path) -> Path:
+    """The checkout's files as git sees them (tracked + untracked, not ignored) copied to DEST."""
+    listed = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z", "--cached", "--others",
+                             "--exclude-standard"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    if listed.returncode != 0:
+        message = f"{REPO} is not a git checkout: {listed.stderr.decode().strip()}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    for rel in sorted(set(filter(None, listed.stdout.decode().split("\0")))):
+        if (REPO / rel).is_file():   # not deleted in the work tree
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / rel, dest / rel)
+    return dest
+
+
 def _wait_for_health(url: str, process: subprocess.Popen, log_path: Path, timeout: float) -> dict:
     """Poll URL until it answers 200 with the loop (and console) running; fail with the log."""
     last = "no answer"
@@ -93,6 +111,23 @@ def _wait_for_health(url: str, process: subprocess.Popen, log_path: Path, timeou
         time.sleep(0.5)
     pytest.fail(f"{url} did not report a running loop ({last}; exit {process.poll()}); "
                 f"log:\n{log_path.read_text()[-3000:]}")
+
+
+def largest_grey_region(png: bytes) -> float:
+    """Share of the image covered by its largest connected region of light, unsaturated grey
+    (grey level 150-235 of 255, channels within 12): the robot's shaded links. The floor grid's
+    lines and the labels are thin, so their regions stay small."""
+    from scipy import ndimage
+
+    from tests.console_support import png_to_rgb
+
+    rgb = png_to_rgb(png)
+    grey = rgb.mean(axis=-1)
+    mask = (grey > 150) & (grey < 235) & (rgb.max(axis=-1) - rgb.min(axis=-1) < 12)
+    labels, count = ndimage.label(mask)
+    if count == 0:
+        return 0.0
+    return float(np.bincount(labels.ravel())[1:].max() / mask.size)
 
 
 def _stop_group(process: subprocess.Popen) -> None:
@@ -172,7 +207,7 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
         pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
     from playwright import sync_api as playwright_sync
 
-    clone = _clone_head(tmp_path / "icpg")
+    source = _copy_checkout(tmp_path / "icpg")
     env = _clean_env()
     python3 = shutil.which("python3", path=env["PATH"])
     assert python3, "no python3 on PATH"
@@ -181,7 +216,7 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
     start = time.monotonic()
     subprocess.run([python3, "-m", "venv", str(venv)], check=True, env=env, timeout=120)
     proc = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet",
-                           "--disable-pip-version-check", str(clone)],
+                           "--disable-pip-version-check", str(source)],
                           cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, timeout=1200)
     timings["python3 -m venv + pip install . (not editable)"] = time.monotonic() - start
@@ -189,7 +224,7 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
     output = "\n".join(line for line in proc.stdout.splitlines() if noise not in line)
     assert proc.returncode == 0, f"pip install . failed:\n{output[-4000:]}"
 
-    # the installed copy is what runs (not the clone's or this checkout's sources), and it has no
+    # the installed copy is what runs (not the copied or this checkout's sources), and it has no
     # hidden dependency: yourdfpy (the old robot view's) is not there
     empty = tmp_path / "elsewhere"
     empty.mkdir()
@@ -234,10 +269,11 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
                 (ARTIFACTS / "fresh-venv-canvas.png").write_bytes(shot)
             finally:
                 browser.close()
-        spread = pixel_std(shot)
+        spread, robot = pixel_std(shot), largest_grey_region(shot)
         with capsys.disabled():
-            print(f"\n[fresh venv] canvas grey-level std {spread:.3f}; "
-                  + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
+            print(f"\n[fresh venv] canvas grey-level std {spread:.3f}, largest grey region "
+                  f"{robot:.1%} of the canvas; " + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
         assert spread > 0.03, f"the scene canvas looks blank (grey-level std {spread:.4f})"
+        assert robot > 0.02, f"no robot-sized grey body on the canvas ({robot:.2%} of it)"
     finally:
         _stop_group(server)
