@@ -92,3 +92,31 @@ def test_a_station_file_moves_into_the_clinic_database(pg_cluster, tmp_path, cap
         assert clinic.page(accepted=False, limit=100)["total"] == 16
     finally:
         clinic.close()
+
+
+def test_stations_starting_together_upgrade_one_database_once(pg_cluster):
+    url = pg_cluster.create_database("together")
+    opened: list[History] = []
+    errors: list[BaseException] = []
+
+    def start(name: str) -> None:
+        try:
+            opened.append(History.from_settings(Settings(console=False, database_url=url,
+                                                         station=name, history_retention_days=0)))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=start, args=(f"robot-{k}",)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    try:
+        assert not errors, errors
+        for history in opened:
+            history.record(Event(kind="start", accepted=True, client="server",
+                                 message=history.station))
+        assert opened[0].page(all_stations=True)["total"] == 4
+    finally:
+        for history in opened:
+            history.close()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import sqlite3
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +32,8 @@ MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 LEGACY_REVISION = "0001"
 #: pg_advisory_lock key held while upgrading a PostgreSQL database ("icpg" in ASCII)
 PG_UPGRADE_LOCK = 0x69637067
+#: Alembic's `context` is process-global: one migration at a time in this process
+_ALEMBIC = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -107,10 +110,12 @@ def upgrade(engine: Engine, *, station: str, sqlite_path: Path | None = None) ->
     backup = None
     if sqlite_path is not None and before is not None:
         backup = sqlite_backup(sqlite_path, "legacy" if before == "legacy" else before)
-    with engine.begin() as conn:
+    with _ALEMBIC, engine.begin() as conn:
         if conn.dialect.name == "postgresql":
             conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": PG_UPGRADE_LOCK})
             before = current_revision(conn)        # another station may have upgraded meanwhile
+            if before == head:
+                return UpgradeResult(before, head, None)
         cfg = alembic_config(conn, station=station)
         if before == "legacy":
             command.stamp(cfg, LEGACY_REVISION)
