@@ -3,6 +3,7 @@
     icpg scenario rehab -o DIR [--payload KG] [--no-figures] [--quiet]
     icpg scenario biped -o DIR ...          (experiments.biped.scenario)
     icpg scenario biped-modes -o DIR ...    (experiments.biped.scenario)
+    icpg scenario biped-gaits [--out DIR] [--list]   (experiments.biped.build)
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ SCENARIOS = {
     "rehab": "passive rehabilitation on the KUKA iiwa (paper's timeline, 120 s)",
     "biped": "seven-link biped walking (paper's timeline, 70 s)",
     "biped-modes": "biped AS vs AOS comparison from standing",
+    "biped-gaits": "design the biped's five ZMP gaits and the standing posture (--list: show them)",
 }
 
 
@@ -75,6 +77,11 @@ def main(argv: list[str]) -> int:
     if name in ("biped", "biped-modes"):
         module = importlib.import_module("experiments.biped.scenario")
         return int(module.main([name, *rest]) or 0)
+    if name == "biped-gaits":
+        module = importlib.import_module("experiments.biped.build")
+        if "--list" in rest:
+            return int(module.list_main([a for a in rest if a != "--list"]) or 0)
+        return int(module.main(rest) or 0)
     print(f"icpg scenario: unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}", file=sys.stderr)
     return 2
 

@@ -173,14 +173,6 @@ class Library:
     def names(self) -> list[str]:
         return list(self._entries)
 
-    @property
-    def periodic_names(self) -> list[str]:
-        return [n for n, e in self._entries.items() if e.periodic]
-
-    @property
-    def posture_names(self) -> list[str]:
-        return [n for n, e in self._entries.items() if not e.periodic]
-
     def get(self, name: str) -> MotionEntry:
         """The entry called `name`. Raises KeyError listing the valid names."""
         try:

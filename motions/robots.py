@@ -194,10 +194,6 @@ class Robot:
             out[k] = pin.updateFramePlacement(model, d, fid).translation
         return out
 
-    def ee_jacobian(self, q) -> np.ndarray:
-        """End-effector Jacobian (6, n) in the end-effector (LOCAL) frame at q (n,) rad."""
-        return pin.computeFrameJacobian(self.model, self.data, self._joint_vector(q), self._ee_id, pin.LOCAL)
-
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, joints={self.n}, ee_frame={self.ee_frame!r})"
 

@@ -84,7 +84,7 @@ def test_bad_gait_specs_are_refused_by_name():
 
 
 def test_rebuild_reproduces_the_committed_library(tmp_path):
-    assert build.main(["--robot", "biped", "--out", str(tmp_path)]) == 0
+    assert build.main(["--out", str(tmp_path)]) == 0
     for name in LIB:
         with open(os.path.join(tmp_path, f"{name}.json")) as fh:
             fresh = json.load(fh)

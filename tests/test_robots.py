@@ -47,9 +47,12 @@ def test_forward_kinematics_straight_up_and_consistent(iiwa):
         assert np.allclose(iiwa.ee_pose(q).translation, p)
 
 
-def test_jacobian_matches_finite_differences(iiwa):
+def test_ik_jacobian_matches_finite_differences(iiwa):
+    """The Jacobian ik.py uses (Pinocchio's LOCAL frame Jacobian at the end-effector frame)."""
+    import pinocchio as pin
+
     q = iiwa.rest_posture + 0.1
-    J = iiwa.ee_jacobian(q)
+    J = pin.computeFrameJacobian(iiwa.model, iiwa.data, q, iiwa.model.getFrameId(iiwa.ee_frame), pin.LOCAL)
     R = iiwa.ee_pose(q).rotation
     h = 1e-6
     for j in range(7):

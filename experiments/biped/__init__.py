@@ -8,7 +8,7 @@ Submodules (import them directly):
 - `experiments.biped.gait`: the ZMP gait design (hip and swing-foot paths, leg IK, ZMP plan,
   cart-table COM, torso angle, Fourier fit) and the gait-library JSON reader.
 - `experiments.biped.contact`: which foot supports the robot, replayed from joint trajectories.
-- `experiments.biped.build`: `icpg motions build --robot biped` (writes `library/*.json`).
+- `experiments.biped.build`: `icpg scenario biped-gaits` (writes `library/*.json`).
 - `experiments.biped.scenario`: `icpg scenario biped` and `icpg scenario biped-modes`.
 
 The coordinate convention is documented in `experiments/biped/README.md`.

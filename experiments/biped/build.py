@@ -1,8 +1,8 @@
-"""`icpg motions build --robot biped`: design the five gaits and the standing posture and write
-them as JSON under experiments/biped/library/ (or --out DIR).
+"""`icpg scenario biped-gaits`: design the five gaits and the standing posture and write them as
+JSON under experiments/biped/library/ (or --out DIR).
 
-    icpg motions build --robot biped [--out DIR]
-    icpg motions list --robot biped [--dir DIR]
+    icpg scenario biped-gaits [--out DIR]
+    icpg scenario biped-gaits --list [--dir DIR]
 """
 
 from __future__ import annotations
@@ -70,19 +70,17 @@ def build_library(out_dir: str | None = None) -> list[tuple[dict, str]]:
 
 
 def main(argv: list[str]) -> int:
-    """`icpg motions build --robot biped [--out DIR]`; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="icpg motions build --robot biped",
+    """`icpg scenario biped-gaits [--out DIR]`; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="icpg scenario biped-gaits",
                                      description="design the biped's ZMP gaits and write the library JSON")
-    parser.add_argument("--robot", default="biped", choices=["biped"])
     parser.add_argument("--out", default=None, help="output folder (default experiments/biped/library)")
-    parser.add_argument("--specs", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     try:
         done = build_library(args.out)
     except ValueError as exc:
-        print(f"icpg motions build --robot biped: {exc}", file=sys.stderr)
+        print(f"icpg scenario biped-gaits: {exc}", file=sys.stderr)
         return 1
     for rec, path in done:
         d = rec["design"]
@@ -97,15 +95,14 @@ def main(argv: list[str]) -> int:
 
 
 def list_main(argv: list[str]) -> int:
-    """`icpg motions list --robot biped [--dir DIR]`."""
-    parser = argparse.ArgumentParser(prog="icpg motions list --robot biped")
-    parser.add_argument("--robot", default="biped")
+    """`icpg scenario biped-gaits --list [--dir DIR]`."""
+    parser = argparse.ArgumentParser(prog="icpg scenario biped-gaits --list")
     parser.add_argument("--dir", default=None)
     args = parser.parse_args(argv)
     try:
         lib = catalog.load_gaits(args.dir)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"icpg motions list: {exc}", file=sys.stderr)
+        print(f"icpg scenario biped-gaits --list: {exc}", file=sys.stderr)
         return 1
     for e in lib.values():
         print(f"{e.name:<14} {e.kind:<8} {e.description}")

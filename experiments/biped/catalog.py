@@ -5,7 +5,7 @@
     gaits["walk_L50_T2"].motion          # cpg.FourierMotion, nominal period 2 T (one stride)
     gaits.by_step(0.5, 2.0)              # the same entry by (step length m, step time s)
 
-Files are written by `icpg motions build --robot biped` (experiments.biped.build).
+Files are written by `icpg scenario biped-gaits` (experiments.biped.build).
 """
 
 from __future__ import annotations

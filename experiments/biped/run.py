@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpg import timeline as tl
 from experiments.biped import catalog, contact
 from experiments.biped import model as M
 
@@ -179,7 +180,7 @@ def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: 
             one after the other over morph_steps steps of the faster gait, each blended in over
             its piece, the last one being the new gait.
     """
-    from cpg import BoundedOscillator, Gains
+    from cpg import BoundedOscillator, Gains, StepStatus
 
     lib = catalog.load_gaits() if library is None else library
     limits = M.joint_limits()
@@ -198,79 +199,18 @@ def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: 
     osc = BoundedOscillator(limits, g, lib[start].motion, dt=dt, position=start_pos, velocity=np.zeros(6))
     h = dt * sample_every                                 # sample spacing (s)
     rows = int(round(t_end / h))
-    samples = np.empty((rows + 1, 3 * 6 + 2))
-    samples[0, 0] = osc.phase
-    samples[0, 1:7], samples[0, 7:13], samples[0, 13:19] = osc.y, osc.dy, osc.ddy
-    motion_idx = np.full(rows + 1, -1, dtype=int)
-    requested = [int(round(t / h)) for t in times]
-    effective: list[float] = []
-    blends: list[float] = []
-    current = lib[start]
-    cur_motion = lib[start].motion        # unshifted motion in use (library phase)
-    cur_period, cur_shift = None, 0.0     # stride played now (s, None = posture); phase shift (s)
-    segments = [(0, 0.0, 1.0)]            # (first row, shift, scale): library phase = (phi + shift) scale
-    done = 0                              # samples written after row 0
-    for k, name in enumerate(names):
-        if requested[k] >= rows:
-            break
-        if done < requested[k]:
-            _advance(osc, requested[k] - done, sample_every, samples, done)
-            done = requested[k]
-        if switch_at != "time" and cur_period is not None:
-            # run on up to the next instant of the gait in use at the chosen share of a step
-            share, modulo = SWITCH_FRACTIONS[switch_at]
-            if lib[name].kind != "periodic":              # to a posture: either leg's stance
-                share, modulo = share % 1.0, 1
-            elif switch_at == "early-single-support" and lib[name].step_length > current.step_length:
-                share, modulo = share % 1.0, 2            # a longer step: in B's stance (see README)
-            T = modulo * cur_period / 2.0
-            target = share * cur_period / 2.0 - cur_shift
-            before = (osc.phase - target) % T
-            while done < rows:
-                _advance(osc, 1, sample_every, samples, done)
-                done += 1
-                after = (osc.phase - target) % T
-                if after < before:                        # crossed a multiple of T (+ target)
-                    break
-                before = after
-            if done >= rows:
-                break
-        new = lib[name]
-        effective.append(done * h)
-        motion_idx[done + 1:] = k
-        if phase_on_switch == "support" and cur_period is not None and new.kind == "periodic":
-            # morph: intermediate gaits at the same stride share, each blended in over its piece
-            old_motion = cur_motion
-            pieces = max(1, int(morph_pieces))
-            span = morph_steps * min(cur_period, new.nominal_period) / 2.0
-            piece_rows = max(1, int(round(span / pieces / h)))
-            blends.append(piece_rows * h if blend_share is not None else 0.0)
-            for j in range(1, pieces + 1):
-                alpha = j / pieces
-                motion, period = interpolate(old_motion, cur_period, new.motion, new.nominal_period, alpha)
-                share = ((osc.phase + cur_shift) % cur_period) / cur_period
-                cur_shift = share * period - osc.phase
-                osc.set_motion(shifted(motion, cur_shift), phase_on_switch="keep", blend=blends[-1])
-                cur_period, cur_motion = period, motion
-                segments.append((done, cur_shift, new.nominal_period / period))
-                if j < pieces:
-                    n_adv = min(piece_rows, rows - done)
-                    _advance(osc, n_adv, sample_every, samples, done)
-                    done += n_adv
-                    if done >= rows:
-                        break
-        else:
-            b = 0.0 if blend_share is None else blend_time(current, new, blend_share, blend_posture)
-            blends.append(b)
-            osc.set_motion(new.motion, phase_on_switch="keep" if phase_on_switch == "keep" else "nearest", blend=b)
-            cur_period, cur_motion = new.nominal_period, new.motion
-            cur_shift = 0.0
-            segments.append((done, 0.0, 1.0))
-        current = new
-    if done < rows:
-        _advance(osc, rows - done, sample_every, samples, done)
+    hook = _SupportHook(lib, lib[start], names, rows * sample_every, sample_every, phase_on_switch, switch_at,
+                        blend_share, blend_posture, morph_steps, morph_pieces)
+    entries = tuple(tl.Entry(t, lib[name].motion) for t, name in zip(times, names))
+    playback = tl.play(osc, tl.Timeline(entries, rows * h), sample_every=sample_every, hook=hook)
+    if playback.status != StepStatus.OK:
+        raise RuntimeError(f"CPG stopped at t = {osc.t:.4f} s with status {playback.status!r}")
+    samples, motion_idx = playback.samples, playback.row_entry
+    effective = [(s_ // sample_every) * h for s_ in playback.switch_steps]
+    blends, segments = hook.blends, hook.segments
     t = np.arange(rows + 1) * h
     phase, y, dy, ddy = samples[:, 0].copy(), samples[:, 1:7], samples[:, 7:13], samples[:, 13:19]
+    segments = [(step // sample_every, shift, scale) for step, shift, scale in segments]
     for (first, shift, scale), nxt in zip(segments, [s[0] for s in segments[1:]] + [rows]):
         phase[first + 1:nxt + 1] = (phase[first + 1:nxt + 1] + shift) * scale   # the library gait's phase
     names_run = names[:len(effective)]
@@ -280,18 +220,96 @@ def run_timeline(timeline=PAPER_TIMELINE, *, t_end: float = PAPER_T_END, gains: 
                           times[:len(effective)], blends, switch_at)
 
 
-def _advance(osc, rows: int, every: int, samples: np.ndarray, row: int) -> None:
-    """rows * every RK4 steps; rows row+1 .. row+rows of `samples` = [phi, y, dy, ddy, V] after
-    every `every`-th step."""
-    if rows <= 0:
-        return
-    from cpg import StepStatus
+class _SupportHook(tl.Hook):
+    """The biped's switching rule as a `cpg.timeline` hook: an entry takes effect at the next
+    instant of the gait in use at the chosen share of a step (`due`), a gait -> gait 'support'
+    switch installs the morph's intermediate gaits one piece after the other (`scheduled`), and the
+    phase bookkeeping (shift and scale per segment) is kept for the library-phase column."""
 
-    buf = np.empty((rows, samples.shape[1]))
-    done, got, status = osc.advance_sampled(rows * every, every, buf, 0)
-    if status != StepStatus.OK or done != rows * every or got != rows:
-        raise RuntimeError(f"CPG stopped at t = {osc.t:.4f} s with status {status!r} ({done}/{rows * every} steps)")
-    samples[row + 1: row + 1 + rows] = buf
+    def __init__(self, lib, start, names, total: int, every: int, phase_on_switch: str, switch_at: str,
+                 blend_share, blend_posture: float, morph_steps: float, morph_pieces: int):
+        self.lib, self.names, self.total, self.every = lib, names, total, every
+        self.phase_on_switch, self.switch_at = phase_on_switch, switch_at
+        self.blend_share, self.blend_posture = blend_share, blend_posture
+        self.morph_steps, self.morph_pieces = morph_steps, morph_pieces
+        self.current = start
+        self.cur_motion = start.motion        # unshifted motion in use (library phase)
+        self.cur_period, self.cur_shift = None, 0.0   # stride played now (s, None = posture); phase shift (s)
+        self.segments = [(0, 0.0, 1.0)]       # (first step, shift, scale): library phase = (phi + shift) scale
+        self.blends: list[float] = []
+        self.waiting: int | None = None       # entry whose switch instant is being waited for
+        self.before = 0.0
+        self.target, self.T = 0.0, 1.0
+        self.pieces: list[tuple[int, int]] = []   # pending morph pieces: (step, j)
+        self.morph = None
+
+    # -- when an entry may take effect --------------------------------------------------------
+    def due(self, osc, index, entry, step):
+        if step >= self.total or self.pieces:
+            return False
+        if self.switch_at == "time" or self.cur_period is None:
+            return True
+        new = self.lib[self.names[index]]
+        if self.waiting != index:
+            # run on up to the next instant of the gait in use at the chosen share of a step
+            share, modulo = SWITCH_FRACTIONS[self.switch_at]
+            if new.kind != "periodic":                     # to a posture: either leg's stance
+                share, modulo = share % 1.0, 1
+            elif self.switch_at == "early-single-support" and new.step_length > self.current.step_length:
+                share, modulo = share % 1.0, 2             # a longer step: in B's stance (see README)
+            self.T = modulo * self.cur_period / 2.0
+            self.target = share * self.cur_period / 2.0 - self.cur_shift
+            self.before = (osc.phase - self.target) % self.T
+            self.waiting = index
+            return False
+        after = (osc.phase - self.target) % self.T
+        if after < self.before:                            # crossed a multiple of T (+ target)
+            self.waiting = None
+            return True
+        self.before = after
+        return False
+
+    # -- how it is applied --------------------------------------------------------------------
+    def switch(self, osc, index, entry, step):
+        new = self.lib[self.names[index]]
+        if self.phase_on_switch == "support" and self.cur_period is not None and new.kind == "periodic":
+            # morph: intermediate gaits at the same stride share, each blended in over its piece
+            pieces = max(1, int(self.morph_pieces))
+            span = self.morph_steps * min(self.cur_period, new.nominal_period) / 2.0
+            piece_rows = max(1, int(round(span / pieces / (osc.dt * self.every))))
+            self.blends.append(piece_rows * (osc.dt * self.every) if self.blend_share is not None else 0.0)
+            self.morph = (self.cur_motion, new)
+            self.pieces = [(step + (j - 1) * piece_rows * self.every, j) for j in range(2, pieces + 1)]
+            self._piece(osc, 1, pieces, step)
+        else:
+            b = 0.0 if self.blend_share is None else blend_time(self.current, new, self.blend_share, self.blend_posture)
+            self.blends.append(b)
+            osc.set_motion(new.motion, phase_on_switch="keep" if self.phase_on_switch == "keep" else "nearest", blend=b)
+            self.cur_period, self.cur_motion = new.nominal_period, new.motion
+            self.cur_shift = 0.0
+            self.segments.append((step, 0.0, 1.0))
+        self.current = new
+
+    def _piece(self, osc, j: int, pieces: int, step: int) -> None:
+        old_motion, new = self.morph
+        # (as before the timeline runner: the stride mixed from the piece in use, not the old gait's)
+        motion, period = interpolate(old_motion, self.cur_period, new.motion, new.nominal_period, j / pieces)
+        share = ((osc.phase + self.cur_shift) % self.cur_period) / self.cur_period
+        self.cur_shift = share * period - osc.phase
+        osc.set_motion(shifted(motion, self.cur_shift), phase_on_switch="keep", blend=self.blends[-1])
+        self.cur_period, self.cur_motion = period, motion
+        self.segments.append((step, self.cur_shift, new.nominal_period / period))
+
+    # -- the morph's later pieces -------------------------------------------------------------
+    def wake(self, step):
+        return self.pieces[0][0] if self.pieces and self.pieces[0][0] >= step else None
+
+    def scheduled(self, osc, step):
+        at, j = self.pieces.pop(0)
+        if step < self.total:
+            self._piece(osc, j, max(1, int(self.morph_pieces)), step)
+        else:
+            self.pieces = []
 
 
 def _shape_error(lib, names, motion_idx, phase, y, limits, start) -> np.ndarray:

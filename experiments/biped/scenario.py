@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import sys
@@ -21,6 +20,8 @@ import time
 
 import numpy as np
 
+from cpg.csvtable import Column, matrix_columns
+from cpg.csvtable import write_csv as write_table
 from experiments.biped import contact, figures, run
 from experiments.biped import model as M
 
@@ -36,15 +37,11 @@ def write_csv(result, path: str, rate: float = CSV_RATE) -> int:
     every = max(1, int(round(1.0 / (rate * h))))
     idx = np.arange(0, result.t.size, every)
     rep = result.replay
-    names = ["standing" if k < 0 else result.names[k] for k in result.motion]
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "phase", "motion", *[f"q{i}" for i in range(1, 7)], *[f"dq{i}" for i in range(1, 7)],
-                    "zmp_x", "support_min", "support_max"])
-        for i in idx:
-            w.writerow([f"{result.t[i]:.4f}", f"{result.phase[i]:.6f}", names[i],
-                        *[f"{v:.6f}" for v in result.y[i]], *[f"{v:.6f}" for v in result.dy[i]],
-                        f"{rep.zmp_x[i]:.5f}", f"{rep.support_min[i]:.5f}", f"{rep.support_max[i]:.5f}"])
+    names = ["standing" if k < 0 else result.names[k] for k in result.motion[idx]]
+    write_table([Column("t", result.t[idx], ".4f"), Column("phase", result.phase[idx], ".6f"), Column("motion", names, ""),
+                 *matrix_columns("q", result.y[idx], ".6f"), *matrix_columns("dq", result.dy[idx], ".6f"),
+                 Column("zmp_x", rep.zmp_x[idx], ".5f"), Column("support_min", rep.support_min[idx], ".5f"),
+                 Column("support_max", rep.support_max[idx], ".5f")], path)
     return idx.size
 
 
@@ -183,13 +180,10 @@ def modes_main(argv: list[str]) -> int:
     aos = mode_run(10.0, 1.0, args.until)
     as_ = match_effort(aos["effort"], t_end=args.until)
     runs = {"AOS gamma=10, gains x1": aos, f"AS gamma=0, gains x{as_['scale']:.3f}": as_}
-    with open(os.path.join(args.out, "biped_modes.csv"), "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "e1_aos", "e1_as", "tau_aos", "tau_as"])
-        for i in range(0, aos["t_tau"].size, 5):
-            j = 2 * i
-            w.writerow([f"{aos['t_tau'][i]:.4f}", f"{aos['e1_norm'][j]:.6g}", f"{as_['e1_norm'][j]:.6g}",
-                        f"{aos['tau_norm'][i]:.4f}", f"{as_['tau_norm'][i]:.4f}"])
+    rows = np.arange(0, aos["t_tau"].size, 5)
+    write_table([Column("t", aos["t_tau"][rows], ".4f"), Column("e1_aos", aos["e1_norm"][2 * rows], ".6g"),
+                 Column("e1_as", as_["e1_norm"][2 * rows], ".6g"), Column("tau_aos", aos["tau_norm"][rows], ".4f"),
+                 Column("tau_as", as_["tau_norm"][rows], ".4f")], os.path.join(args.out, "biped_modes.csv"))
     path = figures.modes(runs, os.path.join(args.out, "biped_modes.png"))
     print(f"biped-modes: standing -> {MODES_GAIT}, {args.until:g} s each, {time.perf_counter() - t0:.1f} s")
     print(f"  effort = integral of |tau - tau_desired|^2 dt over the run (RNEA, support foot welded); AS gains scaled by "
