@@ -13,10 +13,10 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.controller import CommandError, Controller
-from server.routes import commands, status
+from server.routes import commands, schemas, status
 from server.routes.deps import client_id, kind_of_path, require_token
 from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, ConnectionLimits,
-                             HeaderGuard, HostGuard, OriginGuard, SafeJSONResponse,
+                             HeaderGuard, HostGuard, OriginGuard, RefusalRecorder, SafeJSONResponse,
                              capped_protocol, connection_cap, install_flood_filters,
                              safe_jsonable, safe_text, served_hosts)
 from server.ws import FrameEncoder
@@ -28,6 +28,24 @@ log = logging.getLogger(__name__)
 _MAX_ERRORS = 5
 #: most path elements of an error's location echoed
 ECHO_LOC = 8
+
+
+def _refusal(description: str) -> dict[str, Any]:
+    return {"model": schemas.Error, "description": description}
+
+
+#: what the guards of `server.security` answer before any route runs (OpenAPI)
+_GUARD_READ: dict[int | str, dict[str, Any]] = {
+    400: _refusal("the Host header names no host this server serves (ICPG_ALLOWED_HOSTS)"),
+    413: _refusal("request body over ICPG_MAX_BODY_BYTES"),
+    431: _refusal("request target and headers too large"),
+}
+_GUARD_WRITE: dict[int | str, dict[str, Any]] = {
+    **_GUARD_READ,
+    403: _refusal("a foreign Origin (not listed in ICPG_CORS_ORIGINS)"),
+    408: _refusal("the body did not arrive in time"),
+    415: _refusal("a body without Content-Type: application/json"),
+}
 
 
 def _clean_errors(errors: list[Any]) -> list[dict[str, Any]]:
@@ -66,13 +84,14 @@ def create_app(controller: Controller) -> FastAPI:
     settings = controller.settings
     origins = settings.cors_origins
     # added innermost first; a request meets: header size, Host, CORS, Origin, body, routes
-    app.add_middleware(BodyGuard, max_bytes=settings.max_body_bytes, refuser=controller)
-    app.add_middleware(OriginGuard, listed=origins, refuser=controller)
+    recorder = RefusalRecorder(controller, settings.token)
+    app.add_middleware(BodyGuard, max_bytes=settings.max_body_bytes, refuser=recorder)
+    app.add_middleware(OriginGuard, listed=origins, refuser=recorder)
     if origins:
         app.add_middleware(CORSMiddleware, allow_origins=origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type", "X-ICPG-Client"])
     app.add_middleware(HostGuard, allowed=served_hosts(settings.host, settings.allowed_hosts),
-                       refuser=controller)
+                       refuser=recorder)
     app.add_middleware(HeaderGuard, max_bytes=MAX_HEADER_BYTES)
 
     @app.exception_handler(CommandError)
@@ -110,9 +129,9 @@ def create_app(controller: Controller) -> FastAPI:
         errors = [{"type": "body_decode", "loc": ["body"], "msg": safe_text(str(exc.detail))}]
         return await _validation_error(request, RequestValidationError(errors))
 
-    app.include_router(status.router)
-    app.include_router(commands.router)
-    app.include_router(commands.read_router)
+    app.include_router(status.router, responses=_GUARD_READ)
+    app.include_router(commands.router, responses=_GUARD_WRITE)
+    app.include_router(commands.read_router, responses=_GUARD_READ)
     app.include_router(ws_router)
     return app
 

@@ -16,7 +16,7 @@ ASGI middlewares (outermost first, as `server.app.create_app` wires them):
   hold no lone surrogate and no NUL, nested at most `MAX_JSON_DEPTH` deep (422); it must arrive
   within `BODY_TIMEOUT_S` (408).
 
-Refusals of state-changing calls are recorded in the history (`Refuser.refuse`), like any other.
+Refusals of state-changing calls are recorded in the history (`RefusalRecorder`), like any other.
 
 `capped_protocol` makes the uvicorn HTTP/1.1 protocol (h11) hold at most `max_connections`
 connections (the oldest idle one is closed to make room; when none is idle, the new one gets 503)
@@ -146,20 +146,42 @@ def _header(scope: Scope, name: bytes) -> str | None:
     return None
 
 
-async def _answer(scope: Scope, send: Send, refusal: Refusal, refuser: Refuser | None) -> None:
-    """Send `refusal` (JSON `{"detail": message}`; a websocket handshake is closed, which the
-    server answers with HTTP 403) and record it when the call was state-changing."""
-    if refuser is not None and scope["type"] == "http" and scope.get("method") in STATE_CHANGING:
-        from server.routes.deps import client_id, kind_of_path
+@dataclass(frozen=True)
+class RefusalRecorder:
+    """Records the guards' refusals of state-changing calls in the history, one row each.
+    With a token set, only for callers that present it: refusals of unauthenticated callers
+    are left to the history's sampling of 401s (a flood must not grow the history); they are
+    logged, rate-limited, instead."""
+
+    refuser: Refuser
+    token: str | None = None
+
+    def record(self, scope: Scope, refusal: Refusal) -> None:
+        if scope["type"] != "http" or scope.get("method") not in STATE_CHANGING:
+            return
+        from server.routes.deps import client_id, has_token, kind_of_path
 
         request = Request(scope)
+        kind = kind_of_path(request.url.path)
+        if self.token and not has_token(request, self.token):
+            log.info("refused %s %s from %s without the token: %d %s", scope.get("method"),
+                     kind, client_id(request), refusal.status_code, refusal.message[:80])
+            return
         try:
-            refuser.refuse(kind_of_path(request.url.path), client=client_id(request),
-                           status_code=refusal.status_code, message=refusal.message,
-                           request={"method": scope.get("method"),
-                                    "path": safe_text(str(scope.get("path", "")))})
+            self.refuser.refuse(kind, client=client_id(request), status_code=refusal.status_code,
+                                message=refusal.message,
+                                request={"method": scope.get("method"),
+                                         "path": safe_text(str(scope.get("path", "")))})
         except Exception:  # noqa: BLE001 - the refusal is answered even if it cannot be recorded
             log.exception("could not record a refusal")
+
+
+async def _answer(scope: Scope, send: Send, refusal: Refusal,
+                  recorder: RefusalRecorder | None) -> None:
+    """Send `refusal` (JSON `{"detail": message}`; a websocket handshake is closed, which the
+    server answers with HTTP 403) and record it (`RefusalRecorder`)."""
+    if recorder is not None:
+        recorder.record(scope, refusal)
     if scope["type"] == "websocket":
         await send({"type": "websocket.close", "code": 1008, "reason": refusal.message[:120]})
         return
@@ -229,7 +251,7 @@ def served_hosts(bind_host: str, extra: Iterable[str]) -> list[str]:
 class HostGuard:
     """Refuses a request whose `Host` header is not one of `allowed` (400; websocket: 403)."""
 
-    def __init__(self, app: ASGIApp, *, allowed: list[str], refuser: Refuser | None = None) -> None:
+    def __init__(self, app: ASGIApp, *, allowed: list[str], refuser: RefusalRecorder | None = None) -> None:
         self.app, self.allowed, self.refuser = app, allowed, refuser
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -264,7 +286,7 @@ class OriginGuard:
     """Refuses a state-changing call or websocket handshake from a foreign `Origin` (403).
     Requests without `Origin` (curl, the Python client, servers) pass: the token guards them."""
 
-    def __init__(self, app: ASGIApp, *, listed: list[str], refuser: Refuser | None = None) -> None:
+    def __init__(self, app: ASGIApp, *, listed: list[str], refuser: RefusalRecorder | None = None) -> None:
         self.app, self.listed, self.refuser = app, listed, refuser
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -334,6 +356,9 @@ def check_body(body: bytes) -> str | None:
     """Why a state-changing call's (non-empty) body is refused before JSON validation: not
     UTF-8, lone surrogates or NUL in its strings, too deep; None when it may go on (a body that
     is not JSON at all is left to the route's validation, which names the error)."""
+    if b"\x00" in body:
+        return (f"body: a NUL byte at byte {body.index(0)}; send UTF-8 JSON (UTF-16 and UTF-32 "
+                "are not accepted, and JSON text holds no raw NUL)")
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -351,7 +376,7 @@ class BodyGuard:
     """Bounds, types and checks request bodies (see the module docstring). `max_bytes` is the
     largest body (bytes); `refuser` records refusals of state-changing calls."""
 
-    def __init__(self, app: ASGIApp, *, max_bytes: int, refuser: Refuser | None = None,
+    def __init__(self, app: ASGIApp, *, max_bytes: int, refuser: RefusalRecorder | None = None,
                  timeout_s: float = BODY_TIMEOUT_S) -> None:
         self.app, self.max_bytes, self.refuser, self.timeout_s = app, max_bytes, refuser, timeout_s
 

@@ -1,4 +1,5 @@
-"""ICPG_TOKEN: every state-changing call needs `Authorization: Bearer <token>`; reads do not."""
+"""ICPG_TOKEN: every state-changing call needs `Authorization: Bearer <token>`, and so do the
+reads that show callers and their requests (history, recording); other reads do not."""
 
 from __future__ import annotations
 
@@ -61,15 +62,38 @@ def test_with_the_token_calls_go_through(server):
             assert r.status_code == expected[path], (method, path, r.text)
 
 
-def test_reads_need_no_token_and_refusals_are_recorded(server):
+def test_reads_need_no_token_except_the_history_and_the_recording(server):
     for path in ("/api/health", "/api/robot", "/api/motions", "/api/state", "/api/program",
-                 "/api/history", "/api/recording.csv", "/openapi.json"):
+                 "/openapi.json"):
         assert httpx.get(server.base_url + path).status_code == 200, path
+    # these show who called from where and what they sent
+    for path in ("/api/history", "/api/recording.csv"):
+        r = httpx.get(server.base_url + path)
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", path
+        assert httpx.get(server.base_url + path,
+                         headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200, path
+
+
+def test_refusals_are_recorded(server):
     httpx.post(f"{server.base_url}/api/hold", headers={"Authorization": "Bearer nope"})
-    item = httpx.get(f"{server.base_url}/api/history", params={"limit": 1}).json()["items"][0]
-    assert item["kind"] == "auth" and not item["accepted"] and item["status_code"] == 401
-    assert item["request"] == {"method": "POST", "path": "/api/hold"}
-    assert TOKEN not in str(item)
+    # unauthenticated refusals are sampled (the first few of each window get a row)
+    items = httpx.get(f"{server.base_url}/api/history", params={"kind": "auth", "limit": 100},
+                      headers={"Authorization": f"Bearer {TOKEN}"}).json()["items"]
+    assert items and all(not i["accepted"] and i["status_code"] == 401 for i in items)
+    assert all(set(i["request"]) == {"method", "path"} for i in items)
+    assert TOKEN not in str(items)
+
+
+def test_a_non_ascii_token_works(tmp_path):
+    token = "s\u00e9same-\u00fcber-\u2603"
+    srv = ServerThread(history_path=tmp_path / "h.sqlite3", token=token).start()
+    try:
+        good = httpx.post(f"{srv.base_url}/api/hold",
+                          headers={"Authorization": b"Bearer " + token.encode("utf-8")})
+        bad = httpx.post(f"{srv.base_url}/api/hold", headers={"Authorization": b"Bearer s\xc3\xa9same"})
+    finally:
+        srv.stop()
+    assert good.status_code == 200 and bad.status_code == 401
 
 
 def test_the_python_client_sends_the_token(server):

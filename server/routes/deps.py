@@ -37,17 +37,25 @@ ControllerDep = Annotated[Controller, Depends(get_controller)]
 ClientDep = Annotated[str, Depends(client_id)]
 
 
+def has_token(request: Request, token: str) -> bool:
+    """True when the request carries `Authorization: Bearer <token>` (compared in constant time,
+    as bytes: the header's raw bytes against the token's UTF-8, so a non-ASCII token works)."""
+    scheme, _, given = request.headers.get("authorization", "").partition(" ")
+    try:
+        expected = token.encode("utf-8", "surrogateescape")
+    except UnicodeEncodeError:
+        return False
+    return scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode("latin-1"), expected)
+
+
 def require_token(request: Request, controller: ControllerDep, client: ClientDep) -> None:
     """When ICPG_TOKEN is set, refuse (401) a call without the right
     `Authorization: Bearer <token>` (every state-changing call, and the reads that show who
     called and what they sent: the history and the recording); the refusal is recorded."""
     token = controller.settings.token
-    if not token:
+    if not token or has_token(request, token):
         return
     header = request.headers.get("authorization", "")
-    scheme, _, given = header.partition(" ")
-    if scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode(), token.encode()):
-        return
     message = ("missing bearer token: send `Authorization: Bearer <token>`" if not header
                else "wrong bearer token")
     controller.refuse("auth", client=client, status_code=401, message=message,
