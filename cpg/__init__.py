@@ -1,7 +1,8 @@
 """cpg: the integrated programmable Central Pattern Generator with bounded output.
 
 Pure numerics (numpy, numba, pydantic): no server, web, viser or Pinocchio code. The equations
-are those of ../shared/notes/math.md (Pasandi, Sadeghian, Keshmiri, Pucci), errata applied.
+(Pasandi, Sadeghian, Keshmiri, Pucci; two printed errors corrected) are written out in
+docs/math.md. `cpg.timeline.play` is the one loop that steps an oscillator through a timeline.
 
     >>> import numpy as np, cpg
     >>> limits = cpg.JointLimits(lower=[-1.2], upper=[1.2], max_velocity=[2.0])

@@ -4,7 +4,7 @@ A periodic motion with nominal period P (s) is
 
     f_i(tau) = offset_i + sum_{k=1..m} cos[i,k-1] cos(2 pi k tau / P) + sin[i,k-1] sin(2 pi k tau / P)
 
-and is played at any period T as f(phi) = f_n(P phi / T) (math.md, erratum B). That is the same
+and is played at any period T as f(phi) = f_n(P phi / T) (docs/math.md, correction B). That is the same
 series with fundamental angular rate omega = 2 pi / T, so every derivative with respect to phi is
 analytic: the k-th harmonic's derivatives carry (k omega), (k omega)^2, (k omega)^3.
 A constant posture is the same object with no harmonics (m = 0): f' = f'' = f''' = 0.
@@ -167,7 +167,7 @@ class FourierMotion:
     def t_min(self, limits: JointLimits) -> float:
         """Shortest feasible period (s): T_min = P * max_i max_phi |f_n,i'| / v_max,i.
 
-        Any period strictly above T_min keeps |f'| < v_max (math.md, erratum B).
+        Any period strictly above T_min keeps |f'| < v_max (docs/math.md, correction B).
         """
         self._check_size(limits)
         ratio = self.max_speed(self.period) / limits.max_velocity

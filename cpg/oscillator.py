@@ -299,7 +299,12 @@ class BoundedOscillator(_Oscillator):
 
     @property
     def psi_mode(self) -> Literal["exact", "saturated"]:
-        """Which psi is in use for the active motion: the exact atanh(u) or the smooth saturation."""
+        """Which psi is in use for the active motion: the exact atanh(u) or the smooth saturation.
+
+        "saturated" has a price on a motion outside Theorem 2's condition: the attracting cycle is
+        not exactly the desired one. With p = 8 on the biped's 80 cm / 1.7 s gait phi - t drifts by
+        about -3.75 ms/s and y tracks f(phi) to within ~0.01 rad; p = 16 cuts that to -0.2 ms/s and
+        7e-4 rad (docs/math.md, "psi: exact, or the smooth saturation")."""
         return "exact" if kernel.psi_exponent(self._model_k) == 0.0 else "saturated"
 
     def _model(self, motion: FourierMotion, period: float, gamma: float) -> reference.Model:

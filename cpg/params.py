@@ -8,7 +8,7 @@ import numpy as np
 
 from cpg.errors import CPGError
 
-#: Saturation exponent used when the exact psi is not safe (math.md section 3): the larger p, the
+#: Saturation exponent used when the exact psi is not safe (docs/math.md, "psi"): the larger p, the
 #: smaller the residual of V3; p = 8 leaves about 1e-5 on the paper's 3-joint test.
 DEFAULT_SATURATION_P = 8.0
 
@@ -104,7 +104,7 @@ class Gains:
     """CPG gains. B, K, D are diagonal (scalar broadcast to every joint or one value per joint).
 
     Attributes:
-        B, K, D: positive; the bounded oscillator also needs K_i D_i > B_i^2 (math.md section 2).
+        B, K, D: positive; the bounded oscillator also needs K_i D_i > B_i^2 (docs/math.md).
         gamma: phase coupling >= 0. 0 gives trajectory tracking (AS), >> 1 limit-cycle tracking (AOS).
         p: psi form. "auto": exact psi where Theorem 2 holds for the current motion, else the smooth
             saturation with p = DEFAULT_SATURATION_P; None: exact psi always; a number > 0: saturation
