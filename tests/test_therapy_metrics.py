@@ -84,6 +84,8 @@ def test_range_of_motion_per_joint():
     np.testing.assert_allclose(rom.used, [0.6, 0.0, 1.0], atol=1e-3)
     np.testing.assert_allclose(rom.share, [0.3, 0.0, 1.0 / 1.5], atol=1e-3)
     np.testing.assert_allclose(rom.used_min, [-0.1, -0.1, -0.5], atol=1e-3)
+    assert not rom.outside.any()
+    assert list(range_of_motion(q, lower=[-1.0, -0.05, -1.0], upper=[1.0, 0.5, 0.4]).outside) == [False, True, True]
     with pytest.raises(ValueError):
         range_of_motion(q, [0.0, 0.0], [1.0, 1.0])
 

@@ -131,6 +131,7 @@ class RangeOfMotion:
         used: used_max - used_min (rad).
         allowed: upper - lower (rad).
         share: used / allowed, 0..1 (may exceed 1 only if the samples leave the limits).
+        lower, upper: the limits measured against (rad).
     """
 
     used_min: np.ndarray
@@ -138,11 +139,18 @@ class RangeOfMotion:
     used: np.ndarray
     allowed: np.ndarray
     share: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def outside(self) -> np.ndarray:
+        """(n,) bool: the joint went below its lower or above its upper limit."""
+        return (self.used_min < self.lower) | (self.used_max > self.upper)
 
     def to_dict(self) -> dict:
         return {"used_min_deg": np.degrees(self.used_min).tolist(), "used_max_deg": np.degrees(self.used_max).tolist(),
                 "used_deg": np.degrees(self.used).tolist(), "allowed_deg": np.degrees(self.allowed).tolist(),
-                "share": self.share.tolist()}
+                "share": self.share.tolist(), "outside": [int(j) for j in np.flatnonzero(self.outside)]}
 
 
 def range_of_motion(q, lower, upper) -> RangeOfMotion:
@@ -157,7 +165,7 @@ def range_of_motion(q, lower, upper) -> RangeOfMotion:
         raise ValueError("every upper limit must be above its lower limit")
     lo, hi = np.nanmin(q, axis=0), np.nanmax(q, axis=0)
     allowed = upper - lower
-    return RangeOfMotion(lo, hi, hi - lo, allowed, (hi - lo) / allowed)
+    return RangeOfMotion(lo, hi, hi - lo, allowed, (hi - lo) / allowed, lower.copy(), upper.copy())
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,163 @@
+"""Session reports (server.therapy.report): a synthetic two-exercise session -> measures, figures, HTML."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from cpg import JointLimits
+from motions.library import load_library
+from motions.robots import load_robot
+from server.therapy.report import (
+    ExerciseSegment, SessionSummary, parse_recording, read_recording, render_patient_trend, render_session_report,
+)
+
+ROBOT = load_robot("iiwa")
+LIB = load_library("iiwa")
+RATE = 100.0
+LAG_S = 0.03          # the measured arm trails the reference by 30 ms ...
+WOBBLE_RAD = 0.002    # ... and wobbles on joint 2 (about 1 mm at the hand)
+
+# (motion, period s, start s, end s): a 2 s hold before each exercise
+PLAN = (("horizontal_circle", 6.0, 2.0, 22.0), ("forward_line", 5.0, 24.0, 43.5))
+END_S = 45.0
+
+
+def _patient(share: float = 0.85) -> JointLimits:
+    """The robot's range shrunk to `share` (0.85 holds both motions; 0.6 does not hold joints 4 and 6)."""
+    lim = ROBOT.limits
+    return JointLimits(lim.lower * share, lim.upper * share, lim.max_velocity)
+
+
+def _session_csv() -> str:
+    """The service's recording CSV of the plan: reference from the library motions, a lagging measured arm."""
+    t = np.round(np.arange(0.0, END_S, 1.0 / RATE), 6)
+    N, n = t.size, ROBOT.n
+    phase, period = np.zeros(N), np.full(N, np.nan)
+    motion = np.array(["centre"] * N, dtype=object)
+    q, dq, ddq = np.zeros((N, n)), np.zeros((N, n)), np.zeros((N, n))
+    mq, mdq = np.zeros((N, n)), np.zeros((N, n))
+    hold = LIB.get("centre").motion.position
+    q[:], mq[:] = hold, hold
+    for name, T, t0, t1 in PLAN:
+        m = LIB.get(name).motion
+        on = (t >= t0) & (t < (PLAN[1][2] if name == PLAN[0][0] else END_S))
+        run = on & (t <= t1)
+        phi = t[run] - t0
+        f, f1, f2, _ = m.evaluate_many(phi, T)
+        q[run], dq[run], ddq[run] = f, f1, f2
+        fm, fm1, _, _ = m.evaluate_many(phi - LAG_S, T)
+        wob = WOBBLE_RAD * np.sin(2 * np.pi * 0.7 * t[run])
+        mq[run], mdq[run] = fm, fm1
+        mq[run, 1] += wob
+        mdq[run, 1] += WOBBLE_RAD * 2 * np.pi * 0.7 * np.cos(2 * np.pi * 0.7 * t[run])
+        phase[run], period[run], motion[run] = phi, T, name
+        after = on & (t > t1)             # held where the exercise ended
+        q[after], mq[after], phase[after] = q[run][-1], mq[run][-1], phi[-1]
+    ee = ROBOT.forward_kinematics_many(q)
+    cols = ["t", "phase", "motion", "period"]
+    for prefix in ("q", "dq", "ddq"):
+        cols += [f"{prefix}_{j}" for j in ROBOT.joint_names]
+    cols += ["ee_x", "ee_y", "ee_z"] + [f"mq_{j}" for j in ROBOT.joint_names] + [f"mdq_{j}" for j in ROBOT.joint_names]
+    lines = [",".join(cols)]
+    for k in range(N):
+        per = "" if math.isnan(period[k]) else repr(float(period[k]))
+        rest = np.concatenate([q[k], dq[k], ddq[k], ee[k], mq[k], mdq[k]])
+        lines.append(f"{float(t[k])!r},{float(phase[k])!r},{motion[k]},{per}," + ",".join(map(repr, rest.tolist())))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    (out / "recording.csv").write_text(_session_csv())
+    rec = read_recording(out / "recording.csv")
+    segments = [ExerciseSegment("Circle 10 cm, horizontal", 2.0, 22.0, LIB.get("horizontal_circle").task_path(6.0),
+                                settle_s=1.0),
+                ExerciseSegment("Reach forward 20 cm", 24.0, 43.5, LIB.get("forward_line").task_path(5.0),
+                                settle_s=1.0)]
+    report = render_session_report(rec, segments, _patient(), ROBOT, str(out), patient="P-017",
+                                   label="2026-12-16", robot_limits=ROBOT.limits)
+    return rec, segments, report, out
+
+
+def test_repetitions_match_the_elapsed_phase(session):
+    rec, segments, report, _ = session
+    for seg, ex in zip(segments, report.metrics.exercises):
+        win = rec.window(seg.t_start, seg.t_end)
+        expected = math.floor((win.phase[-1] - win.phase[0]) / win.period[0] + 1e-9)
+        assert ex.repetitions == expected
+    assert [e.repetitions for e in report.metrics.exercises] == [3, 3]  # 20 s / 6 s, 19.5 s / 5 s
+    assert report.metrics.repetitions == 6
+    assert [e.motion for e in report.metrics.exercises] == ["horizontal_circle", "forward_line"]
+
+
+def test_measures_describe_the_measured_arm(session):
+    _, _, report, _ = session
+    circle, line = report.metrics.exercises
+    assert circle.source == "measured"
+    # a 10 cm circle in 6 s: 2 pi 10 / 6 = 10.5 cm/s
+    assert circle.peak_speed_cm_s == pytest.approx(2 * math.pi * 10 / 6, rel=0.05)
+    # the wobble of joint 2 moves the hand off the path by about a millimetre, never by much more
+    assert 0.05 < circle.path_error_mean_mm < 3.0 and circle.path_error_max_mm < 5.0
+    assert 0.05 < line.path_error_mean_mm < 3.0
+    assert all(-4.0 < s < 0.0 for s in (circle.sparc, line.sparc))
+    assert len(line.sparc_repetitions) >= 3
+    # range of motion against the patient's limits: joint 1 sweeps the circle sideways
+    assert 0.0 < circle.rom.share[0] < 1.0 and circle.rom.used[0] > math.radians(10)
+    assert np.all(report.metrics.rom.share <= 1.0) and not report.metrics.rom.outside.any()
+
+
+def test_figures_exist_and_are_not_blank(session):
+    _, _, report, out = session
+    assert len(report.figures) == 6
+    for path in report.figures:
+        img = imread(path)
+        assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 500, path
+        gray = img[..., :3].mean(axis=2)
+        assert gray.var() > 1e-3, f"{path} looks blank"
+        assert (gray < 0.5).mean() > 0.002, f"{path} has almost nothing drawn"
+
+
+def test_html_has_the_images_and_the_csv_link(session):
+    _, _, report, out = session
+    page = report.html
+    srcs = re.findall(r'<img src="([^"]+)"', page)
+    assert sorted(srcs) == sorted(p.rsplit("/", 1)[-1] for p in report.figures)
+    for src in srcs:
+        assert (out / src).is_file()
+    assert 'href="recording.csv"' in page and "P-017" in page and "repetitions" in page
+
+
+def test_patient_trend_has_one_panel_per_measure(session, tmp_path):
+    _, _, report, _ = session
+    first = report.metrics.summary()
+    later = SessionSummary.from_dict({**first.to_dict(), "label": "2026-12-23", "repetitions": first.repetitions + 4,
+                                      "path_error_mean_mm": first.path_error_mean_mm * 0.7, "sparc": None})
+    trend = render_patient_trend([first, later], str(tmp_path), patient="P-017",
+                                 report_links=["s1/report", "s2/report"])
+    img = imread(trend.figure)
+    assert img[..., :3].mean(axis=2).var() > 1e-3
+    assert '<img src="trend.png"' in trend.html and 'href="s2/report"' in trend.html
+    assert SessionSummary.from_dict(later.to_dict()) == later
+
+
+def test_a_joint_outside_the_patients_range_is_flagged(session, tmp_path):
+    rec, segments, _, _ = session
+    narrow = render_session_report(rec, segments[:1], _patient(0.6), ROBOT, str(tmp_path))
+    ex = narrow.metrics.exercises[0]
+    assert list(np.flatnonzero(ex.rom.outside) + 1) == [4, 6]
+    assert "Joints 4, 6 went outside the patient" in narrow.html
+
+
+def test_bad_recordings_and_segments_are_refused():
+    with pytest.raises(ValueError, match="no column"):
+        parse_recording("t,phase\n0,0\n")
+    with pytest.raises(ValueError, match="after t_start"):
+        ExerciseSegment("x", 5.0, 5.0)
+    with pytest.raises(ValueError, match="desired_path"):
+        ExerciseSegment("x", 0.0, 5.0, np.zeros((4, 2)))
