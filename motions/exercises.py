@@ -234,6 +234,7 @@ class ExerciseBuild:
         spec: the spec it was built from.
         motion: the cpg.FourierMotion (n joints, rad; nominal period = spec.period s).
         t_min: shortest feasible period (s) under the limits it was built against.
+        t_min_robot: the same under the robot's own limits (<= t_min).
         fit_error_mm: max end-effector distance (mm) of the fitted motion to the designed path,
             checked on a grid 4 times finer than the samples.
         orientation_error_deg: max tool orientation error (deg) on the same grid.
@@ -243,11 +244,13 @@ class ExerciseBuild:
         joint_path: (samples, n) rad, the IK joint loop at the same phases.
         joint_names: the n joint names.
         max_speed_deg_s: (n,) peak joint speeds at the nominal period (deg/s).
+        robot: the robot's name. tool_rpy_deg: the tool orientation held (roll, pitch, yaw, deg).
     """
 
     spec: CircleExercise | LineExercise | FigureEightExercise
     motion: FourierMotion
     t_min: float
+    t_min_robot: float
     fit_error_mm: float
     orientation_error_deg: float
     harmonics: int
@@ -255,10 +258,57 @@ class ExerciseBuild:
     joint_path: np.ndarray
     joint_names: tuple[str, ...]
     max_speed_deg_s: np.ndarray
+    robot: str
+    tool_rpy_deg: tuple[float, float, float]
 
     @property
     def name(self) -> str:
         return self.spec.name
+
+    def library_record(self, *, order: int = 1000) -> dict:
+        """The exercise as a motion-library record (the `motions.build` format), JSON-ready.
+
+        `motions.library.entry_from_record(record)` turns it into a MotionEntry like the library's
+        (t_min there is the robot's, as for every library motion). Its `task` is the circle or the
+        line itself; a figure-eight's is a closed waypoint path through the designed samples (the
+        same curve; its timing along the curve is the spline's, not the motion's).
+        """
+        from motions.paths import WaypointPath
+
+        path = task_path(self.spec)
+        if isinstance(path, FigureEightPath):
+            path = WaypointPath(waypoints=tuple(tuple(float(v) for v in p) for p in self.path))
+        return {
+            "format": 1, "name": self.spec.name, "robot": self.robot, "description": describe(self.spec),
+            "kind": "periodic", "order": int(order), "joint_names": list(self.joint_names),
+            "nominal_period": float(self.spec.period), "harmonics": self.harmonics,
+            "offset": self.motion.offset.tolist(), "cos": self.motion.cos.tolist(), "sin": self.motion.sin.tolist(),
+            "fit_error_mm": float(self.fit_error_mm), "orientation_error_deg": float(self.orientation_error_deg),
+            "t_min": float(self.t_min_robot), "max_speed_deg_s": [float(v) for v in self.max_speed_deg_s],
+            "tool_rpy_deg": [float(v) for v in self.tool_rpy_deg],
+            "task": path.model_dump(mode="json", exclude_none=True), "samples": int(self.spec.samples),
+            "tolerance_mm": float(self.spec.tolerance_mm),
+        }
+
+
+def _plane_words(spec) -> str:
+    if spec.plane == "tilted":
+        return f"in a plane tilted {spec.tilt_deg:g} deg"
+    return f"in the {spec.plane} plane"
+
+
+def describe(spec) -> str:
+    """One line in plain words, e.g. "circle of radius 7 cm in a plane tilted 30 deg around (60, 0, 50) cm, 8 s"."""
+    c = ", ".join(f"{100 * v:g}" for v in spec.centre)
+    if isinstance(spec, CircleExercise):
+        what = f"circle of radius {100 * spec.radius:g} cm {_plane_words(spec)}"
+    elif isinstance(spec, LineExercise):
+        d = np.asarray(spec.direction, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        what = f"line of {100 * spec.length:g} cm along ({', '.join(f'{v:.2f}' for v in d)}), there and back"
+    else:
+        what = f"figure-eight {100 * spec.size:g} cm wide {_plane_words(spec)}"
+    return f"{what} around ({c}) cm, one repetition every {spec.period:g} s"
 
 
 _ROBOTS: dict = {}
@@ -284,6 +334,12 @@ def _effective_limits(robot, limits: JointLimits | None) -> JointLimits:
                        np.minimum(limits.max_velocity, robot.limits.max_velocity))
 
 
+def _whose(robot, limit: str, j: int, bound: float) -> str:
+    """"its" for the robot's own limit, "its allowed" for a narrower one (a patient's)."""
+    own = robot.limits.lower[j] if limit == "lower" else robot.limits.upper[j]
+    return "its" if bound == own else "its allowed"
+
+
 def _position_refusal(spec, robot, qs: np.ndarray, points: np.ndarray, limits: JointLimits, first: int = 0):
     """The first (point, joint) of qs (M, n) rad outside `limits` (strict), as an ExerciseRefused, or None.
 
@@ -301,7 +357,7 @@ def _position_refusal(spec, robot, qs: np.ndarray, points: np.ndarray, limits: J
     return ExerciseRefused(
         f"exercise {spec.name!r}: point {k} of {len(points)} at ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m "
         f"needs joint {j + 1} ({robot.joint_names[j]}) at {math.degrees(qs[r, j]):.1f} deg, "
-        f"{'below its lower' if below else 'above its upper'} limit {math.degrees(bound):.1f} deg",
+        f"{'below' if below else 'above'} {_whose(robot, limit, j, bound)} {limit} limit {math.degrees(bound):.1f} deg",
         reason="position_limit", exercise=spec.name, point=k, position=xyz, joint=robot.joint_names[j],
         joint_index=j, limit=limit, bound=bound, value=qs[r, j],
     )
@@ -383,22 +439,26 @@ def build_exercise(spec, limits: JointLimits | None = None, robot=None) -> Exerc
         raise ExerciseRefused(
             f"exercise {spec.name!r}: near point {k} of {len(points)} at ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m "
             f"joint {j + 1} ({robot.joint_names[j]}) reaches {math.degrees(exc.value):.1f} deg, "
-            f"{'above its upper' if limit == 'upper' else 'below its lower'} limit {math.degrees(exc.bound):.1f} deg",
+            f"{'above' if limit == 'upper' else 'below'} {_whose(robot, limit, j, exc.bound)} {limit} limit "
+            f"{math.degrees(exc.bound):.1f} deg",
             reason="position_limit", exercise=spec.name, point=k, position=xyz, joint=robot.joint_names[j],
             joint_index=j, limit=limit, bound=exc.bound, value=exc.value) from None
     except PeriodTooShortError as exc:
         j = exc.joint
         vmax = limits.max_velocity[j]
+        whose = "its" if vmax == robot.limits.max_velocity[j] else "its allowed"
         raise ExerciseRefused(
             f"exercise {spec.name!r}: at a period of {period:g} s joint {j + 1} ({robot.joint_names[j]}) would move "
-            f"faster than its speed limit {math.degrees(vmax):.0f} deg/s; the shortest period is {exc.t_min:.2f} s: "
+            f"faster than {whose} speed limit {math.degrees(vmax):.0f} deg/s; the shortest period is {exc.t_min:.2f} s: "
             "give a longer period", reason="speed_limit", exercise=spec.name, joint=robot.joint_names[j],
             joint_index=j, limit="max_velocity", bound=vmax, value=vmax * exc.t_min / period,
             t_min=exc.t_min) from None
     return ExerciseBuild(
-        spec=spec, motion=motion, t_min=motion.t_min(limits), fit_error_mm=fit.position_error * 1e3,
-        orientation_error_deg=math.degrees(fit.orientation_error), harmonics=fit.harmonics, path=points,
-        joint_path=qs, joint_names=tuple(robot.joint_names), max_speed_deg_s=np.degrees(motion.max_speed(period)),
+        spec=spec, motion=motion, t_min=motion.t_min(limits), t_min_robot=motion.t_min(robot.limits),
+        fit_error_mm=fit.position_error * 1e3, orientation_error_deg=math.degrees(fit.orientation_error),
+        harmonics=fit.harmonics, path=points, joint_path=qs, joint_names=tuple(robot.joint_names),
+        max_speed_deg_s=np.degrees(motion.max_speed(period)), robot=robot.name,
+        tool_rpy_deg=tuple(float(v) for v in robot.profile.tool_rpy_deg),
     )
 
 
@@ -431,6 +491,13 @@ def start_worker(robots: tuple[str, ...] = ("iiwa",), timeout: float = 120.0) ->
     _pool(robots).submit(_worker_ready).result(timeout)
 
 
+def worker_pid(timeout: float = 120.0) -> int:
+    """The build worker's process id (starting the worker if none runs)."""
+    import os
+
+    return int(_pool().submit(os.getpid).result(timeout))
+
+
 def submit_build(spec, limits: JointLimits | None = None) -> Future:
     """Start `build_exercise(spec, limits)` in the worker process; a Future of an ExerciseBuild.
 
@@ -449,18 +516,23 @@ def submit_build(spec, limits: JointLimits | None = None) -> Future:
 def build_in_worker(spec, limits: JointLimits | None = None, timeout: float | None = 120.0) -> ExerciseBuild:
     """`build_exercise` in the worker process (blocking): same result, same refusals.
 
+    A worker that died (before or during the build) is replaced and the build tried once more.
+
     Raises:
         ExerciseRefused: as build_exercise. TimeoutError: no result within `timeout` s.
-        concurrent.futures.process.BrokenProcessPool: the worker died mid-build (the next call starts a new one).
+        concurrent.futures.process.BrokenProcessPool: the worker died twice on this build.
     """
     global _POOL
-    future = submit_build(spec, limits)
-    try:
-        return future.result(timeout)
-    except BrokenProcessPool:
-        with _POOL_LOCK:
-            _POOL = None
-        raise
+    for attempt in (1, 2):
+        future = submit_build(spec, limits)
+        try:
+            return future.result(timeout)
+        except BrokenProcessPool:
+            with _POOL_LOCK:
+                _POOL = None
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
 
 
 def shutdown_worker() -> None:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 import pickle
+import signal
 
 import numpy as np
 import pytest
@@ -12,8 +14,9 @@ from pydantic import ValidationError
 from cpg import JointLimits
 from motions.exercises import (
     CircleExercise, ExerciseRefused, FigureEightExercise, LineExercise, build_exercise, build_in_worker,
-    parse_exercise, plane_basis, shutdown_worker,
+    describe, parse_exercise, plane_basis, shutdown_worker, task_path, worker_pid,
 )
+from motions.library import entry_from_record
 from motions.robots import load_robot
 
 ROBOT = load_robot("iiwa")
@@ -66,8 +69,6 @@ def test_unreachable_circle_is_refused_naming_the_point(radius, centre):
 
 
 def spec_points(spec) -> np.ndarray:
-    from motions.exercises import task_path
-
     tau = np.arange(spec.samples) * (spec.period / spec.samples)
     return task_path(spec).points(tau, spec.period)
 
@@ -77,7 +78,7 @@ def test_patient_narrow_limits_refuse_naming_the_joint_and_the_limit():
     lower, upper = ROBOT.limits.lower.copy(), ROBOT.limits.upper.copy()
     lower[0], upper[0] = math.radians(-5), math.radians(5)
     patient = JointLimits(lower, upper, ROBOT.limits.max_velocity)
-    spec = CircleExercise(name="wide", radius=0.1, centre=CENTRE, plane="horizontal", period=10.0)
+    spec = CircleExercise(name="wide", radius=0.1, centre=CENTRE, plane="horizontal", period=10.0, samples=64)
     build_exercise(spec)  # the robot alone can
     with pytest.raises(ExerciseRefused) as info:
         build_exercise(spec, patient)
@@ -93,7 +94,7 @@ def test_patient_narrow_limits_refuse_naming_the_joint_and_the_limit():
 
 def test_patient_speed_limit_refuses_naming_the_joint_and_t_min():
     slow = JointLimits(ROBOT.limits.lower, ROBOT.limits.upper, np.full(7, math.radians(5)))
-    spec = CircleExercise(name="quick", radius=0.1, centre=CENTRE, plane="vertical", period=6.0)
+    spec = CircleExercise(name="quick", radius=0.1, centre=CENTRE, plane="vertical", period=6.0, samples=64)
     robot_build = build_exercise(spec)
     with pytest.raises(ExerciseRefused) as info:
         build_exercise(spec, slow)
@@ -106,7 +107,7 @@ def test_patient_speed_limit_refuses_naming_the_joint_and_t_min():
 
 
 def test_line_and_figure_eight_build_and_follow_their_paths():
-    line = LineExercise(name="reach", length=0.2, centre=CENTRE, direction=(1, 0, 0.2), period=8.0)
+    line = LineExercise(name="reach", length=0.2, centre=CENTRE, direction=(1, 0, 0.2), period=8.0, samples=128)
     built = build_exercise(line)
     pts = _fk_path(built)
     d = np.array([1, 0, 0.2]) / np.linalg.norm([1, 0, 0.2])
@@ -115,7 +116,7 @@ def test_line_and_figure_eight_build_and_follow_their_paths():
     assert np.max(np.linalg.norm(off - np.outer(along, d), axis=1)) < 1e-3
     assert along.max() == pytest.approx(0.1, abs=1e-3) and along.min() == pytest.approx(-0.1, abs=1e-3)
 
-    eight = FigureEightExercise(name="eight", size=0.16, centre=CENTRE, plane="horizontal", period=12.0)
+    eight = FigureEightExercise(name="eight", size=0.16, centre=CENTRE, plane="horizontal", period=12.0, samples=128)
     built8 = build_exercise(eight)
     assert built8.fit_error_mm < 0.05 + 1e-9
     pts8 = _fk_path(built8)
@@ -155,8 +156,9 @@ def test_refusal_survives_pickling_with_its_fields():
     assert back.to_dict() == err.to_dict() and str(back) == "m"
 
 
-def test_worker_process_gives_the_same_result_and_the_same_refusals():
-    spec = CircleExercise(name="tilted7", radius=0.07, centre=CENTRE, plane="tilted", tilt_deg=30, period=8.0)
+def test_worker_process_gives_the_same_result_and_the_same_refusals_and_outlives_a_kill():
+    spec = CircleExercise(name="tilted7", radius=0.07, centre=CENTRE, plane="tilted", tilt_deg=30, period=8.0,
+                          samples=64)
     try:
         here = build_exercise(spec)
         there = build_in_worker(spec, ROBOT.limits, timeout=120)
@@ -171,5 +173,41 @@ def test_worker_process_gives_the_same_result_and_the_same_refusals():
         with pytest.raises(ExerciseRefused) as info:
             build_in_worker(bad, timeout=120)
         assert info.value.reason == "unreachable" and info.value.point == 0
+        # the builds ran in another process, and a killed one is replaced: the next build still answers
+        first = worker_pid()
+        assert first != os.getpid()
+        os.kill(first, signal.SIGKILL)
+        again = build_in_worker(spec, timeout=120)
+        np.testing.assert_allclose(again.motion.cos, here.motion.cos, atol=1e-12)
+        assert worker_pid() not in (first, os.getpid())
     finally:
         shutdown_worker()
+
+
+def test_a_point_beyond_the_robots_own_joint_limit_is_refused_naming_it():
+    # close to the base and low: the elbow (joint 4) would have to fold past -120 deg
+    spec = CircleExercise(name="low", radius=0.05, centre=(0.3, 0.0, 0.2), plane="vertical", period=20.0, samples=64)
+    with pytest.raises(ExerciseRefused) as info:
+        build_exercise(spec)
+    err = info.value
+    assert err.reason == "position_limit" and err.joint == "lbr_iiwa_joint_4" and err.limit == "lower"
+    assert err.bound == pytest.approx(math.radians(-120)) and err.value < err.bound
+    np.testing.assert_allclose(err.position, spec_points(spec)[err.point], atol=1e-12)
+    assert "below its lower limit -120.0 deg" in str(err)
+
+
+def test_library_record_loads_as_a_library_motion():
+    for spec in (CircleExercise(name="c", radius=0.07, centre=CENTRE, plane="tilted", tilt_deg=30, period=8.0, samples=64),
+                 FigureEightExercise(name="e", size=0.12, centre=CENTRE, plane="vertical", period=12.0, samples=64)):
+        build = build_exercise(spec)
+        entry = entry_from_record(build.library_record(), "exercise")
+        assert entry.name == spec.name and entry.periodic and entry.nominal_period == spec.period
+        assert entry.t_min == pytest.approx(build.t_min_robot)
+        np.testing.assert_allclose(entry.motion.cos, build.motion.cos)
+        # the stored task path is the designed curve: each of its points lies on it (a dense sampling)
+        dense = task_path(spec).points(np.arange(8192) * (spec.period / 8192), spec.period)
+        stored = entry.task_path(count=300)
+        gap = np.min(np.linalg.norm(stored[:, None, :] - dense[None, :, :], axis=2), axis=1)
+        assert gap.max() < 1e-4, gap.max()
+    assert "radius 7 cm in a plane tilted 30 deg" in describe(CircleExercise(
+        name="c", radius=0.07, centre=CENTRE, plane="tilted", tilt_deg=30, period=8.0))
