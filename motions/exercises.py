@@ -403,8 +403,11 @@ def build_exercise(spec, limits: JointLimits | None = None, robot=None) -> Exerc
         if exc.joint is not None:
             # the robot's own limit: the IK posture is a function of the target, so re-solving this
             # point from rest gives the joint's value there
-            q = solve_pose(robot, points[k], rotation).q
-            refusal = _position_refusal(spec, robot, q[None, :], points, robot.limits, first=k)
+            try:
+                q = solve_pose(robot, points[k], rotation).q
+            except IKError:
+                q = None
+            refusal = None if q is None else _position_refusal(spec, robot, q[None, :], points, robot.limits, first=k)
             if refusal is not None:
                 raise refusal from None
             j = robot.joint_names.index(exc.joint)
@@ -413,7 +416,7 @@ def build_exercise(spec, limits: JointLimits | None = None, robot=None) -> Exerc
                                   joint=exc.joint, joint_index=j) from None
         if exc.residual > 0:
             raise ExerciseRefused(
-                f"exercise {spec.name!r}: {where} is out of reach with the tool held pointing down "
+                f"exercise {spec.name!r}: {where} is out of reach with the tool orientation held "
                 f"(the end effector stays {exc.residual * 1e3:.0f} mm away): make the shape smaller or move its "
                 "centre closer", reason="unreachable", exercise=spec.name, point=k, position=xyz) from None
         raise ExerciseRefused(f"exercise {spec.name!r}: {exc}", reason="not_closed", exercise=spec.name,

@@ -9,8 +9,8 @@ into a folder and returns an HTML page that links them and the CSV; `render_pati
 a patient's sessions (one panel per measure).
 
 The arm measured: the measured joints mq (their end effector by the robot's forward kinematics,
-its speed |J(mq) mdq| from the Jacobian); where the recording has no finite mq, the reference q
-(and the report says so).
+its speed |J(mq) mdq| from the Jacobian); when any mq or mdq sample is missing (not finite), the
+reference q, dq of the whole recording instead (and the report says so).
 """
 
 from __future__ import annotations
