@@ -223,6 +223,14 @@ class Controller:
                                    status_code=exc.status_code, message=exc.message,
                                    request=request, previous=self._setpoint().model_dump()))
 
+    def _refused_after_record(self, row: int, kind: str, client: str, request: dict[str, Any],
+                              exc: CommandError) -> None:
+        """The row written before the command was sent becomes the refusal it turned into."""
+        self.history.mark_refused(row, exc.status_code, exc.message)
+        self._notify(Event(kind=kind, accepted=False, client=client, status_code=exc.status_code,
+                           message=exc.message, request=request,
+                           previous=self._setpoint().model_dump()))
+
     # ================================================================ reading
     def _snapshot(self) -> Snapshot | None:
         return self._reader.latest() if self._reader is not None else None
@@ -363,7 +371,10 @@ class Controller:
                 "loop_overrun_share": share}
 
     def history_page(self, **kwargs: Any) -> dict[str, Any]:
-        return self.history.page(**kwargs)
+        try:
+            return self.history.page(**kwargs)
+        except StorageError as exc:        # e.g. PostgreSQL down: 503 naming it, not a 500
+            raise CommandError(503, str(exc), {"history": "unreadable"}) from None
 
     # ================================================================ the command path
     def _execute(self, kind: str, client: str, request: dict[str, Any],
@@ -388,13 +399,13 @@ class Controller:
             ack = supervisor.submit(make(supervisor.next_id()))
         except RuntimeUnavailable as exc:
             error = CommandError(503, f"not applied: {exc}", {"runtime": "down"})
-            self._refused(kind, client, request, error)
+            self._refused_after_record(row, kind, client, request, error)
             raise error from None
         new = self._runtime_setpoint(ack.new) or previous
         before = self._runtime_setpoint(ack.previous) or previous
         if not ack.accepted:
             error = CommandError(ack.status_code, ack.message, {})
-            self._refused(kind, client, request, error)
+            self._refused_after_record(row, kind, client, request, error)
             raise error
         b, a = before.model_dump(), new.model_dump()
         changed = [k for k in b if b[k] != a[k]]

@@ -39,10 +39,11 @@ def test_a_command_is_applied_at_the_next_tick_and_acknowledged_with_its_seq(rt)
     assert rt.reader.latest().frame.motion != name          # nothing before the tick
     rt.tick()
     [ack] = acks(rt)
-    assert ack.id == command.id and ack.accepted and ack.seq == 10
+    # the acknowledgement names the first frame that shows the change (sent once it is out)
+    assert ack.id == command.id and ack.accepted and ack.seq == 11
     snap = rt.reader.latest()
     assert snap.frame.motion == name and snap.frame.period == 8.0 and snap.applied == command.id
-    assert snap.frame.seq == 11
+    assert snap.frame.seq == ack.seq and snap.frame.t == pytest.approx(ack.t)
 
 
 def test_hold_pauses_a_program_and_resume_continues_it_where_it_paused(rt):
@@ -228,3 +229,23 @@ def test_new_limits_take_effect_only_once_the_arm_is_inside_them_and_bound_every
     # and the switch itself was continuous: no jump in position across it
     jumps = np.abs(np.diff(np.array([f.frame.q for f in frames[-5:]] + [after[0].q]), axis=0))
     assert jumps.max() < 1e-3
+
+
+def test_the_recording_has_one_row_per_10_ms_of_cpg_time_even_after_late_ticks(rt):
+    from server.runtime.reader import SharedRecording
+
+    rt.tick(1, 500)
+    rt.tick(7, 20)                                          # late wakes: 7 periods at a time
+    rt.tick(1, 360)
+    recording = SharedRecording(rt.shared, [f"j{i}" for i in range(7)], rt.names, 100.0)
+    rows = recording.snapshot()
+    t = rows[:, 0]
+    # one row per 10 ms cell of CPG time, from t = 0 to 1 s: on the grid, or (after a late
+    # tick) at most the 7 periods it covered past its grid point
+    cells = np.floor(t / 0.01 + 1e-6)
+    assert len(t) == 101 and np.array_equal(cells, np.arange(101))
+    assert np.all(t - cells * 0.01 < 0.0071)
+    header = recording.header()
+    assert header[:4] == ["t", "phase", "motion", "period"] and len(header) == rows.shape[1]
+    csv = recording.to_csv().splitlines()
+    assert len(csv) == 102 and csv[1].split(",")[2] == rt.names[0]

@@ -157,11 +157,36 @@ class Runtime:
         self.inbox: collections.deque[_Ready] = collections.deque()
         self.outbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.stop_requested = False
+        # acknowledgements and events of a tick name the frame that first shows them, and are
+        # sent only once that frame is published (so an acknowledged change is already visible)
+        self._frame_seq = 0
+        self._frame_t = float(self.osc.t)
+        self._in_tick = False
+        self._deferred: list[Any] = []
         self.write_frame()
 
     # ================================================================ the tick
+    def _emit(self, message: Any) -> None:
+        """Send an Ack or RuntimeEvent: after this tick's frame is published when in a tick."""
+        if self._in_tick:
+            self._deferred.append(message)
+        else:
+            self.outbox.put(message)
+
     def tick(self, steps: int) -> None:
         """One loop period (or `steps` of them after a late wake). Never raises."""
+        self._in_tick = True
+        self._frame_seq = self.seq + steps
+        self._frame_t = float(self.osc.t) + steps * self.dt
+        try:
+            self._tick(steps)
+        finally:
+            self._in_tick = False
+            deferred = self._deferred
+            while deferred:
+                self.outbox.put(deferred.pop(0))
+
+    def _tick(self, steps: int) -> None:
         inbox = self.inbox
         while inbox:
             self._apply(inbox.popleft())
@@ -279,7 +304,7 @@ class Runtime:
              status_code: int = 200) -> None:
         if accepted:
             self.applied = command.id
-        self.outbox.put(Ack(id=command.id, accepted=accepted, seq=self.seq, t=float(self.osc.t),
+        self._emit(Ack(id=command.id, accepted=accepted, seq=self._frame_seq, t=self._frame_t,
                             message=message, previous=previous, new=self.setpoint,
                             status_code=status_code))
 
@@ -335,8 +360,8 @@ class Runtime:
         program = self.program
         if program is not None and program.state in ("running", "paused"):
             program.state = "cancelled"
-            self.outbox.put(RuntimeEvent(
-                kind="program_cancel", accepted=True, seq=self.seq, t=float(self.osc.t),
+            self._emit(RuntimeEvent(
+                kind="program_cancel", accepted=True, seq=self._frame_seq, t=self._frame_t,
                 message=f"program cancelled ({reason}) after {program.next_index} of "
                         f"{len(program.entries)} entries", previous=self.setpoint,
                 new=self.setpoint, request={"reason": reason}))
@@ -442,8 +467,8 @@ class Runtime:
         self.limits = limits
         self.limits_id = pending.command.limits_id
         self._pending_limits = None
-        self.outbox.put(RuntimeEvent(
-            kind="limits", accepted=True, seq=self.seq, t=float(t0),
+        self._emit(RuntimeEvent(
+            kind="limits", accepted=True, seq=self._frame_seq, t=self._frame_t,
             message=f"limits {self.limits_id} in effect", previous=self.setpoint,
             new=self.setpoint, request={"limits_id": self.limits_id}))
 
@@ -468,20 +493,20 @@ class Runtime:
                                          gamma=previous.gamma)
                 self.resume_to = None
                 name = self.config.motion_names[entry.motion]
-                self.outbox.put(RuntimeEvent(
-                    kind="program_step", accepted=True, seq=self.seq, t=float(self.osc.t),
+                self._emit(RuntimeEvent(
+                    kind="program_step", accepted=True, seq=self._frame_seq, t=self._frame_t,
                     message=name + (f" at {entry.period:g} s" if entry.period is not None else ""),
                     previous=previous, new=self.setpoint,
                     request={"index": index, "t": entry.t, "motion": name,
                              "period": entry.period}))
             except Exception as exc:  # noqa: BLE001 - validated already; report and go on
-                self.outbox.put(RuntimeEvent(
-                    kind="program_step", accepted=False, seq=self.seq, t=float(self.osc.t),
+                self._emit(RuntimeEvent(
+                    kind="program_step", accepted=False, seq=self._frame_seq, t=self._frame_t,
                     message=f"entries[{index}]: {exc}", previous=previous, new=previous))
         if program.next_index >= len(entries):
             program.state = "finished"
-            self.outbox.put(RuntimeEvent(
-                kind="program_end", accepted=True, seq=self.seq, t=float(self.osc.t),
+            self._emit(RuntimeEvent(
+                kind="program_end", accepted=True, seq=self._frame_seq, t=self._frame_t,
                 message=f"program finished: {len(entries)} entries applied",
                 previous=self.setpoint, new=self.setpoint))
 
@@ -492,8 +517,8 @@ class Runtime:
         now = time.monotonic()
         if now - self._last_fault_report >= FAULT_REPORT_INTERVAL_S:
             self._last_fault_report = now
-            self.outbox.put(RuntimeEvent(kind="fault", accepted=False, seq=self.seq,
-                                         t=float(self.osc.t), message=message,
+            self._emit(RuntimeEvent(kind="fault", accepted=False, seq=self._frame_seq,
+                                    t=self._frame_t, message=message,
                                          request={"count": int(header[Header.FAULTS])}))
 
     # ================================================================ off the tick
