@@ -213,7 +213,14 @@ def time_to_serve(pm: PodmanSandbox, report: SmokeReport, options: list[str]) ->
         return state.stdout.decode().strip() == "true"
 
     health = wait_for_health(f"http://127.0.0.1:{api_port}/api/health", start + STARTUP_TIMEOUT_S, alive)
-    return container, time.monotonic() - start, health
+    elapsed = time.monotonic() - start
+    # the same from the moment the container's process started (podman's StartedAt), for the log
+    started = pm.podman("inspect", "--format", "{{.State.StartedAt.UnixNano}}", container,
+                        check=False).stdout.decode().strip()
+    since_started = time.time() - int(started) / 1e9 if started.isdigit() else float("nan")
+    report.log(f"container {container[:12]} served {elapsed:.1f} s after `podman run` was called, "
+               f"{since_started:.1f} s after its process started")
+    return container, elapsed, health
 
 
 def smoke(report: SmokeReport | None = None, cache_dir: Path | None = None,
