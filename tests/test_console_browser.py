@@ -1,6 +1,8 @@
-"""End-to-end tests of the therapist console: `icpg serve` (real uvicorn, controller and viser
-console on loopback ports) and Debian's Chromium, headless, driven by Playwright, used the way a
-therapist uses the page. Screenshots go to artifacts/ (git-ignored).
+"""End-to-end tests of the therapist console: `icpg serve` with a token (real uvicorn, controller,
+runtime and viser console on loopback ports) and Debian's Chromium, headless, driven by
+Playwright, used the way therapists use the page: two people in two browser sessions, REST beside
+them. One service and one browser are shared by the tests of this module (they run in order);
+the banner test stops a service of its own. Screenshots go to artifacts/ (git-ignored).
 
 Skipped only when /usr/bin/chromium is absent (`.ci/run` installs it); under CI (CI set in the
 environment) a missing Chromium fails the tests instead.
@@ -9,32 +11,36 @@ environment) a missing Chromium fails the tests instead.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from collections.abc import Iterator
 
 import pytest
+import websockets
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
+from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
                                    changed_fraction, count_colour, pixel_std, wait_for)
+from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIOUS_PATH_RGB
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
                        reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
-    pytest.mark.timeout(120),
+    pytest.mark.timeout(180),
 ]
 
 expect = playwright_sync.expect
 
 #: Playwright waits this long (ms) for the page to show a value pushed by the service.
-PAGE_TIMEOUT_MS = 5000
+PAGE_TIMEOUT_MS = 8000
+TOKEN = "therapy-room-7"
 
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService]:
-    running = ConsoleService(tmp_path_factory.mktemp("console")).start()
+    running = ConsoleService(tmp_path_factory.mktemp("console"), token=TOKEN).start()
     try:
         yield running
     finally:
@@ -42,7 +48,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
+def browser() -> Iterator[playwright_sync.Browser]:
     with playwright_sync.sync_playwright() as p:
         chromium = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
         try:
@@ -51,214 +57,342 @@ def browser() -> Iterator[object]:
             chromium.close()
 
 
-def open_console(browser: object, url: str, width: int = 1400, height: int = 900) -> object:
-    """A new tab on the console, with the GUI connected and the WebGL notice dismissed."""
-    page = browser.new_page(viewport={"width": width, "height": height})
-    page.goto(url)
-    page.get_by_label("Motion", exact=True).wait_for(timeout=30000)
-    # viser tells the user when WebGL runs in software (swiftshader); close it so it hides nothing
-    close = page.locator(".mantine-Notification-closeButton")
+def dismiss_webgl_notice(page: playwright_sync.Page) -> None:
+    """viser tells the user when WebGL runs in software (swiftshader); close it."""
     try:
-        close.first.click(timeout=3000)
+        page.locator(".mantine-Notification-closeButton").first.click(timeout=3000)
     except playwright_sync.TimeoutError:
         pass
+
+
+def sign_in(page: playwright_sync.Page, name: str, token: str = TOKEN) -> None:
+    page.locator("#name").fill(name)
+    page.locator("#token").fill(token)
+    page.get_by_role("button", name="Sign in").click()
+
+
+def open_tab(browser: playwright_sync.Browser, service: ConsoleService, name: str,
+             width: int = 1400, height: int = 900) -> playwright_sync.Page:
+    """A new browser session (its own cookies) signed in as `name`, with the controls shown."""
+    context = browser.new_context(viewport={"width": width, "height": height})
+    page = context.new_page()
+    page.goto(service.console_url)
+    sign_in(page, name)
+    page.get_by_label(words.MOTION_LABEL, exact=True).wait_for(timeout=30000)
+    dismiss_webgl_notice(page)
     return page
 
 
 @pytest.fixture(scope="module")
-def page(browser: object, service: ConsoleService) -> Iterator[object]:
-    tab = open_console(browser, service.console_url)
+def tab_a(browser: playwright_sync.Browser, service: ConsoleService) -> Iterator[playwright_sync.Page]:
+    page = open_tab(browser, service, "Ann", 1280, 800)
     try:
-        yield tab
+        yield page
     finally:
-        tab.close()
+        page.context.close()
+
+
+@pytest.fixture()
+def tab_b(browser: playwright_sync.Browser, service: ConsoleService) -> Iterator[playwright_sync.Page]:
+    """A second user, for one test (every open tab renders the scene: CPU on a 2-core runner)."""
+    page = open_tab(browser, service, "Bob", 900, 650)  # smaller: less to render
+    try:
+        yield page
+    finally:
+        page.context.close()
 
 
 def command(service: ConsoleService, **body: object) -> dict:
-    """POST /api/command (the REST path), asserting it is accepted."""
+    """POST /api/command (the REST path, with the token), asserting it is accepted."""
     response = service.post("/api/command", body)
     assert response.status_code == 200, response.text
     return response.json()
 
 
-def scene_canvas(page: object) -> object:
+def take_control(page: playwright_sync.Page) -> None:
+    button = page.get_by_role("button", name=words.TAKE_CONTROL_LABEL, exact=True)
+    if button.is_visible():
+        button.click()
+    expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+
+
+def blur(page: playwright_sync.Page) -> None:
+    """Take the keyboard focus off any input (as a click on the 3D view would)."""
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+
+
+def period_field(page: playwright_sync.Page) -> playwright_sync.Locator:
+    return page.get_by_label(words.PERIOD_LABEL, exact=True)
+
+
+def select_option(page: playwright_sync.Page, label: str, option: str) -> None:
+    """Pick `option` in the viser dropdown labelled `label` (a Mantine Select)."""
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def scene_canvas(page: playwright_sync.Page) -> playwright_sync.Locator:
     """The three.js canvas (the largest <canvas>; uPlot charts are canvases too)."""
     canvases = page.locator("canvas")
-    boxes = [(canvases.nth(i).bounding_box() or {"width": 0, "height": 0}) for i in range(canvases.count())]
+    boxes = [(canvases.nth(i).bounding_box() or {"width": 0, "height": 0})
+             for i in range(canvases.count())]
     areas = [box["width"] * box["height"] for box in boxes]
     assert areas and max(areas) > 0, "no visible canvas on the page"
     return canvases.nth(areas.index(max(areas)))
 
 
-def select_option(page: object, label: str, option: str) -> None:
-    """Pick `option` in the viser dropdown labelled `label` (a Mantine Select, notes/stack.md)."""
-    page.get_by_label(label, exact=True).click()
-    page.get_by_role("option", name=option, exact=True).click()
+def open_websocket(url: str, origin: str, cookie: str | None) -> str:
+    """Open the console's websocket as a script would; "open" or the refusal's HTTP status.
+    (The sync client: Playwright's sync API already runs an event loop in this thread.)"""
+    import viser
+    from websockets.sync.client import connect
+
+    headers = {"Cookie": cookie} if cookie else {}
+    try:
+        with connect(url.replace("http://", "ws://"), origin=origin, additional_headers=headers,
+                     subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10):
+            return "open"
+    except websockets.InvalidStatus as exc:
+        return str(exc.response.status_code)
 
 
-def test_scene_renders_and_moves(page: object, service: ConsoleService) -> None:
+# ------------------------------------------------------------------------------ the door
+def test_no_control_before_the_token(browser: playwright_sync.Browser,
+                                     service: ConsoleService) -> None:
+    context = browser.new_context(viewport={"width": 1000, "height": 700})
+    page = context.new_page()
+    try:
+        page.goto(service.console_url)
+        expect(page).to_have_title("icpg console")
+        expect(page.locator("#token")).to_be_visible()
+        time.sleep(1.0)  # give a page every chance to connect
+        assert page.get_by_label(words.MOTION_LABEL, exact=True).count() == 0
+        assert page.get_by_role("button").count() == 1  # only "Sign in"
+        # the websocket itself is refused without the login (a page cannot skip the form)
+        assert open_websocket(service.console_url, service.console_url.rstrip("/"), None) == "401"
+        total, _ = service.history()
+        sign_in(page, "Eve", token="guess")
+        expect(page.get_by_text("Wrong access token.")).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+        wait_for(lambda: any(e["status_code"] == 401 and not e["accepted"]
+                             for e in service.history(total)[1]), 5.0, "login refusal recorded")
+        assert page.get_by_label(words.MOTION_LABEL, exact=True).count() == 0
+        sign_in(page, "Eve")
+        expect(page.get_by_label(words.MOTION_LABEL, exact=True)).to_be_visible(timeout=30000)
+        ARTIFACTS.mkdir(exist_ok=True)
+    finally:
+        context.close()
+
+
+def test_forged_origin_websocket_is_refused(service: ConsoleService) -> None:
+    cookie = service.login_cookie("script")
+    own = service.console_url.rstrip("/")
+    total, _ = service.history()
+    assert open_websocket(service.console_url, "http://evil.example", cookie) == "403"
+    assert open_websocket(service.console_url, "http://127.0.0.1:1", cookie) == "403"
+    # the same cookie from the console's own page is let in: the refusal is the Origin's
+    assert open_websocket(service.console_url, own, cookie) == "open"
+    events = wait_for(lambda: [e for e in service.history(total)[1] if not e["accepted"]],
+                      5.0, "refusals in the history")
+    assert any("origin http://evil.example" in e["message"] and e["status_code"] == 403
+               for e in events), events
+
+
+# ------------------------------------------------------------------------------ two tabs
+def test_drafts_stay_in_their_tab_and_only_the_holder_changes(
+        tab_a: playwright_sync.Page, tab_b: playwright_sync.Page, service: ConsoleService) -> None:
+    command(service, motion="horizontal_circle", period=10.0)
+    take_control(tab_a)
+    expect(tab_b.get_by_text("Ann has control", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    for tab in (tab_a, tab_b):
+        expect(period_field(tab)).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
+    # the watcher can change nothing: every input is disabled
+    for label in (words.MOTION_LABEL, words.PERIOD_LABEL, words.MODE_LABEL):
+        expect(tab_b.get_by_label(label, exact=True)).to_be_disabled()
+    for name in (words.RESUME_LABEL, words.START_PROGRAM_LABEL, words.APPLY_PERIOD_LABEL):
+        expect(tab_b.get_by_role("button", name=name, exact=True)).to_be_disabled()
+    # a draft in A: marked in A, absent from B, not sent
+    field = period_field(tab_a)
+    field.click()
+    field.press("Control+a")
+    field.press_sequentially("12", delay=80)
+    expect(tab_a.get_by_text("Not applied yet", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    time.sleep(0.8)
+    expect(period_field(tab_b)).to_have_value("10")
+    expect(tab_b.get_by_text("Not applied yet", exact=False)).to_have_count(0)
+    assert service.state()["period"] == pytest.approx(10.0)
+    total, _ = service.history()
+    field.press("Enter")
+    wait_for(lambda: service.state()["period"] == pytest.approx(12.0), 5.0, "period 12 s")
+    expect(period_field(tab_b)).to_have_value("12", timeout=PAGE_TIMEOUT_MS)
+    expect(tab_a.get_by_text("Not applied yet", exact=False)).to_be_hidden(timeout=PAGE_TIMEOUT_MS)
+    new = [e for e in service.history(total)[1] if e["kind"] == "command"]
+    assert len(new) == 1 and new[0]["request"]["period"] == 12.0
+    assert new[0]["client"].startswith("console Ann from 127.0.0.1:"), new[0]
+    # a REST refusal appears in both feeds, with who
+    response = service.post("/api/command", {"period": 1.0}, name="bedside tablet")
+    assert response.status_code == 422
+    for tab in (tab_a, tab_b):
+        expect(tab.get_by_text("bedside tablet (REST, 127.0.0.1)", exact=False).first
+               ).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    # Bob takes control: now Ann watches
+    take_control(tab_b)
+    expect(tab_a.get_by_text("Bob has control", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    expect(period_field(tab_a)).to_be_disabled()
+    expect(tab_a.get_by_text("Bob (console, 127.0.0.1)", exact=False).first).to_be_visible()
+    ARTIFACTS.mkdir(exist_ok=True)
+    tab_a.screenshot(path=str(ARTIFACTS / "console-two-tabs-a.png"))
+    tab_b.screenshot(path=str(ARTIFACTS / "console-two-tabs-b.png"))
+
+
+def test_out_of_range_is_refused_not_rewritten(tab_a: playwright_sync.Page,
+                                               service: ConsoleService) -> None:
+    command(service, motion="horizontal_circle", period=10.0)
+    take_control(tab_a)
+    field = period_field(tab_a)
+    expect(field).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
+    for typed in ("1e3", "2", "abc"):
+        field.fill(typed)
+        field.press("Enter")
+        expect(tab_a.get_by_text("Not done:", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+        expect(field).to_have_value("10", timeout=PAGE_TIMEOUT_MS)  # back to the service's value
+        assert service.state()["period"] == pytest.approx(10.0), typed
+    refusals = [e for e in service.get("/api/history?limit=10&accepted=false")["items"]
+                if e["client"].startswith("console Ann")]
+    assert {str(e["request"].get("period")) for e in refusals} >= {"1000.0", "2.0", "abc"}
+
+
+def test_slider_drag_sends_one_command(tab_a: playwright_sync.Page, service: ConsoleService) -> None:
+    command(service, motion="horizontal_circle", period=19.0)
+    take_control(tab_a)
+    expect(period_field(tab_a)).to_have_value("19", timeout=PAGE_TIMEOUT_MS)
+    thumb = tab_a.get_by_role("slider")
+    track = tab_a.locator(".mantine-Slider-root").first.bounding_box()
+    box = thumb.bounding_box()
+    assert track and box
+    total, _ = service.history()
+    start_x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    tab_a.mouse.move(start_x, y)
+    tab_a.mouse.down()
+    for k in range(1, 16):  # a slow drag to the left end, through many values
+        tab_a.mouse.move(start_x - (start_x - track["x"]) * k / 15, y)
+        time.sleep(0.05)
+    expect(tab_a.get_by_text("Not applied yet", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    assert service.state()["period"] == pytest.approx(19.0)  # nothing sent while dragging
+    tab_a.mouse.up()
+    state = wait_for(lambda: (s := service.state())["period"] < 19.0 and s, 5.0, "slider period")
+    t_min = next(m["t_min"] for m in service.get("/api/motions") if m["name"] == "horizontal_circle")
+    assert t_min < state["period"] <= t_min + 0.1 + 1e-9
+    time.sleep(1.0)
+    sent = [e for e in service.history(total)[1] if e["kind"] == "command"]
+    assert len(sent) == 1, sent
+    expect(period_field(tab_a)).to_have_value(f"{state['period']:g}", timeout=PAGE_TIMEOUT_MS)
+    # a period set elsewhere beyond the slider's range moves the slider's end, not the value
+    command(service, period=45.0)
+    expect(period_field(tab_a)).to_have_value("45", timeout=PAGE_TIMEOUT_MS)
+    expect(thumb).to_have_attribute("aria-valuenow", "45", timeout=PAGE_TIMEOUT_MS)
+
+
+# ------------------------------------------------------------------------------ stop, program
+def test_stop_by_key_and_resume_keeps_the_program(tab_a: playwright_sync.Page,
+                                                  service: ConsoleService) -> None:
+    command(service, motion="vertical_circle", period=8.0)
+    take_control(tab_a)
+    tab_a.get_by_role("button", name=words.START_PROGRAM_LABEL, exact=True).click()
+    wait_for(lambda: service.get("/api/program")["state"] == "running", 5.0, "program running")
+    expect(tab_a.get_by_text("Program step 1 of 5", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    blur(tab_a)  # focus off the inputs
+    tab_a.keyboard.press("Escape")
+    wait_for(lambda: service.state()["held"], 5.0, "held after Escape")
+    expect(tab_a.get_by_role("heading", name="STOPPED")).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    assert service.get("/api/program")["state"] == "paused"  # stopped, not ended
+    tab_a.screenshot(path=str(ARTIFACTS / "console-stopped.png"))
+    tab_a.get_by_role("button", name=words.RESUME_LABEL, exact=True).click()
+    wait_for(lambda: not service.state()["held"], 5.0, "resumed")
+    program = service.get("/api/program")
+    assert program["state"] == "running" and len(program["entries"]) == 5
+    expect(tab_a.get_by_role("heading", name="STOPPED")).to_have_count(0, timeout=PAGE_TIMEOUT_MS)
+    # Space stops too (focus not in a text field)
+    blur(tab_a)
+    tab_a.keyboard.press("Space")
+    wait_for(lambda: service.state()["held"], 5.0, "held after Space")
+    tab_a.get_by_role("button", name=words.RESUME_LABEL, exact=True).click()
+    wait_for(lambda: not service.state()["held"], 5.0, "resumed")
+
+
+def test_ending_a_program_asks_first(tab_a: playwright_sync.Page, service: ConsoleService) -> None:
+    take_control(tab_a)
+    if service.get("/api/program")["state"] not in ("running", "paused"):
+        tab_a.get_by_role("button", name=words.START_PROGRAM_LABEL, exact=True).click()
+        wait_for(lambda: service.get("/api/program")["state"] == "running", 5.0, "program running")
+    select_option(tab_a, words.MOTION_LABEL, "rounded square")
+    expect(tab_a.get_by_text("End the program?", exact=True)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    tab_a.get_by_role("button", name=words.KEEP_LABEL, exact=True).click()
+    time.sleep(0.5)
+    assert service.get("/api/program")["state"] == "running"
+    expect(tab_a.get_by_label(words.MOTION_LABEL, exact=True)).not_to_have_value(
+        "rounded square", timeout=PAGE_TIMEOUT_MS)
+    tab_a.get_by_role("button", name=words.END_PROGRAM_LABEL, exact=True).click()
+    tab_a.get_by_role("button", name=words.CONFIRM_LABEL, exact=True).click()
+    wait_for(lambda: service.get("/api/program")["state"] == "cancelled", 5.0, "program ended")
+    expect(tab_a.get_by_text("Program cancelled", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+
+
+# ------------------------------------------------------------------------------ the page itself
+def test_scene_words_and_screenshot(tab_a: playwright_sync.Page, service: ConsoleService) -> None:
+    take_control(tab_a)
     command(service, motion="horizontal_circle", period=7.0)
     time.sleep(4.0)  # part of a lap of trace
     command(service, motion="vertical_circle", period=10.0)  # the previous path stays a cycle
     time.sleep(1.5)
-    canvas = scene_canvas(page)
+    canvas = scene_canvas(tab_a)
     during = canvas.screenshot()
     ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "console.png"))
+    tab_a.screenshot(path=str(ARTIFACTS / "console.png"))
     time.sleep(1.0)
     later = canvas.screenshot()
-    (ARTIFACTS / "console-canvas.png").write_bytes(later)
-    # a blank or failed WebGL canvas is one flat colour: std 0; the robot, grid and paths are not
     assert pixel_std(during) > 0.03, f"canvas looks blank (grey-level std {pixel_std(during):.4f})"
-    # the current desired path (green) and, during the transition, the previous one (orange)
     green, orange = count_colour(during, CURRENT_PATH_RGB), count_colour(during, PREVIOUS_PATH_RGB)
     assert green > 30 and orange > 30, f"path pixels: green {green}, orange {orange}"
-    # only the robot and its trace move: the picture must change within a second
-    moved = changed_fraction(during, later)
-    assert moved > 1e-4, f"scene did not change in 1 s (changed pixels {moved:.2e})"
+    assert changed_fraction(during, later) > 1e-4, "scene did not move in 1 s"
+    # plain words, the terms as hints; the joints by their URDF names
+    expect(tab_a).to_have_title("icpg console")
+    for text in ("Fastest safe period", "follow the shape", "settled on the path", "joint 1"):
+        expect(tab_a.get_by_text(text, exact=False).first).to_be_attached()
+    for jargon in ("Converged", "AOS (orbital)", "q1", "Refused ("):
+        assert tab_a.get_by_text(jargon, exact=True).count() == 0, jargon
+    # loop timing sits in the folded engineer panel; viser's developer settings are hidden
+    expect(tab_a.get_by_text("Loop timing", exact=False)).to_be_hidden()
+    assert tab_a.locator("svg.tabler-icon-adjustments").locator("visible=true").count() == 0
+    # the big Stop is in view even with the panel scrolled to its end
+    tab_a.locator(".mantine-ScrollArea-viewport").first.evaluate("el => el.scrollTo(0, 1e6)")
+    expect(tab_a.locator("#icpg-stop")).to_be_in_viewport()
+    tab_a.set_viewport_size({"width": 800, "height": 800})
+    time.sleep(1.0)
+    tab_a.screenshot(path=str(ARTIFACTS / "console-800.png"))
+    tab_a.set_viewport_size({"width": 1280, "height": 800})
+    if os.environ.get("ICPG_UPDATE_FIGURES"):
+        shutil.copy(ARTIFACTS / "console.png", REPO / "docs" / "figures" / "console.png")
 
 
-def test_pick_motion_reaches_state(page: object, service: ConsoleService) -> None:
-    command(service, motion="horizontal_circle")
-    expect(page.get_by_label("Motion", exact=True)).to_have_value("horizontal circle",
-                                                                  timeout=PAGE_TIMEOUT_MS)
-    select_option(page, "Motion", "vertical circle")
-    picked = time.monotonic()
-    state = wait_for(lambda: (s := service.state())["motion"] == "vertical_circle" and s, 1.0,
-                     "GET /api/state shows vertical_circle")
-    assert time.monotonic() - picked < 1.0
-    assert state["period"] == pytest.approx(10.0)  # the nominal period
-
-
-def test_period_below_t_min_is_refused_on_the_page(page: object, service: ConsoleService) -> None:
-    command(service, motion="horizontal_circle", period=10.0)
-    period_input = page.get_by_label("Period (s)", exact=True)
-    expect(period_input).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
-    t_min = next(m["t_min"] for m in service.get("/api/motions") if m["name"] == "horizontal_circle")
-    expect(page.get_by_text(f"{t_min:.2f} s", exact=False).first).to_be_visible()  # T_min shown
-    period_input.fill("2")
-    period_input.press("Enter")
-    refusal = page.get_by_text("Refused (422)", exact=False)
-    expect(refusal).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-    expect(page.get_by_text("T_min", exact=False).first).to_be_visible()
-    state = service.state()
-    assert state["motion"] == "horizontal_circle"
-    assert state["period"] == pytest.approx(10.0)
-    # the input goes back to the period the service holds
-    expect(period_input).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
-    # the next accepted command from the page clears the message
-    period_input.fill("8")
-    period_input.press("Enter")
-    wait_for(lambda: service.state()["period"] == pytest.approx(8.0), 5.0, "period 8 s accepted")
-    expect(refusal).to_be_hidden(timeout=PAGE_TIMEOUT_MS)
-
-
-def test_period_is_sent_once_when_committed(page: object, service: ConsoleService) -> None:
-    """Typing "12" key by key sends nothing (no refused "1"); Enter sends 12 once."""
-    command(service, motion="horizontal_circle", period=10.0)
-    period_input = page.get_by_label("Period (s)", exact=True)
-    expect(period_input).to_have_value("10", timeout=PAGE_TIMEOUT_MS)
-    before = service.get("/api/history?limit=1")["total"]
-    period_input.click()
-    period_input.press("Control+a")
-    period_input.press_sequentially("12", delay=150)
-    time.sleep(0.5)
-    assert service.state()["period"] == pytest.approx(10.0)
-    expect(period_input).to_have_value("12")  # the draft is not overwritten by the state sync
-    period_input.press("Enter")
-    wait_for(lambda: service.state()["period"] == pytest.approx(12.0), 5.0, "period 12 s")
-    total = service.get("/api/history?limit=1")["total"]
-    new = service.get(f"/api/history?limit={total - before}")["items"]  # newest first
-    periods = [e["request"].get("period") for e in new if e["kind"] == "command"]
-    assert periods == [12.0], new
-
-
-def test_slider_sets_the_period(page: object, service: ConsoleService) -> None:
-    command(service, motion="horizontal_circle", period=10.0)
-    slider = page.get_by_role("slider")
-    expect(slider).to_have_attribute("aria-valuenow", "10", timeout=PAGE_TIMEOUT_MS)
-    slider.focus()
-    slider.press("ArrowRight")
-    slider.press("ArrowRight")
-    wait_for(lambda: service.state()["period"] == pytest.approx(10.2), 5.0, "slider period 10.2 s")
-    expect(page.get_by_label("Period (s)", exact=True)).to_have_value("10.2", timeout=PAGE_TIMEOUT_MS)
-    # the slider cannot go below T_min: Home puts it at its lowest value, just above T_min
-    slider.press("Home")
-    t_min = next(m["t_min"] for m in service.get("/api/motions") if m["name"] == "horizontal_circle")
-    state = wait_for(lambda: (s := service.state())["period"] < 10.0 and s, 5.0, "slider at its minimum")
-    assert t_min < state["period"] <= t_min + 0.1 + 1e-9
-
-
-def test_rest_command_shows_in_the_controls(page: object, service: ConsoleService) -> None:
-    command(service, motion="rounded_square", period=13.5)
-    expect(page.get_by_label("Motion", exact=True)).to_have_value("rounded square",
-                                                                  timeout=PAGE_TIMEOUT_MS)
-    expect(page.get_by_label("Period (s)", exact=True)).to_have_value("13.5", timeout=PAGE_TIMEOUT_MS)
-    response = service.put("/api/mode", {"gamma": 0.0})
-    assert response.status_code == 200, response.text
-    expect(page.get_by_label("Mode", exact=True)).to_have_value("AS (tracking)", timeout=PAGE_TIMEOUT_MS)
-    assert service.put("/api/mode", {"gamma": 10.0}).status_code == 200
-    expect(page.get_by_label("Mode", exact=True)).to_have_value("AOS (orbital)", timeout=PAGE_TIMEOUT_MS)
-
-
-def test_two_tabs_see_the_same_robot(page: object, browser: object, service: ConsoleService) -> None:
-    command(service, motion="horizontal_circle", period=9.0)
-    other = open_console(browser, service.console_url, 1000, 700)  # smaller: less to render
+def test_losing_the_server_shows_a_banner(browser: playwright_sync.Browser,
+                                          tmp_path_factory: pytest.TempPathFactory) -> None:
+    own = ConsoleService(tmp_path_factory.mktemp("console-lost")).start()  # no token
+    context = browser.new_context(viewport={"width": 1000, "height": 700})
     try:
-        for tab in (page, other):
-            expect(tab.get_by_label("Period (s)", exact=True)).to_have_value("9", timeout=PAGE_TIMEOUT_MS)
-        other_period = other.get_by_label("Period (s)", exact=True)
-        other_period.fill("11")
-        other_period.press("Enter")
-        wait_for(lambda: service.state()["period"] == pytest.approx(11.0), 5.0,
-                 "period set in the second tab reaches GET /api/state")
-        expect(page.get_by_label("Period (s)", exact=True)).to_have_value("11", timeout=PAGE_TIMEOUT_MS)
+        page = context.new_page()
+        page.goto(own.console_url)
+        page.get_by_label(words.MOTION_LABEL, exact=True).wait_for(timeout=30000)
+        dismiss_webgl_notice(page)
+        expect(page.locator("#icpg-lost")).to_be_hidden()
+        expect(page.locator("#icpg-stop")).to_be_enabled(timeout=PAGE_TIMEOUT_MS)
+        assert own.stop() == 0
+        banner = page.locator("#icpg-lost")
+        expect(banner).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+        expect(banner).to_contain_text("Connection to the service lost")
+        expect(page.locator("#icpg-stop")).to_be_disabled()
+        assert page.locator("#root").get_attribute("inert") is not None  # controls disabled
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "console-lost.png"))
     finally:
-        other.close()
-
-
-def test_mode_hold_and_resume_from_the_page(page: object, service: ConsoleService) -> None:
-    command(service, motion="horizontal_circle", period=10.0)
-    select_option(page, "Mode", "AS (tracking)")
-    wait_for(lambda: service.state()["gamma"] == 0.0, 5.0, "AS mode (gamma 0) in GET /api/state")
-    assert service.state()["mode"] == "AS"
-    select_option(page, "Mode", "AOS (orbital)")
-    wait_for(lambda: service.state()["gamma"] == 10.0, 5.0, "AOS mode (gamma 10) in GET /api/state")
-
-    page.get_by_role("button", name="Hold", exact=True).click()
-    wait_for(lambda: service.state()["held"], 5.0, "held in GET /api/state")
-    expect(page.get_by_role("button", name="Resume", exact=True)).to_be_enabled(timeout=PAGE_TIMEOUT_MS)
-    # while held the controls still show the motion that resume returns to
-    expect(page.get_by_label("Motion", exact=True)).to_have_value("horizontal circle")
-    page.get_by_role("button", name="Resume", exact=True).click()
-    state = wait_for(lambda: (s := service.state())["held"] is False and s, 5.0,
-                     "resumed in GET /api/state")
-    assert state["motion"] == "horizontal_circle" and state["period"] == pytest.approx(10.0)
-    expect(page.get_by_role("button", name="Resume", exact=True)).to_be_disabled(timeout=PAGE_TIMEOUT_MS)
-
-
-def test_rehabilitation_program_runs_with_progress(page: object, service: ConsoleService) -> None:
-    command(service, motion="vertical_circle", period=8.0)
-    page.get_by_role("button", name="Run rehabilitation program", exact=True).click()
-    status = wait_for(lambda: (s := service.get("/api/program"))["state"] == "running" and s, 5.0,
-                      "program running in GET /api/program")
-    assert [(e["t"], e["motion"], e["period"]) for e in status["entries"]] == [
-        (0.0, "horizontal_circle", 10.0), (26.0, "horizontal_circle", 7.0),
-        (48.0, "vertical_circle", 7.0), (72.0, "horizontal_circle", 15.0), (100.0, "centre", None)]
-    expect(page.get_by_text("Program step 1 of 5", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-    expect(page.get_by_role("progressbar")).to_be_visible()
-    state = service.state()
-    assert state["motion"] == "horizontal_circle" and state["period"] == pytest.approx(10.0)
-    page.get_by_role("button", name="Cancel program", exact=True).click()
-    wait_for(lambda: service.get("/api/program")["state"] == "cancelled", 5.0, "program cancelled")
-    expect(page.get_by_text("Program cancelled", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-
-
-def test_live_panels_are_shown(page: object, service: ConsoleService) -> None:
-    for title in ("Joint positions / position limit", "Joint velocities / velocity limit", "Phase"):
-        expect(page.get_by_text(title, exact=True)).to_be_attached()
-    expect(page.get_by_text("Lyapunov V =", exact=False)).to_be_visible()
-    expect(page.get_by_text("Loop:", exact=False)).to_be_visible()
-    expect(page.get_by_text("updates/s", exact=False)).to_be_visible()
-    # the charts are drawn: uPlot canvases besides the scene's
-    assert page.locator(".uplot canvas").count() >= 3
+        context.close()
+        own.stop()

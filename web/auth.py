@@ -177,18 +177,18 @@ class ConsoleGate:
             hostname = ""
         origin = (request.headers.get("Origin") or "").rstrip("/")
         if not _host_is_local_name(hostname, self.allowed_hosts):
-            return self._refuse(address, 403, f"console: host {host!r} is not allowed", request), \
+            return self._refuse(address, 403, f"host {host!r} is not allowed (DNS rebinding?)", request), \
                 Visitor("", address)
         if origin != f"http://{host}" and origin != f"https://{host}" \
                 and origin not in self.allowed_origins:
-            return self._refuse(address, 403, f"console: websocket from origin {origin or 'none'} "
-                                "refused (only the console's own page may connect)", request), \
+            return self._refuse(address, 403, f"websocket from origin {origin or 'none'} refused "
+                                "(only the console's own page may connect)", request), \
                 Visitor("", address)
         name = ""
         if self.token is not None:
             found = self.session_name(request.headers)
             if found is None:
-                return self._refuse(address, 401, "console: websocket without a login refused",
+                return self._refuse(address, 401, "websocket without a login refused",
                                     request), Visitor("", address)
             name = found
         return None, Visitor(name, address)
@@ -233,7 +233,7 @@ class ConsoleGate:
         sid = self.login(given.strip(), name) if scheme.lower() == "bearer" else None
         if sid is None:
             await asyncio.sleep(WRONG_TOKEN_DELAY_S)
-            return self._refuse(address, 401, "console: login with a wrong token", request)
+            return self._refuse(address, 401, "login with a wrong token", request)
         log.info("console login: %s from %s", clean_name(name) or "someone", address)
         response = _response(204, b"", "text/plain")
         response.headers["Set-Cookie"] = (f"{self.cookie_name}={sid}; Path=/; HttpOnly; "

@@ -329,6 +329,7 @@ class Console:
         if view.motion != self._shown_motion:
             self._previous_motion, self._shown_motion = self._shown_motion, view.motion
             self._switched_at = now
+            log.debug("console: path switch %s -> %s", self._previous_motion, view.motion)
         previous = None
         if self._previous_motion is not None and self._previous_motion != view.motion:
             cycle = view.period or POSTURE_CYCLE_S
@@ -337,6 +338,7 @@ class Console:
             if age < PREVIOUS_PATH_MAX_CYCLES * cycle and not settled:
                 previous = self._task_path(self._previous_motion, None)
             else:
+                log.debug("console: previous path %s gone after %.2f s (settled %s)", self._previous_motion, age, settled)
                 self._previous_motion = None
         self.scene.set_desired_paths(self._task_path(view.motion, view.period), previous)
 

@@ -80,7 +80,7 @@ def _asked_words(kind: str, request: dict[str, Any]) -> str:
             return f"gamma {request['gamma']}"
     return {"hold": "stop", "resume": "resume", "program": "start a program",
             "program_cancel": "end the program", "auth": "a change without the token",
-            "console": "connect to the console"}.get(kind, kind)
+            "console": "open the console"}.get(kind, kind)
 
 
 def _accepted_words(kind: str, request: dict[str, Any], new: dict[str, Any], message: str) -> str:
@@ -104,10 +104,23 @@ def _accepted_words(kind: str, request: dict[str, Any], new: dict[str, Any], mes
         return "resumed"
     if kind == "program":
         return "started the rehabilitation program"
-    if kind in ("program_cancel", "program_end"):
-        return "ended the program" if "cancel" in kind else (message or "program ended")
+    if kind == "program_step":
+        motion = request.get("motion")
+        step = request.get("index")
+        where = "" if step is None else f" {int(step) + 1}"
+        name = words.display_name(str(motion)) if motion else "next step"
+        period = request.get("period")
+        return f"program step{where}: {name}" + (f" at {_period(period)}" if period is not None
+                                                 else "")
+    if kind == "program_cancel":
+        reason = str(request.get("reason") or "")
+        return "ended the program" + (f" ({reason})" if reason and "client" not in reason else "")
+    if kind == "program_end":
+        return "the program finished"
     if kind == "stop":
         return "the service stopped"
+    if kind == "start":
+        return "the service started"
     return message or kind
 
 
@@ -115,7 +128,7 @@ class Feed:
     """The last `size` feed items (thread-safe), newest first, with a version number that grows
     on every change (so the page is redrawn only when something happened)."""
 
-    def __init__(self, size: int = 12) -> None:
+    def __init__(self, size: int = 10) -> None:
         self._items: deque[FeedItem] = deque(maxlen=size)
         self._lock = threading.Lock()
         self.version = 0

@@ -120,19 +120,19 @@ class LivePanels:
             time_series = ({"label": "session time (s)"},)
             self.position_plot = gui.add_uplot(
                 (empty,) * (self._n + 3), time_series + joint_series + limit_series,
-                title="Joint angles, share of their range (limits at \u00b11)", scales=fixed,
+                title="Joint angles (share of range)", scales=fixed,
                 aspect=1.6, axes=(x_axis, y_axis))
             self.velocity_plot = gui.add_uplot(
                 (empty,) * (self._n + 3), time_series + joint_series + limit_series,
-                title="Joint speeds, share of their limit (limits at \u00b11)", scales=fixed,
+                title="Joint speeds (share of limit)", scales=fixed,
                 aspect=1.6, axes=(x_axis, y_axis))
             self.phase_plot = gui.add_uplot(
                 (empty, empty), time_series + (_series("position in the lap (%)", "#1f77b4",
                                                        scale="lap"),),
                 title="Position in the lap (%)", aspect=2.4,
                 scales={"x": {"time": False, "auto": True},
-                        "lap": {"auto": False, "range": (0.0, 100.0)}},
-                axes=(x_axis, {"scale": "lap", "space": 24, "size": 44}))
+                        "lap": {"auto": False, "range": (-5.0, 105.0)}},
+                axes=(x_axis, {"scale": "lap", "space": 24, "size": 44, "incrs": (25.0, 50.0)}))
         with gui.add_folder("Engineer", order=ORDER_ENGINEER, expand_by_default=False):
             self.engineer_text = gui.add_markdown("")
 

@@ -36,8 +36,8 @@
     banner.id = "icpg-lost";
     banner.setAttribute("role", "alert");
     banner.innerHTML = "<div>Connection to the service lost. The controls are disabled " +
-      "until it is back.<small>The arm does what the service last told it; " +
-      "the page reconnects on its own.</small></div>";
+      "until it is back.<small>What the page shows may be out of date; " +
+      "it reconnects on its own.</small></div>";
     document.body.appendChild(banner);
     setInterval(tidy, 250);
     poll();
