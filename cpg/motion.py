@@ -24,6 +24,22 @@ from cpg.params import JointLimits, as_vector
 _GRID = 2048
 
 
+def fourier_series(offset: np.ndarray, cos: np.ndarray, sin: np.ndarray, omega: float, phis) -> tuple:
+    """f and its first three derivatives for offset (n,) and cos, sin (n, m) harmonics of fundamental
+    rate omega (rad/s), at phases phis (N,) s: four arrays of shape (N, n). The one numpy evaluation
+    of a Fourier motion (the compiled kernel has its own loop)."""
+    phis = np.asarray(phis, dtype=np.float64)
+    k = np.arange(1, cos.shape[1] + 1, dtype=np.float64)
+    w = omega * k                                   # (m,) rad/s per harmonic
+    theta = np.outer(phis, w)                       # (N, m)
+    c, s = np.cos(theta), np.sin(theta)
+    f = offset + c @ cos.T + s @ sin.T
+    f1 = (c * w) @ sin.T - (s * w) @ cos.T
+    f2 = -(c * w**2) @ cos.T - (s * w**2) @ sin.T
+    f3 = (s * w**3) @ cos.T - (c * w**3) @ sin.T
+    return f, f1, f2, f3
+
+
 class FourierMotion:
     """A periodic joint trajectory given by a Fourier series.
 
@@ -106,17 +122,7 @@ class FourierMotion:
 
     def evaluate_many(self, phis: np.ndarray, period: float | None = None):
         """Vectorised `evaluate`: phis shape (N,) -> four arrays of shape (N, n)."""
-        omega = 2.0 * math.pi / self.play_period(period)
-        phis = np.asarray(phis, dtype=np.float64)
-        k = np.arange(1, self.harmonics + 1, dtype=np.float64)
-        w = omega * k                                   # (m,) rad/s per harmonic
-        theta = np.outer(phis, w)                       # (N, m)
-        c, s = np.cos(theta), np.sin(theta)
-        f = self.offset + c @ self.cos.T + s @ self.sin.T
-        f1 = (c * w) @ self.sin.T - (s * w) @ self.cos.T
-        f2 = -(c * w**2) @ self.cos.T - (s * w**2) @ self.sin.T
-        f3 = (s * w**3) @ self.cos.T - (c * w**3) @ self.sin.T
-        return f, f1, f2, f3
+        return fourier_series(self.offset, self.cos, self.sin, 2.0 * math.pi / self.play_period(period), phis)
 
     def sample(self, period: float | None = None, count: int = 200):
         """(phis (count,), f (count, n), f' (count, n)) over one period, phis in [0, T)."""

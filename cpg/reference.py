@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpg.motion import fourier_series
 from cpg.status import NONFINITE, OK, PSI_DOMAIN
 
 
@@ -43,13 +44,8 @@ class Model(NamedTuple):
 
 def desired(phi: float, model: Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f, f', f'' at phase phi (s), each shape (n,)."""
-    k = np.arange(1, model.cos.shape[1] + 1)
-    w = model.omega * k
-    c, s = np.cos(w * phi), np.sin(w * phi)
-    f = model.offset + model.cos @ c + model.sin @ s
-    f1 = model.sin @ (w * c) - model.cos @ (w * s)
-    f2 = -(model.cos @ (w**2 * c) + model.sin @ (w**2 * s))
-    return f, f1, f2
+    f, f1, f2, _ = fourier_series(model.offset, model.cos, model.sin, model.omega, [phi])
+    return f[0], f1[0], f2[0]
 
 
 def saturate(u: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:
@@ -98,12 +94,7 @@ def lyapunov_at_phases(x: np.ndarray, model: Model, phis: np.ndarray, bounded: b
     Vectorised over phases: used to re-anchor the phase on a switch (`phase_on_switch="nearest"`).
     """
     n = model.offset.shape[0]
-    k = np.arange(1, model.cos.shape[1] + 1)
-    w = model.omega * k
-    theta = np.outer(phis, w)
-    c, s = np.cos(theta), np.sin(theta)
-    f = model.offset + c @ model.cos.T + s @ model.sin.T            # (N, n)
-    f1 = (c * w) @ model.sin.T - (s * w) @ model.cos.T
+    f, f1, _, _ = fourier_series(model.offset, model.cos, model.sin, model.omega, phis)   # (N, n)
     s1, s2 = x[:n], x[n:2 * n]
     if not bounded:
         e_s, e_ds = s1 - f, s2 - f1

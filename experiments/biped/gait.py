@@ -410,13 +410,9 @@ def design_gait(spec: GaitSpec, *, count: int = SAMPLES_PER_STRIDE, harmonics: i
 
 def _evaluate(offset, cos, sin, period, t):
     """Fourier series value and first two derivatives at times t (N,): each (N, n)."""
-    k = np.arange(1, cos.shape[1] + 1)
-    w = 2 * np.pi * k / period
-    arg = np.outer(t, w)
-    C, S = np.cos(arg), np.sin(arg)
-    f = offset + C @ cos.T + S @ sin.T
-    f1 = (-S * w) @ cos.T + (C * w) @ sin.T
-    f2 = (-C * w ** 2) @ cos.T + (-S * w ** 2) @ sin.T
+    from cpg.motion import fourier_series
+
+    f, f1, f2, _ = fourier_series(offset, cos, sin, 2 * np.pi / period, t)
     return f, f1, f2
 
 
