@@ -436,10 +436,11 @@ def plot_joints(ex: ExerciseMetrics, limits, path: str, *, robot_limits=None) ->
 
 
 def plot_path(ex: ExerciseMetrics, points: np.ndarray, desired: np.ndarray | None, path: str, *,
-              closed: bool = True, t: np.ndarray | None = None, error_mm: np.ndarray | None = None) -> str:
+              closed: bool = True, t: np.ndarray | None = None, error_mm: np.ndarray | None = None,
+              t0: float | None = None) -> str:
     """PNG: the hand's path (measured) against the target, seen from above, the front and the side (cm
     from the target's centre); below, when t (N,) s and error_mm (N,) are given, the distance to the
-    target over the exercise (mm)."""
+    target over the exercise (mm; time from t0 s, default t[0])."""
     ref = desired if desired is not None else points
     centre = 0.5 * (np.min(ref, axis=0) + np.max(ref, axis=0))
     p = (points - centre) * 100.0
@@ -470,10 +471,14 @@ def plot_path(ex: ExerciseMetrics, points: np.ndarray, desired: np.ndarray | Non
     fig.axes[0].legend(loc="upper left", fontsize=7, framealpha=0.9)
     if with_error:
         ax = fig.add_subplot(grid[1, :])
-        tt = np.asarray(t) - t[0]
+        tt = np.asarray(t) - (t[0] if t0 is None else t0)
+        if tt[0] > 0:
+            ax.axvspan(0, tt[0], color="#f3f3f3")
+            ax.text(tt[0] / 2, 0.5, "joining", transform=ax.get_xaxis_transform(), ha="center", fontsize=8,
+                    color="#888888")
         ax.fill_between(tt, 0, error_mm, color="#dbe5f1")
         ax.plot(tt, error_mm, color=_BLUE, lw=1.0)
-        ax.set_xlim(0, tt[-1])
+        ax.set_xlim(min(0.0, float(tt[0])), tt[-1])
         ax.set_ylim(0, max(float(np.max(error_mm)) * 1.2, 0.5))
         ax.set_ylabel("off the path (mm)", fontsize=9)
         ax.set_xlabel("time in the exercise (s)", fontsize=9)
@@ -632,7 +637,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         target = desired if desired is not None else win.ee[settled]
         closed = seg.closed and desired is not None
         figures.append(plot_path(ex, hand, target, os.path.join(out_dir, names["path"]), closed=closed,
-                                 t=win.t[settled], error_mm=M.distance_to_polyline(hand, target, closed=closed) * 1e3))
+                                 t=win.t[settled], error_mm=M.distance_to_polyline(hand, target, closed=closed) * 1e3,
+                                 t0=float(win.t[0])))
         figures.append(plot_speed(ex, win.t, trace.speed[keep], M.cycles(win.phase, win.period),
                                   os.path.join(out_dir, names["speed"]), settle_s=seg.settle_s))
         period = "" if not math.isfinite(ex.period_s) else f", one repetition every {ex.period_s:.1f} s"
