@@ -342,3 +342,47 @@ def test_console_serves_another_robot(tmp_path: Path) -> None:
     finally:
         console.stop()
         ctl.stop()
+
+
+def test_console_socket_limits_message_size_and_refuses_foreign_pages(controller: object) -> None:
+    """A browser message over the limit closes that connection (1009) and the service goes on;
+    a websocket from another page's Origin never opens."""
+    import viser
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
+    from websockets.sync.client import connect
+
+    from web.console import Console
+
+    console = Console(controller, "127.0.0.1", 0, max_message_bytes=64 * 1024)
+    console.start()
+    try:
+        url = console.url.replace("http://", "ws://")
+        protocol = [f"viser-v{viser.__version__}"]
+        with pytest.raises(InvalidStatus) as refused:
+            connect(url, origin="http://evil.example", subprotocols=protocol, open_timeout=10)
+        assert refused.value.response.status_code == 403
+        with connect(url, origin=console.url.rstrip("/"), subprotocols=protocol,
+                     open_timeout=10) as ws:
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.send(b"\0" * (1024 * 1024))
+                for _ in range(1000):  # the server closes; reading shows how
+                    ws.recv(timeout=10)
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
+        assert as_mapping(controller.health())["status"] in ("ok", "degraded")
+        controller.command(period=9.0, client="test")  # the service still answers
+    finally:
+        console.stop()
+
+
+def test_console_on_a_taken_port_raises(controller: object) -> None:
+    import socket
+
+    from web.console import Console
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        console = Console(controller, "127.0.0.1", taken.getsockname()[1])
+        with pytest.raises(RuntimeError, match="taken"):
+            console.start()
+        console.stop()
