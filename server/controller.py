@@ -24,6 +24,7 @@ event thread calls listeners (`add_listener`), so a slow listener never delays a
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -38,8 +39,9 @@ from server.config import Settings
 from server.frame import Frame
 from server.records import (CommandResult, LoopTiming, MotionInfo, ProgramEntryResolved,
                             ProgramStatus, ProgramSummary, Setpoint, State)
-from server.runtime.commands import (CancelProgram, Command, Hold, InitialState, ProgramEntry,
-                                     Resume, RuntimeEvent, SetGamma, StartProgram, SwitchMotion)
+from server.runtime.commands import (AddMotion, CancelProgram, Command, Hold, InitialState,
+                                     MotionData, ProgramEntry, Resume, RuntimeEvent, SetGamma,
+                                     SetLimits, StartProgram, SwitchMotion)
 from server.runtime.commands import Setpoint as RuntimeSetpoint
 from server.runtime.reader import HOLD_MOTION, FrameReader, SharedRecording, Snapshot, with_status
 from server.runtime.shared import HOLD_ID
@@ -82,6 +84,9 @@ class Controller:
         if not self.motions:
             raise ValueError(f"motion library {settings.library or settings.robot!r} is empty")
         self._names = list(self.motions)
+        self.robot_limits = self.limits
+        self.limits_id = 0
+        self._added: list[MotionData] = []
         self.validator = Validator(self.motions, self.limits, max_period=settings.max_period,
                                    max_gamma=settings.max_gamma)
         start_name = settings.motion or next(
@@ -285,7 +290,7 @@ class Controller:
                 for m in self.motions.values()]
 
     def robot_info(self) -> dict[str, Any]:
-        lim, gains = self.limits, self.robot.gains
+        lim, gains = self.robot_limits, self.robot.gains
         B, K, D = gains.broadcast(lim.n)
         return {
             "name": self.robot.name, "joints": list(self.robot.joint_names), "n": lim.n,
@@ -326,6 +331,8 @@ class Controller:
             converged=bool(lyapunov < self.settings.converged_threshold),
             converged_threshold=self.settings.converged_threshold,
             psi_mode=snapshot.psi_mode if snapshot else "unknown",
+            limits_id=snapshot.limits_id if snapshot else 0,
+            limits_pending=snapshot.limits_pending if snapshot else False,
             program=self._program_summary(snapshot), loop=self.loop_timing())
 
     def health(self) -> dict[str, Any]:
@@ -475,6 +482,113 @@ class Controller:
                 self._refused("resume", client, {}, exc)
                 raise exc
             return self._execute("resume", client, {}, lambda i: Resume(id=i))
+
+    # ---------------------------------------------------------------- motions and bounds
+    def add_motion(self, motion: Any, *, description: str, client: str) -> MotionInfo:
+        """Add a periodic `cpg.FourierMotion` (an exercise designed while the service runs) to
+        the motions every client can play; 409 when the name is taken, 422 when it does not fit
+        the bounds in force (naming the joint, the time and the value)."""
+        request = {"name": getattr(motion, "name", None)}
+        with self._command_lock:
+            try:
+                if motion.name in self.motions:
+                    raise CommandError(409, f"a motion named {motion.name!r} exists already; "
+                                            "choose another name", {"key": "name"})
+                if motion.n != self.limits.n:
+                    raise CommandError(422, f"motion {motion.name!r} has {motion.n} joints; the "
+                                            f"robot has {self.limits.n}", {"key": "motion"})
+                info = LibraryMotion(id=len(self._names), name=motion.name, kind="periodic",
+                                     nominal_period=float(motion.period),
+                                     t_min=float(motion.t_min(self.limits)),
+                                     description=description, motion=motion)
+                self.validator.resolve_period(info, None)
+            except CommandError as exc:
+                self._refused("add_motion", client, request, exc)
+                raise
+            data = MotionData.of(motion)
+            self._execute("add_motion", client, request,
+                          lambda i: AddMotion(id=i, motion_id=info.id, motion=data))
+            self.motions[info.name] = info
+            self._names.append(info.name)
+            self._added.append(data)
+            if self._supervisor is not None:
+                self._supervisor.motion_names = tuple(self._names)
+                self._supervisor.added_motions = tuple(self._added)
+            return MotionInfo(name=info.name, kind="periodic", nominal_period=info.nominal_period,
+                              t_min=info.t_min, description=description)
+
+    def set_limits(self, lower: Any, upper: Any, max_velocity: Any, *,
+                   client: str) -> CommandResult:
+        """Make (lower, upper, max_velocity), per joint in rad and rad/s and inside the robot's,
+        the bounds of the oscillator and of every check (T_min, feasibility): a patient's range
+        of motion. The arm holds a posture inside the new bounds first (see
+        `server.runtime.commands.SetLimits`); `robot_limits` undoes it via `reset_limits`."""
+        request = {"lower": lower, "upper": upper, "max_velocity": max_velocity}
+        with self._command_lock:
+            try:
+                limits = self._check_limits(lower, upper, max_velocity)
+            except CommandError as exc:
+                self._refused("limits", client, request, exc)
+                raise
+            limits_id = self.limits_id + 1
+            result = self._execute("limits", client, request, lambda i: SetLimits(
+                id=i, limits_id=limits_id, lower=tuple(limits.lower.tolist()),
+                upper=tuple(limits.upper.tolist()),
+                max_velocity=tuple(limits.max_velocity.tolist())))
+            self._use_limits(limits, limits_id)
+            return result
+
+    def reset_limits(self, *, client: str) -> CommandResult:
+        """Back to the robot's own bounds."""
+        lim = self.robot_limits
+        return self.set_limits(lim.lower.tolist(), lim.upper.tolist(), lim.max_velocity.tolist(),
+                               client=client)
+
+    def _check_limits(self, lower: Any, upper: Any, max_velocity: Any) -> Any:
+        import cpg
+
+        robot = self.robot_limits
+        n = robot.n
+        arrays = {}
+        for key, value in (("lower", lower), ("upper", upper), ("max_velocity", max_velocity)):
+            try:
+                array = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise CommandError(422, f"limits.{key} must be a list of {n} numbers",
+                                   {"key": f"limits.{key}"}) from None
+            if array.shape != (n,) or not np.isfinite(array).all():
+                raise CommandError(422, f"limits.{key} must be a list of {n} finite numbers, "
+                                        f"got shape {array.shape}", {"key": f"limits.{key}"})
+            arrays[key] = array
+        names = list(self.robot.joint_names)
+        for j in range(n):
+            lo, hi, v = arrays["lower"][j], arrays["upper"][j], arrays["max_velocity"][j]
+            joint = names[j] if j < len(names) else f"joint {j + 1}"
+            if lo < robot.lower[j] or hi > robot.upper[j]:
+                raise CommandError(422, f"limits of {joint} ({lo:g}, {hi:g}) rad are outside the "
+                                        f"robot's ({robot.lower[j]:g}, {robot.upper[j]:g}) rad",
+                                   {"key": "limits", "joint": joint})
+            if not lo < hi:
+                raise CommandError(422, f"limits of {joint}: lower {lo:g} must be below upper "
+                                        f"{hi:g} rad", {"key": "limits.lower", "joint": joint})
+            if not 0 < v <= robot.max_velocity[j]:
+                raise CommandError(422, f"max_velocity of {joint} must be in (0, "
+                                        f"{robot.max_velocity[j]:g}] rad/s (the robot's), got "
+                                        f"{v:g}", {"key": "limits.max_velocity", "joint": joint})
+        return cpg.JointLimits(arrays["lower"], arrays["upper"], arrays["max_velocity"])
+
+    def _use_limits(self, limits: Any, limits_id: int) -> None:
+        """Checks from now on use `limits`: T_min and feasibility are the patient's."""
+        self.limits = limits
+        self.limits_id = limits_id
+        self.validator.limits = limits
+        for name, info in list(self.motions.items()):
+            t_min = float(info.motion.t_min(limits)) if info.kind == "periodic" else 0.0
+            self.motions[name] = dataclasses.replace(info, t_min=t_min)
+        if self._supervisor is not None:
+            self._supervisor.limits = (limits_id, tuple(limits.lower.tolist()),
+                                       tuple(limits.upper.tolist()),
+                                       tuple(limits.max_velocity.tolist()))
 
     # ---------------------------------------------------------------- programs
     def start_program(self, entries: list[dict[str, Any]], *, client: str) -> dict[str, Any]:

@@ -122,5 +122,8 @@ class State(BaseModel):
     converged: bool
     converged_threshold: float
     psi_mode: str
+    limits_id: int = Field(description="the bounds in force: 0 the robot's, then +1 per change")
+    limits_pending: bool = Field(description="the arm is moving inside new bounds; motions are "
+                                             "refused until they take effect")
     program: ProgramSummary
     loop: LoopTiming

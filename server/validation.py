@@ -113,6 +113,13 @@ class Validator:
             if period is not None:
                 raise CommandError(422, f"motion {info.name!r} is a posture; it takes no period",
                                    {"key": "period", "motion": info.name})
+            try:                      # inside the bounds in force (a patient's may be narrower)
+                cpg.prepare(info.motion, self.limits, None)
+            except cpg.InfeasibleMotionError as exc:
+                raise CommandError(
+                    422, f"posture {info.name!r} is outside the limits in force: {exc}",
+                    {"key": "motion", "joint": exc.joint, "value": exc.value,
+                     "bound": exc.bound}) from None
             return None
         target = float(period if period is not None else info.nominal_period)
         if not math.isfinite(target) or target <= 0 or target > self.max_period:

@@ -227,3 +227,68 @@ def test_the_recording_comes_from_the_runtime_at_the_recording_rate(ctl):
     # (the exact spacing is checked on a runtime stepped in-process: tests/test_runtime.py)
     cells = np.floor(t / step + 1e-6)
     assert len(t) >= 5 and np.all(np.diff(cells) >= 1)     # at most one row per 10 ms cell
+
+
+def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint(tmp_path):
+    ctl = Controller(Settings(history_path=tmp_path / "h.sqlite3", console=False))
+    ctl.start()
+    try:
+        robot = ctl.robot_limits
+        with pytest.raises(CommandError, match="outside the robot's"):
+            ctl.set_limits((robot.lower - 0.1).tolist(), robot.upper.tolist(),
+                           robot.max_velocity.tolist(), client="test")
+        with pytest.raises(CommandError, match="max_velocity"):
+            ctl.set_limits(robot.lower.tolist(), robot.upper.tolist(),
+                           (2 * robot.max_velocity).tolist(), client="test")
+        q = ctl.latest().q
+        lower, upper = q - 0.3, q + 0.3
+        ctl.set_limits(lower.tolist(), upper.tolist(), (0.5 * robot.max_velocity).tolist(),
+                       client="test")
+        state = ctl.state()
+        assert state.held and state.limits_id == 1
+        if state.limits_pending:                          # moving inside: motions wait
+            with pytest.raises(CommandError) as err:
+                ctl.command(periodic(ctl)[0], client="test")
+            assert err.value.status_code == 409
+        assert wait_until(lambda: not ctl.state().limits_pending, 20)
+        # the library circles leave this narrow band: refused, naming the joint and the value
+        with pytest.raises(CommandError) as err:
+            ctl.command(periodic(ctl)[0], client="test")
+        assert err.value.status_code == 422 and "joint" in err.value.message
+        # T_min is the patient's: half the speed limit, twice the shortest period
+        name = periodic(ctl)[0]
+        assert ctl.motions[name].t_min == pytest.approx(
+            2 * ctl.motions[name].motion.t_min(robot), rel=1e-6)
+        frames = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            frames.append(ctl.latest().q)
+            time.sleep(0.002)
+        later = np.array(frames[len(frames) // 2:])
+        assert np.all(later > lower) and np.all(later < upper)
+    finally:
+        ctl.stop()
+
+
+def test_an_added_motion_is_playable_and_survives_a_runtime_restart(tmp_path):
+    import cpg
+
+    ctl = Controller(Settings(history_path=tmp_path / "h.sqlite3", console=False))
+    ctl.start()
+    try:
+        base = ctl.motions[periodic(ctl)[0]].motion
+        small = cpg.FourierMotion(base.offset, base.cos * 0.5, base.sin * 0.5, base.period,
+                                  name="small_circle")
+        info = ctl.add_motion(small, description="half size", client="test")
+        assert info.name == "small_circle" and 0 < info.t_min < ctl.motions[periodic(ctl)[0]].t_min
+        with pytest.raises(CommandError) as err:
+            ctl.add_motion(small, description="again", client="test")
+        assert err.value.status_code == 409
+        result = ctl.command("small_circle", client="test")
+        assert result.new.motion == "small_circle" and ctl.latest().motion == "small_circle"
+        ctl.supervisor.kill()
+        assert wait_until(lambda: ctl.supervisor.alive and ctl.supervisor.generation == 1, 60)
+        assert ctl.state().resume_motion == "small_circle"
+        assert ctl.resume(client="test").new.motion == "small_circle"
+    finally:
+        ctl.stop()

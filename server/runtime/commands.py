@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from server.runtime.shared import HOLD_ID
 
-__all__ = ["HOLD_ID", "Ack", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry",
+__all__ = ["HOLD_ID", "Ack", "AddMotion", "MotionData", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry",
            "Ready", "Resume", "RuntimeConfig", "RuntimeEvent", "SetGamma", "SetLimits",
            "Setpoint", "Shutdown", "StartProgram", "SwitchMotion"]
 
@@ -91,6 +91,41 @@ class CancelProgram:
 
 
 @dataclass(frozen=True)
+class MotionData:
+    """A Fourier motion as plain data: offset (n,), cos and sin (n, m) rad (nested tuples),
+    nominal period s. A posture has no harmonics (m = 0)."""
+
+    name: str
+    offset: tuple[float, ...]
+    cos: tuple[tuple[float, ...], ...]
+    sin: tuple[tuple[float, ...], ...]
+    period: float
+
+    @classmethod
+    def of(cls, motion) -> "MotionData":
+        return cls(name=motion.name, offset=tuple(map(float, motion.offset)),
+                   cos=tuple(tuple(map(float, row)) for row in motion.cos),
+                   sin=tuple(tuple(map(float, row)) for row in motion.sin),
+                   period=float(motion.period))
+
+    def build(self):
+        """The `cpg.FourierMotion` this describes."""
+        import cpg
+
+        return cpg.FourierMotion(self.offset, self.cos, self.sin, self.period, name=self.name)
+
+
+@dataclass(frozen=True)
+class AddMotion:
+    """Add `motion` to the runtime's motions as id `motion_id` (the next free id): a motion
+    designed while the service runs (an exercise). Nothing else changes."""
+
+    id: int
+    motion_id: int
+    motion: MotionData
+
+
+@dataclass(frozen=True)
 class SetLimits:
     """Make `lower`, `upper` (rad) and `max_velocity` (rad/s), each per joint and inside the
     robot's, the oscillator's bounds (a patient's range of motion), as limit set `limits_id`.
@@ -116,7 +151,7 @@ class Shutdown:
 
 
 Command = (SwitchMotion | SetGamma | Hold | Resume | StartProgram | CancelProgram | SetLimits
-           | Shutdown)
+           | AddMotion | Shutdown)
 
 
 @dataclass(frozen=True)
@@ -174,7 +209,9 @@ class RuntimeConfig:
     """Everything the runtime process needs to build itself (sent once, at spawn).
 
     settings: the service settings as a plain mapping (`Settings.model_dump()`).
-    motion_names: the library's names in id order (both processes agree on the ids).
+    motion_names: the library's names in id order (both processes agree on the ids), then the
+        names of `added_motions` (motions added while the service ran), which follow in order.
+    limits: (limits_id, lower, upper, max_velocity) in force when not the robot's (a patient's).
     shm_name: the shared-memory segment to write (created by the API process).
     generation: 0 for the first runtime, +1 for each restart.
     parent_pid: the API process; the runtime exits when it goes away.
@@ -186,3 +223,5 @@ class RuntimeConfig:
     initial: InitialState
     generation: int
     parent_pid: int
+    added_motions: tuple[MotionData, ...] = ()
+    limits: tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None

@@ -38,8 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from server.runtime.commands import (Ack, CancelProgram, Command, Hold, ProgramEntry, Ready,
-                                     Resume, RuntimeConfig, RuntimeEvent, SetGamma, SetLimits,
+from server.runtime.commands import (Ack, AddMotion, CancelProgram, Command, Hold, ProgramEntry,
+                                     Ready, Resume, RuntimeConfig, RuntimeEvent, SetGamma, SetLimits,
                                      Setpoint, Shutdown, StartProgram, SwitchMotion)
 from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
                                    FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES,
@@ -83,7 +83,8 @@ class _Ready:
     """A command the receiver thread has prepared, waiting for the next tick."""
 
     command: Command
-    posture: Any = None             # cpg.ConstantMotion for Hold
+    posture: Any = None             # what prepare built: the posture (Hold), the bounds
+                                    # (SetLimits), the motion (AddMotion)
 
 
 class Runtime:
@@ -102,9 +103,18 @@ class Runtime:
         self.layout = shared.layout
         self.robot = load_robot(settings.robot)
         library = load_library(settings.library or settings.robot)
-        self.motions = [library.get(name).motion for name in config.motion_names]
-        self.periodic = [library.get(name).kind == "periodic" for name in config.motion_names]
+        library_names = config.motion_names[:len(config.motion_names)
+                                            - len(config.added_motions)]
+        self.motion_names = list(library_names)
+        self.motions = [library.get(name).motion for name in library_names]
+        for data in config.added_motions:
+            self.motion_names.append(data.name)
+            self.motions.append(data.build())
         self.limits = self.robot.limits
+        self.limits_id = 0
+        if config.limits is not None:
+            self.limits_id = config.limits[0]
+            self.limits = cpg.JointLimits(*config.limits[1:])
         self.dt = settings.dt
         initial = config.initial
         setpoint = initial.setpoint
@@ -136,7 +146,6 @@ class Runtime:
         self.program: _Program | None = None
         self.recovered = initial.recovered
         self.applied = -1
-        self.limits_id = 0
         self._pending_limits: _PendingLimits | None = None
         self.sim = None
         if settings.simulate:
@@ -318,6 +327,14 @@ class Runtime:
                                           "effect once it is there (a few seconds)", previous, 409)
             elif isinstance(command, SetLimits):
                 self._set_limits(command, ready.posture, previous)
+            elif isinstance(command, AddMotion):
+                if command.motion_id != len(self.motions):
+                    self._ack(command, False, f"motion id {command.motion_id} is not the next "
+                                              f"free one ({len(self.motions)})", previous, 409)
+                else:
+                    self.motions.append(ready.posture)
+                    self.motion_names.append(command.motion.name)
+                    self._ack(command, True, f"motion {command.motion.name!r} added", previous)
             elif isinstance(command, SwitchMotion):
                 self._switch(command, previous)
             elif isinstance(command, SetGamma):
@@ -372,7 +389,7 @@ class Runtime:
         self.osc.set_motion(self.motions[motion_id], period, phase_on_switch=phase, blend=blend)
 
     def _switch(self, command: SwitchMotion, previous: Setpoint) -> None:
-        name = self.config.motion_names[command.motion]
+        name = self.motion_names[command.motion]
         what = name + (f" at {command.period:g} s" if command.period is not None else "")
         if command.cancel_program:
             self._cancel_program("manual command")
@@ -425,7 +442,7 @@ class Runtime:
         resumed = program is not None and program.state == "paused"
         if resumed:
             program.state = "running"
-        name = self.config.motion_names[target.motion]
+        name = self.motion_names[target.motion]
         self._ack(command, True, f"resumed {name}" + (f" at {target.period:g} s"
                                                       if target.period is not None else "")
                   + ("; program continues" if resumed else ""), previous)
@@ -492,7 +509,7 @@ class Runtime:
                 self.setpoint = Setpoint(motion=entry.motion, period=entry.period,
                                          gamma=previous.gamma)
                 self.resume_to = None
-                name = self.config.motion_names[entry.motion]
+                name = self.motion_names[entry.motion]
                 self._emit(RuntimeEvent(
                     kind="program_step", accepted=True, seq=self._frame_seq, t=self._frame_t,
                     message=name + (f" at {entry.period:g} s" if entry.period is not None else ""),
@@ -535,6 +552,8 @@ class Runtime:
         elif isinstance(command, SetLimits):
             return _Ready(command, cpg.JointLimits(command.lower, command.upper,
                                                    command.max_velocity))
+        elif isinstance(command, AddMotion):
+            return _Ready(command, command.motion.build())
         elif isinstance(command, Hold):
             # the newest output, at most one loop period old, as the posture to hold
             posture = cpg.ConstantMotion(self.y.copy(), name="hold")

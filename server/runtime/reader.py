@@ -17,7 +17,8 @@ import numpy as np
 
 from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
-from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID,
+from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING, FLAG_PROGRAM,
+                                   FLAG_RECOVERED, HOLD_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
 
 #: Frame.motion while a posture is held.
@@ -32,6 +33,7 @@ class Snapshot:
     program_index: next entry; program_elapsed: program time, s. resume_motion / resume_period:
     what Resume plays (None: nothing). psi_mode: "exact" | "saturated" | "unknown".
     applied: id of the newest command applied. heartbeat_ns: monotonic time it was written.
+    limits_id: the bounds in force (0: the robot's); `limits_pending`: moving inside new ones.
     """
 
     frame: Frame
@@ -45,6 +47,11 @@ class Snapshot:
     psi_mode: str
     applied: int
     heartbeat_ns: int
+    limits_id: int = 0
+
+    @property
+    def limits_pending(self) -> bool:
+        return bool(self.flags & FLAG_LIMITS_PENDING)
 
     @property
     def held(self) -> bool:
@@ -64,7 +71,7 @@ class FrameReader:
 
     def __init__(self, shared: SharedState, motion_names: list[str]) -> None:
         self.shared = shared
-        self.motion_names = list(motion_names)
+        self.motion_names = motion_names        # shared with the controller: motions get added
         self._row = np.empty(shared.layout.width)
         self._lock = threading.Lock()
         self._cached: Snapshot | None = None
@@ -110,7 +117,8 @@ class FrameReader:
                 resume_motion=self._name(row[L.RESUME_MOTION]),
                 resume_period=None if math.isnan(resume_period) else resume_period,
                 psi_mode=PSI_MODES[int(row[L.PSI_MODE])], applied=int(row[L.APPLIED]),
-                heartbeat_ns=int(self.shared.header[Header.HEARTBEAT_NS]))
+                heartbeat_ns=int(self.shared.header[Header.HEARTBEAT_NS]),
+                limits_id=int(row[L.LIMITS]))
             self._cached = snapshot
             return snapshot
 
@@ -146,7 +154,7 @@ class SharedRecording:
                  rate: float) -> None:
         self.shared = shared
         self.joint_names = list(joint_names)
-        self.motion_names = list(motion_names)
+        self.motion_names = motion_names        # shared with the controller: motions get added
         self.rate = float(rate)
 
     def header(self) -> list[str]:

@@ -60,7 +60,10 @@ class RuntimeSupervisor:
                  on_death: Callable[[int | None], InitialState | None],
                  on_started: Callable[[int], None] | None = None) -> None:
         self.settings = settings
+        #: what a (re)started runtime is built with; the controller keeps these current
         self.motion_names = tuple(motion_names)
+        self.added_motions: tuple = ()
+        self.limits: tuple | None = None
         rows = max(1, int(settings.record_seconds * settings.record_rate + 0.5))
         window = max(2, int(settings.timing_window_s * settings.loop_rate))
         self.shared = SharedState.create(Geometry(n=n, slots=64, timing_window=window,
@@ -105,7 +108,8 @@ class RuntimeSupervisor:
             config = RuntimeConfig(settings=self.settings.model_dump(mode="python"),
                                    motion_names=self.motion_names, shm_name=self.shared.name,
                                    initial=initial, generation=self.generation,
-                                   parent_pid=os.getpid())
+                                   parent_pid=os.getpid(), added_motions=self.added_motions,
+                                   limits=self.limits)
             process = self._ctx.Process(target=runtime_main, args=(config, child_conn),
                                         name=f"icpg-runtime-{self.generation}", daemon=True)
             self._ready.clear()
