@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import shutil
 import signal
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -35,6 +36,7 @@ class Burst:
         self.base_url = base_url
         self.acked: list[float] = []
         self.refused: list[str] = []
+        self.other: list[tuple[int, str]] = []      # anything but 200 and 503
         self.health: list[dict] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -60,6 +62,8 @@ class Burst:
                     self.refused.append(r.json().get("detail", r.text) if r.headers.get(
                         "content-type", "").startswith("application/json") else r.text)
                     time.sleep(0.05)
+                else:
+                    self.other.append((r.status_code, r.text[:300]))
 
     def sample_health(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -111,7 +115,8 @@ def _second_server(history: Path) -> subprocess.CompletedProcess:
 
 def test_one_server_per_file_and_a_write_lock_plus_kill_9_lose_no_acknowledged_command(tmp_path):
     path = tmp_path / "history.sqlite3"
-    first = ServerProcess("--history", str(path), env={"ICPG_STATION": "robot-1"}).start()
+    first = ServerProcess("--history", str(path), "--log-level", "warning",
+                          env={"ICPG_STATION": "robot-1"}).start()
     try:
         second = _second_server(path)
         assert second.returncode == 2, second.stdout + second.stderr
@@ -131,7 +136,8 @@ def test_one_server_per_file_and_a_write_lock_plus_kill_9_lose_no_acknowledged_c
     finally:
         if first.process.poll() is None:
             first.stop(signal.SIGKILL)
-    assert burst.refused, "commands during the 8 s lock must be refused (busy timeout 5 s)"
+    assert burst.refused, ("commands during the 8 s lock must be refused (busy timeout 5 s); "
+                           f"other answers: {burst.other[:3]}")
     assert any(str(path) in str(m) for m in burst.refused), burst.refused[:3]
     degraded = [h for h in burst.health if h.get("status") == "degraded"
                 and any(str(path) in r for r in h.get("reasons", []))]
@@ -165,7 +171,8 @@ def test_read_only_file_refuses_commands_with_503_naming_it(tmp_path):
 
 def test_postgresql_killed_mid_burst_refuses_then_recovers_losing_nothing(pg_cluster):
     url = pg_cluster.create_database("service_burst")
-    server = ServerProcess(env={"ICPG_DATABASE_URL": url, "ICPG_STATION": "clinic-robot",
+    server = ServerProcess("--log-level", "warning",
+                           env={"ICPG_DATABASE_URL": url, "ICPG_STATION": "clinic-robot",
                                 "ICPG_STORAGE_TIMEOUT_S": "2"}).start()
     burst = Burst(server.base_url).start()
     try:
@@ -190,3 +197,36 @@ def test_postgresql_killed_mid_burst_refuses_then_recovers_losing_nothing(pg_clu
         server.stop()
     missing = sorted(set(burst.acked) - _stored_periods(database_url=url))
     assert not missing, f"acknowledged but not stored: {missing[:10]} of {len(burst.acked)}"
+
+
+def test_a_flood_of_unauthenticated_requests_adds_a_bounded_number_of_rows(tmp_path):
+    path = tmp_path / "history.sqlite3"
+    # warning: an access-log line per request would fill the undrained stdout pipe
+    server = ServerProcess("--history", str(path), "--log-level", "warning",
+                           env={"ICPG_TOKEN": "s3cret-token"}).start()
+    n = 0
+    try:
+        with httpx.Client(base_url=server.base_url, timeout=30.0) as client:
+            started = time.monotonic()
+            while time.monotonic() - started < 10.0 and n < 5000:
+                sent = time.monotonic()
+                try:
+                    r = client.post("/api/hold", headers={"Authorization": "Bearer wrong"})
+                except httpx.HTTPError as exc:
+                    raise AssertionError(f"request {n} failed after {time.monotonic() - sent:.1f} s "
+                                         f"({time.monotonic() - started:.1f} s in): {exc!r}") from None
+                assert r.status_code == 401, r.text
+                n += 1
+    finally:
+        server.stop()
+    assert n >= 200, f"only {n} requests in 10 s"
+    conn = sqlite3.connect(path)
+    try:
+        stored = conn.execute("SELECT count(*) FROM events WHERE status_code = 401").fetchone()[0]
+        counted, windows = conn.execute(
+            "SELECT coalesce(sum(count), 0), count(*) FROM refusal_windows "
+            "WHERE status_code = 401").fetchone()
+    finally:
+        conn.close()
+    assert windows <= 2 and stored <= 5 * windows, (stored, windows)     # 10 s touch <= 2 minutes
+    assert counted == n, f"{n} refusals answered, {counted} counted"

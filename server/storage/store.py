@@ -8,6 +8,10 @@ returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and
 - PostgreSQL: connect timeout, statement and lock timeouts and TCP user timeout of the same
   ICPG_STORAGE_TIMEOUT_S; a dead connection is dropped and the next call reconnects.
 
+`mark_applied` / `mark_refused` (best-effort updates of a row already written) return at once:
+a background thread writes them, so a locked database never delays an acknowledgement; `page`
+waits up to 1 s for the marks queued before it.
+
 `status()` says whether the last write (or the background probe, once a second while not ok)
 succeeded, without touching the database itself, so `/api/health` never waits on it.
 
@@ -26,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import socket
 import threading
 import time
@@ -51,6 +56,8 @@ RETENTION_INTERVAL_S = 3600.0
 RETENTION_BATCH = 5000
 #: seconds between write probes while the store is not writable
 PROBE_INTERVAL_S = 1.0
+#: tries of a batch of best-effort marks (1 s apart) before it is given up with a warning
+MARK_ATTEMPTS = 3
 
 
 class StorageError(Exception):
@@ -78,6 +85,15 @@ class _Window:
     count: int = 0
     sampled: int = 0
     may_sample: bool = True       # False for a window whose first part was already stored
+
+
+@dataclass(frozen=True)
+class _Mark:
+    """A queued best-effort update of one event row (`what`: applied or refused)."""
+
+    row_id: int
+    values: dict[str, Any]
+    what: str
 
 
 @dataclass(frozen=True)
@@ -120,9 +136,16 @@ class History:
         self._closed = threading.Event()
         self._wake = threading.Event()
         self._last_prune = -math.inf
+        self._marks: queue.SimpleQueue[_Mark | None] = queue.SimpleQueue()
+        self._marks_cond = threading.Condition()
+        self._marks_queued = 0
+        self._marks_done = 0
         self._probe()
         self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
         self._thread.start()
+        self._marker = threading.Thread(target=self._write_marks, name="icpg-storage-marks",
+                                        daemon=True)
+        self._marker.start()
 
     # ================================================================ opening
     @classmethod
@@ -219,7 +242,8 @@ class History:
                      new: dict[str, Any] | None = None, changed: list[str] | None = None) -> None:
         """Best effort: note the loop tick `seq` and loop time `t` (s) at which the command of
         row `row_id` took effect, and optionally the runtime's own message, the setpoint after
-        it and the fields that changed. Never raises."""
+        it and the fields that changed. Returns at once (a background thread writes it, so a
+        locked database never delays an acknowledgement); never raises."""
         values: dict[str, Any] = {"seq": int(seq), "t": float(t) if math.isfinite(t) else None}
         if message is not None:
             values["message"] = clean_text(message, MAX_MESSAGE_CHARS)
@@ -227,23 +251,59 @@ class History:
             values["new"] = dump_json(new, shape=dict)
         if changed is not None:
             values["changed"] = dump_json([str(c) for c in changed], shape=list)
-        try:
-            with self._engine.begin() as conn:
-                conn.execute(update(EventRow).where(EventRow.id == int(row_id)).values(**values))
-        except (SQLAlchemyError, OSError, ValueError, TypeError) as exc:
-            log.warning("history: could not mark row %s applied: %s", row_id, _short(exc))
+        self._enqueue_mark(_Mark(int(row_id), values, "applied"))
 
     def mark_refused(self, row_id: int, status_code: int, message: str) -> None:
         """Best effort: turn row `row_id` (recorded as accepted before the command was sent)
         into a refusal with `status_code` and `message`, when the command was refused after its
-        row was written (the runtime said no, or did not answer). Never raises."""
-        values = {"accepted": False, "status_code": int(status_code),
-                  "message": clean_text(message, MAX_MESSAGE_CHARS)}
-        try:
-            with self._engine.begin() as conn:
-                conn.execute(update(EventRow).where(EventRow.id == int(row_id)).values(**values))
-        except (SQLAlchemyError, OSError, ValueError, TypeError) as exc:
-            log.warning("history: could not mark row %s refused: %s", row_id, _short(exc))
+        row was written (the runtime said no, or did not answer). Returns at once, like
+        `mark_applied`; never raises."""
+        self._enqueue_mark(_Mark(int(row_id), {
+            "accepted": False, "status_code": int(status_code),
+            "message": clean_text(message, MAX_MESSAGE_CHARS)}, "refused"))
+
+    def _enqueue_mark(self, mark: "_Mark") -> None:
+        if self._closed.is_set():
+            log.warning("history closed: row %d not marked %s", mark.row_id, mark.what)
+            return
+        with self._marks_cond:
+            self._marks_queued += 1
+        self._marks.put(mark)
+
+    def _write_marks(self) -> None:
+        """Background: apply queued marks, in batches of what is waiting, until close()."""
+        stop = False
+        while not stop:
+            batch = [self._marks.get()]
+            while True:
+                try:
+                    batch.append(self._marks.get_nowait())
+                except queue.Empty:
+                    break
+            marks = [m for m in batch if m is not None]
+            stop = len(marks) != len(batch)
+            for attempt in range(MARK_ATTEMPTS if marks else 0):
+                try:
+                    with self._engine.begin() as conn:
+                        for mark in marks:
+                            conn.execute(update(EventRow).where(EventRow.id == mark.row_id)
+                                         .values(**mark.values))
+                    break
+                except Exception as exc:  # noqa: BLE001 - best effort, a few tries
+                    if attempt + 1 < MARK_ATTEMPTS and not self._closed.wait(1.0):
+                        continue
+                    log.warning("history: %d row(s) not marked %s: %s", len(marks),
+                                "/".join(sorted({m.what for m in marks})), _short(exc))
+                    break
+            with self._marks_cond:
+                self._marks_done += len(marks)
+                self._marks_cond.notify_all()
+
+    def _wait_marks(self, timeout: float) -> None:
+        """Wait (at most `timeout` s) until every mark queued so far is written or given up."""
+        with self._marks_cond:
+            target = self._marks_queued
+            self._marks_cond.wait_for(lambda: self._marks_done >= target, timeout)
 
     def record_refusal(self, event: Event) -> None:
         """Count an unauthenticated refusal; store it as an event only when it is among the
@@ -298,8 +358,10 @@ class History:
              accepted: bool | None = None, all_stations: bool = False) -> dict[str, Any]:
         """This station's events (every station's with `all_stations`), newest first:
         {"total", "offset", "limit", "items": [{id, ts, station, kind, accepted, status_code,
-        client, message, request, changed, previous, new, seq, t}, ...]}. Raises StorageError
-        when the database cannot be read."""
+        client, message, request, changed, previous, new, seq, t}, ...]}; marks queued before
+        the call are waited for (at most 1 s). Raises StorageError when the database cannot be
+        read."""
+        self._wait_marks(1.0)
         where = []
         if not all_stations:
             where.append(EventRow.station == self.station)
@@ -369,6 +431,8 @@ class History:
             return
         self._closed.set()
         self._wake.set()
+        self._marks.put(None)                 # write the queued marks, then stop
+        self._marker.join(2 * self.options.timeout_s + 5.0)
         self._thread.join(10.0)
         self._flush_windows(only_ended=False)
         self._engine.dispose()
