@@ -249,3 +249,18 @@ def test_the_recording_has_one_row_per_10_ms_of_cpg_time_even_after_late_ticks(r
     assert header[:4] == ["t", "phase", "motion", "period"] and len(header) == rows.shape[1]
     csv = recording.to_csv().splitlines()
     assert len(csv) == 102 and csv[1].split(",")[2] == rt.names[0]
+
+
+def test_the_recording_can_be_drained_incrementally_without_losing_rows(rt):
+    from server.runtime.reader import SharedRecording
+
+    recording = SharedRecording(rt.shared, [f"j{i}" for i in range(7)], rt.names, 100.0)
+    cursor, got = recording.count(), []
+    for _ in range(10):
+        rt.tick(1, 95)
+        rows, cursor, lost = recording.rows_since(cursor)
+        assert lost == 0
+        got.append(rows)
+    t = np.concatenate(got)[:, 0]
+    assert len(t) == 95 and np.allclose(np.diff(t), 0.01)
+    assert recording.format_rows(got[0][:1]).count(",") == recording.rows_since(0)[0].shape[1] - 1

@@ -173,15 +173,27 @@ class SharedRecording:
             data = data[data[:, 0] >= data[-1, 0] - seconds]
         return data
 
-    def to_csv(self, seconds: float | None = None) -> str:
-        """CSV text: header row, then one row per sample (period empty for a posture)."""
-        data = self.snapshot(seconds)
-        names = [HOLD_MOTION if int(code) == HOLD_ID else self.motion_names[int(code)]
-                 for code in data[:, 2]] if data.shape[0] else []
+    def count(self) -> int:
+        """Rows written so far (a cursor for `rows_since`)."""
+        return int(self.shared.header[Header.REC_COUNT])
+
+    def rows_since(self, count: int) -> tuple[np.ndarray, int, int]:
+        """Rows written after cursor `count`: (rows oldest first, the new cursor, rows lost to
+        the ring before this read). Poll it at least every `record_seconds` to lose none."""
+        return self.shared.recording_since(count)
+
+    def motion_name(self, code: float) -> str:
+        return HOLD_MOTION if int(code) == HOLD_ID else self.motion_names[int(code)]
+
+    def format_rows(self, rows: np.ndarray) -> str:
+        """CSV lines (no header) of `rows` (period empty for a posture)."""
         out = io.StringIO()
-        out.write(",".join(self.header()) + "\n")
-        for row, motion in zip(data.tolist(), names):
+        for row in rows.tolist():
             period = "" if math.isnan(row[3]) else repr(row[3])
             rest = ",".join(map(repr, row[4:]))
-            out.write(f"{row[0]!r},{row[1]!r},{motion},{period},{rest}\n")
+            out.write(f"{row[0]!r},{row[1]!r},{self.motion_name(row[2])},{period},{rest}\n")
         return out.getvalue()
+
+    def to_csv(self, seconds: float | None = None) -> str:
+        """CSV text: header row, then one row per sample (period empty for a posture)."""
+        return ",".join(self.header()) + "\n" + self.format_rows(self.snapshot(seconds))

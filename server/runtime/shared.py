@@ -270,6 +270,22 @@ class SharedState:
         index = np.arange(oldest, newest) % rows
         return data[index]
 
+    def recording_since(self, count: int) -> tuple[np.ndarray, int, int]:
+        """Rows written since the recording held `count` rows: (rows oldest first, the count
+        they bring it to, rows lost because the ring overwrote them before this read)."""
+        header = self.header
+        rows = self.geometry.recording_rows
+        now = int(header[Header.REC_COUNT])
+        oldest = max(count, now - rows + 1)       # one row of margin for the row being written
+        lost = max(0, oldest - count)
+        if now <= oldest:
+            return self.recording[:0].copy(), max(now, count), lost
+        data = self.recording[np.arange(oldest, now) % rows].copy()
+        if int(header[Header.REC_COUNT]) - rows + 1 > oldest:   # lapped during the copy
+            skip = int(header[Header.REC_COUNT]) - rows + 1 - oldest
+            data, lost = data[skip:], lost + skip
+        return data, now, lost
+
     def copy_timing(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the loop's period and work-time windows (s; NaN where not yet written)."""
         return self.periods.copy(), self.work.copy()
