@@ -350,3 +350,15 @@ def test_icpg_db_upgrade_refuses_beside_a_running_server(tmp_path, icpg_db):
         assert status.returncode == 0, status.stderr
     finally:
         history.close()
+
+
+def test_a_database_from_a_newer_icpg_is_refused_naming_it(tmp_path):
+    path = tmp_path / "h.sqlite3"
+    _open(path).close()
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE alembic_version SET version_num = '9999'")
+    conn.commit()
+    conn.close()
+    with pytest.raises(StorageError) as err:
+        _open(path)
+    assert str(path) in str(err.value) and "'9999'" in str(err.value) and "newer" in str(err.value)

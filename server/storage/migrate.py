@@ -60,6 +60,15 @@ def alembic_config(connection: Connection | None = None, *, station: str = "unkn
     return cfg
 
 
+class NewerSchemaError(ValueError):
+    """The database was migrated by a newer icpg than this one."""
+
+
+def known_revisions() -> set[str]:
+    """Every revision the shipped migrations know."""
+    return {rev.revision for rev in ScriptDirectory.from_config(alembic_config()).walk_revisions()}
+
+
 def head_revision() -> str:
     """The newest revision the shipped migrations know."""
     head = ScriptDirectory.from_config(alembic_config()).get_current_head()
@@ -107,6 +116,9 @@ def upgrade(engine: Engine, *, station: str, sqlite_path: Path | None = None) ->
         before = current_revision(conn)
     if before == head:
         return UpgradeResult(before, head, None)
+    if before not in (None, "legacy") and before not in known_revisions():
+        raise NewerSchemaError(f"the database is at schema revision {before!r}, which this icpg "
+                               f"does not know (its newest is {head!r}): run a newer icpg")
     backup = None
     if sqlite_path is not None and before is not None:
         backup = sqlite_backup(sqlite_path, "legacy" if before == "legacy" else before)

@@ -27,6 +27,7 @@ background thread; other stations' rows in a shared database are theirs to prune
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import os
@@ -114,7 +115,8 @@ def _short(exc: BaseException) -> str:
 
 
 class History:
-    """The session record. Build with `History.from_settings(settings)` (or `History.open`)."""
+    """The session record. Build with `History.from_settings(settings)` (or `open_sqlite` /
+    `open_url` with StoreOptions)."""
 
     def __init__(self, engine: Engine, *, where: str, options: StoreOptions,
                  lock: FileLock | None = None, sqlite_path: Path | None = None) -> None:
@@ -176,8 +178,10 @@ class History:
                 fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o640)
                 os.close(fd)
             except OSError as exc:
-                raise StorageError(f"cannot create the history file {path}: folder {folder} is "
-                                   f"not writable ({exc.strerror or exc})") from None
+                why = (f"folder {folder} is not writable" if exc.errno in
+                       (errno.EACCES, errno.EPERM, errno.EROFS) else f"in folder {folder}")
+                raise StorageError(f"cannot create the history file {path}: {why} "
+                                   f"({exc.strerror or exc})") from None
         try:
             lock = FileLock(path)
         except LockedError as exc:
@@ -188,7 +192,7 @@ class History:
             engine = sqlite_engine(path, options.timeout_s)
             try:
                 result = migrate.upgrade(engine, station=options.station, sqlite_path=path)
-            except (SQLAlchemyError, OSError) as exc:
+            except Exception as exc:  # noqa: BLE001 - one line naming the file
                 engine.dispose()
                 raise StorageError(f"cannot open or upgrade the history file {path}: "
                                    f"{_short(exc)}") from None
@@ -215,7 +219,7 @@ class History:
             raise StorageError(f"cannot use the database {where}: {_short(exc)}") from None
         try:
             result = migrate.upgrade(engine, station=options.station)
-        except (SQLAlchemyError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - one line naming the database
             engine.dispose()
             raise StorageError(f"cannot open or upgrade the database {where}: {_short(exc)}") from None
         if result.changed:
