@@ -19,7 +19,10 @@ class LockedError(Exception):
     """The file is locked by another open file; `pid` is the holder when it could be found."""
 
     def __init__(self, path: Path, pid: int | None) -> None:
-        who = f"another process (pid {pid})" if pid is not None else "another process"
+        if pid is not None and pid == os.getpid():
+            who = f"this process (pid {pid}: an earlier store on it was not closed)"
+        else:
+            who = f"another process (pid {pid})" if pid is not None else "another process"
         super().__init__(f"{path} is in use by {who}: one icpg server per SQLite file; stop it, "
                          f"or give this one another file (ICPG_HISTORY_PATH) or a database "
                          f"server (ICPG_DATABASE_URL)")
