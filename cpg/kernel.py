@@ -7,10 +7,10 @@ Its arguments come in two named records, in the style of Pinocchio's Model/Data:
       params (2, P_ROWS, n): per joint P_Y_AVG, P_D_Y, P_D_V (limits) and P_B, P_K, P_D (gains);
       coef   (2, n, 1 + 2M): C_OFFSET, then the cos columns C_COS + k, then the sin columns
              C_COS + M + k (M >= each slot's harmonics, zero padded);
-      scal   (2, S_SIZE): S_OMEGA (rad/s), S_GAMMA, S_P (0 = exact psi), S_KIND (BOUNDED or
-             UNBOUNDED), S_HARMONICS;
-      blend  (B_SIZE,): B_ACTIVE (0/1), B_WEIGHT of the active slot, B_PHASE_OFFSET of the
-             previous slot (s), B_ELAPSED and B_DURATION (s).
+      scal   (3, S_SIZE): rows ACTIVE and PREVIOUS: S_OMEGA (rad/s), S_GAMMA, S_P (0 = exact
+             psi), S_KIND (BOUNDED or UNBOUNDED), S_HARMONICS; row BLEND: B_ACTIVE (0/1), B_WEIGHT
+             of the active slot, B_PHASE_OFFSET of the previous slot (s), B_ELAPSED and
+             B_DURATION (s).
 - `Data` (`make_data`, reused): the work arrays a step writes: trig (2, M) rows TRIG_COS/TRIG_SIN,
   work (WORK_ROWS, 2n+1) rows W_XS, W_K2, W_K3, W_K4, W_KN, backup (BACKUP_ROWS, 2n+1) rows
   BK_X, BK_K, BK_AUX (the stiff fallback's saved state), jac (2n+1, 2n+1).
@@ -19,7 +19,7 @@ Its arguments come in two named records, in the style of Pinocchio's Model/Data:
   gives the outputs (ddy) at no extra cost. aux (AUX_SIZE,) holds A_V, A_U_MAX, A_FAST at the
   current state.
 
-The compiled functions take the records' arrays as separate arguments (`*model`, `*data`): a
+The compiled functions take the records' arrays as separate arguments (`*model, *data`): a
 namedtuple or a structured array crossing from Python into numba costs about 1 us per array to
 type-check, and inside numba a tuple of arrays costs reference counting at every access; flat
 float arrays with named slots keep the step as fast as plain arrays. Nothing outside this module
@@ -41,8 +41,8 @@ from cpg.status import NONFINITE, OK, PSI_DOMAIN
 STIFF = 3  # internal: RK4 declined the step (dt beyond its stability region); never returned to callers
 BOUNDED, UNBOUNDED = 0, 1
 
-# slots of a Model
-ACTIVE, PREVIOUS = 0, 1
+# slots of a Model (and the blend row of scal)
+ACTIVE, PREVIOUS, BLEND = 0, 1, 2
 # params rows
 P_Y_AVG, P_D_Y, P_D_V, P_B, P_K, P_D = range(6)
 P_ROWS = 6
@@ -51,9 +51,8 @@ C_OFFSET, C_COS = 0, 1
 # scal entries
 S_OMEGA, S_GAMMA, S_P, S_KIND, S_HARMONICS = range(5)
 S_SIZE = 5
-# blend entries
+# entries of the blend row
 B_ACTIVE, B_WEIGHT, B_PHASE_OFFSET, B_ELAPSED, B_DURATION = range(5)
-B_SIZE = 5
 # aux entries
 A_V, A_U_MAX, A_FAST = range(3)
 AUX_SIZE = 3
@@ -70,8 +69,7 @@ class Model(NamedTuple):
 
     params: np.ndarray   # (2, P_ROWS, n)
     coef: np.ndarray     # (2, n, 1 + 2M)
-    scal: np.ndarray     # (2, S_SIZE)
-    blend: np.ndarray    # (B_SIZE,)
+    scal: np.ndarray     # (3, S_SIZE): ACTIVE, PREVIOUS, BLEND rows
 
 
 class Data(NamedTuple):
@@ -96,9 +94,8 @@ def pack(model, kind: int, previous: Model | None = None, blend_duration: float 
     n = model.offset.shape[0]
     params = np.zeros((2, P_ROWS, n))
     coef = np.zeros((2, n, 1 + 2 * M))
-    scal = np.zeros((2, S_SIZE))
-    blend = np.zeros(B_SIZE)
-    blend[B_WEIGHT] = 1.0
+    scal = np.zeros((3, S_SIZE))
+    scal[BLEND, B_WEIGHT] = 1.0
     params[ACTIVE, P_Y_AVG], params[ACTIVE, P_D_Y], params[ACTIVE, P_D_V] = model.y_avg, model.d_y, model.d_v
     params[ACTIVE, P_B], params[ACTIVE, P_K], params[ACTIVE, P_D] = model.B, model.K, model.D
     coef[ACTIVE, :, C_OFFSET] = model.offset
@@ -115,9 +112,9 @@ def pack(model, kind: int, previous: Model | None = None, blend_duration: float 
         coef[PREVIOUS, :, C_COS:C_COS + pm] = old[:, C_COS:C_COS + pm]
         coef[PREVIOUS, :, C_COS + M:C_COS + M + pm] = old[:, C_COS + pM:C_COS + pM + pm]
         scal[PREVIOUS] = previous.scal[ACTIVE]
-        blend[B_ACTIVE], blend[B_WEIGHT], blend[B_PHASE_OFFSET] = 1.0, 0.0, phase_offset
-        blend[B_ELAPSED], blend[B_DURATION] = 0.0, blend_duration
-    return Model(params, coef, scal, blend)
+        scal[BLEND, B_ACTIVE], scal[BLEND, B_WEIGHT], scal[BLEND, B_PHASE_OFFSET] = 1.0, 0.0, phase_offset
+        scal[BLEND, B_ELAPSED], scal[BLEND, B_DURATION] = 0.0, blend_duration
+    return Model(params, coef, scal)
 
 
 def make_data(n: int, harmonics: int) -> Data:
@@ -145,7 +142,7 @@ def psi_exponent(model: Model) -> float:
 
 def blend_weight(model: Model) -> float:
     """Weight of the active motion during a blended switch; 1.0 when no blend is active."""
-    return float(model.blend[B_WEIGHT]) if model.blend[B_ACTIVE] else 1.0
+    return float(model.scal[BLEND, B_WEIGHT]) if model.scal[BLEND, B_ACTIVE] else 1.0
 
 
 def set_gamma(model: Model, gamma: float) -> None:
@@ -175,23 +172,23 @@ def smoothstep(u):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def begin_step(blend, dt):
+def begin_step(scal, dt):
     """Set the blend weight for the coming step of dt (evaluated at its midpoint); returns True
     while a blend is active."""
-    if blend[B_ACTIVE] == 0.0:
+    if scal[BLEND, B_ACTIVE] == 0.0:
         return False
-    blend[B_WEIGHT] = smoothstep((blend[B_ELAPSED] + 0.5 * dt) / blend[B_DURATION])
+    scal[BLEND, B_WEIGHT] = smoothstep((scal[BLEND, B_ELAPSED] + 0.5 * dt) / scal[BLEND, B_DURATION])
     return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def end_step(blend, dt):
+def end_step(scal, dt):
     """Account a finished step of dt in the blend; ends the blend when it is complete."""
-    if blend[B_ACTIVE] != 0.0:
-        blend[B_ELAPSED] += dt
-        if blend[B_ELAPSED] >= blend[B_DURATION]:
-            blend[B_ACTIVE] = 0.0
-            blend[B_WEIGHT] = 1.0
+    if scal[BLEND, B_ACTIVE] != 0.0:
+        scal[BLEND, B_ELAPSED] += dt
+        if scal[BLEND, B_ELAPSED] >= scal[BLEND, B_DURATION]:
+            scal[BLEND, B_ACTIVE] = 0.0
+            scal[BLEND, B_WEIGHT] = 1.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -306,24 +303,24 @@ def _rhs_single(x, params, coef, scal, trig, out, aux):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rhs(x, params, coef, scal, blend, trig, out, aux):
+def rhs(x, params, coef, scal, trig, out, aux):
     """dx/dt into `out`, V, max |u| and the fast rate into aux (A_V, A_U_MAX, A_FAST); returns a status.
 
     The fast rate (1/s) is max_j (D_j / B_j) d_v,j / J_s1,j: the damping of s2 near a position limit,
     the stiff mode that explicit RK4 can only follow while dt times it stays below ~2.8.
 
-    During a blended switch (blend[B_ACTIVE] = 1) the right-hand side is w f_new + (1 - w) f_old, both
+    During a blended switch (scal[BLEND, B_ACTIVE] = 1) the right-hand side is w f_new + (1 - w) f_old, both
     evaluated at the same shape state (the old motion at phase phi + its offset), with w rising
     smoothly from 0 to 1: the acceleration reference ddy then changes continuously instead of
     jumping at the switch. V, the psi status and the convergence theory are those of the new motion.
     """
     st = _rhs_single(x, params[ACTIVE], coef[ACTIVE], scal[ACTIVE], trig, out, aux)
-    if st != OK or blend[B_ACTIVE] == 0.0:
+    if st != OK or scal[BLEND, B_ACTIVE] == 0.0:
         return st
     N = x.shape[0]
-    w = blend[B_WEIGHT]
+    w = scal[BLEND, B_WEIGHT]
     xo = x.copy()
-    xo[N - 1] += blend[B_PHASE_OFFSET]
+    xo[N - 1] += scal[BLEND, B_PHASE_OFFSET]
     out_old = np.empty(N)
     aux_old = np.empty(AUX_SIZE)
     st = _rhs_single(xo, params[PREVIOUS], coef[PREVIOUS], scal[PREVIOUS], trig, out_old, aux_old)
@@ -343,9 +340,9 @@ RK4_STABLE = 2.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig):
+def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
     """Evaluate rhs at the candidate xs; if it is OK, make xs the state (and its derivative k)."""
-    st = rhs(xs, params, coef, scal, blend, trig, kn, aux_new)
+    st = rhs(xs, params, coef, scal, trig, kn, aux_new)
     if st != OK:
         return st
     for i in range(x.shape[0]):
@@ -357,7 +354,7 @@ def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, check_stiff=False):
+def rk4_step(x, k, aux, dt, params, coef, scal, trig, work, check_stiff=False):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
     on return. work: (WORK_ROWS, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged.
     With check_stiff, a step beyond RK4's stability region returns STIFF instead."""
@@ -371,7 +368,7 @@ def rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, check_stiff=F
     for i in range(N):
         if not math.isfinite(k[i]):
             # the cached derivative is bad (the state is stuck): re-evaluate to report why
-            st = rhs(x, params, coef, scal, blend, trig, kn, aux_new)
+            st = rhs(x, params, coef, scal, trig, kn, aux_new)
             if st != OK:
                 return st
             for q in range(N):
@@ -379,12 +376,12 @@ def rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, check_stiff=F
             break
     for i in range(N):
         xs[i] = x[i] + 0.5 * dt * k[i]
-    st = rhs(xs, params, coef, scal, blend, trig, k2, aux_new)
+    st = rhs(xs, params, coef, scal, trig, k2, aux_new)
     if st != OK:
         return st
     for i in range(N):
         xs[i] = x[i] + 0.5 * dt * k2[i]
-    st = rhs(xs, params, coef, scal, blend, trig, k3, aux_new)
+    st = rhs(xs, params, coef, scal, trig, k3, aux_new)
     if st != OK:
         return st
     if check_stiff:
@@ -402,14 +399,14 @@ def rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, check_stiff=F
             return STIFF
     for i in range(N):
         xs[i] = x[i] + dt * k3[i]
-    st = rhs(xs, params, coef, scal, blend, trig, k4, aux_new)
+    st = rhs(xs, params, coef, scal, trig, k4, aux_new)
     if st != OK:
         return st
     for i in range(N):
         xs[i] = x[i] + dt / 6.0 * (k[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if not math.isfinite(xs[i]):
             return NONFINITE
-    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig)
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
 #: Most a step may advance the highest harmonic's angle (rad). At 1 ms a 60-harmonic, 2 s gait moves
@@ -422,7 +419,7 @@ MAX_SUBSTEPS = 4000
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac):
+def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
     """One linearly implicit (Rosenbrock) Euler step: solve (I - h J) dx = h f(x), J by differences.
 
     L-stable, so the fast mode of a near-limit state (eigenvalue ~ -(D/B) d_v / J_s1, up to 1e10/s)
@@ -438,7 +435,7 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac
             xs[i] = x[i]
         delta = 1e-7 * max(1.0, abs(x[c]))
         xs[c] = x[c] + delta
-        st = rhs(xs, params, coef, scal, blend, trig, fc, aux_new)
+        st = rhs(xs, params, coef, scal, trig, fc, aux_new)
         if st == PSI_DOMAIN:
             return st
         for i in range(N):
@@ -452,11 +449,11 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac
         xs[i] = x[i] + dx[i]
         if not math.isfinite(xs[i]):
             return NONFINITE
-    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, blend, trig)
+    return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac):
+def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     """One step of dt that survives stiff moments.
 
     Near a position limit J_s1 -> 0 and ds1, ds2 scale like 1/J_s1 (docs/math.md, "What holds in discrete time"): from 1e-9 rad
@@ -471,27 +468,27 @@ def robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, ja
     trying RK4 first, whenever dt times the fast rate (aux[A_FAST]) is beyond RK4's stability region. backup: (BACKUP_ROWS, 2n+1) and
     jac: (2n+1, 2n+1) scratch. Returns a status; on failure x, k, aux are as before the call.
     """
-    blending = begin_step(blend, dt)
+    blending = begin_step(scal, dt)
     if blending:
         # k was evaluated with the previous step's weight: re-evaluate it with this step's
-        st = rhs(x, params, coef, scal, blend, trig, k, aux)
+        st = rhs(x, params, coef, scal, trig, k, aux)
         if st != OK:
             return st
-    st = _robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac)
+    st = _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac)
     if st == OK and blending:
-        end_step(blend, dt)
+        end_step(scal, dt)
     return st
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac):
+def _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     N = x.shape[0]
     # the highest harmonic's angular rate (rad/s of phase) of the motions in use
     wmax = scal[ACTIVE, S_OMEGA] * scal[ACTIVE, S_HARMONICS]
-    if blend[B_ACTIVE] != 0.0 and scal[PREVIOUS, S_OMEGA] * scal[PREVIOUS, S_HARMONICS] > wmax:
+    if scal[BLEND, B_ACTIVE] != 0.0 and scal[PREVIOUS, S_OMEGA] * scal[PREVIOUS, S_HARMONICS] > wmax:
         wmax = scal[PREVIOUS, S_OMEGA] * scal[PREVIOUS, S_HARMONICS]
     if aux[A_FAST] * dt < RK4_STABLE and wmax * abs(k[N - 1]) * dt < MAX_HARMONIC_ADVANCE:
-        st = rk4_step(x, k, aux, dt, params, coef, scal, blend, trig, work, True)
+        st = rk4_step(x, k, aux, dt, params, coef, scal, trig, work, True)
         if st != NONFINITE and st != STIFF:
             return st
     for i in range(N):
@@ -517,12 +514,12 @@ def _robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, j
         st = STIFF
         h_rk = h
         if aux[A_FAST] * min(h, dt * MIN_RK4_FRACTION) < RK4_STABLE:   # else no RK4 fraction can be stable
-            st = rk4_step(x, k, aux, h_rk, params, coef, scal, blend, trig, work, True)
+            st = rk4_step(x, k, aux, h_rk, params, coef, scal, trig, work, True)
             while (st == STIFF or st == NONFINITE) and h_rk > dt * MIN_RK4_FRACTION:
                 h_rk *= 0.5
-                st = rk4_step(x, k, aux, h_rk, params, coef, scal, blend, trig, work, True)
+                st = rk4_step(x, k, aux, h_rk, params, coef, scal, trig, work, True)
         if st == STIFF or st == NONFINITE:
-            st = implicit_euler_step(x, k, aux, h, params, coef, scal, blend, trig, work, jac)
+            st = implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac)
         else:
             h = h_rk
         count += 1
@@ -563,7 +560,7 @@ def outputs(x, k, aux, params, scal, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance(x, k, aux, dt, steps, params, coef, scal, blend, trig, work, backup, jac, sample_every, first_step,
+def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, backup, jac, sample_every, first_step,
             samples, row0):
     """Run up to `steps` RK4 steps. After a step whose global index (first_step + i + 1) is a
     multiple of sample_every, write a row [phase, y, dy, ddy, V] into samples[row], row from row0.
@@ -572,7 +569,7 @@ def advance(x, k, aux, dt, steps, params, coef, scal, blend, trig, work, backup,
     out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
     n = params.shape[2]
     for i in range(steps):
-        st = robust_step(x, k, aux, dt, params, coef, scal, blend, trig, work, backup, jac)
+        st = robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac)
         if st != OK:
             return i, row - row0, st
         if sample_every > 0 and (first_step + i + 1) % sample_every == 0 and row < samples.shape[0]:
@@ -585,8 +582,8 @@ def advance(x, k, aux, dt, steps, params, coef, scal, blend, trig, work, backup,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def step_batch(X, Kd, A, dt, params, coef, scal, blend, trig, work, backup, jac, status):
+def step_batch(X, Kd, A, dt, params, coef, scal, trig, work, backup, jac, status):
     """One step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, AUX_SIZE).
     (No blended switches in a batch: the blend clock would advance once per oscillator.)"""
     for i in range(X.shape[0]):
-        status[i] = robust_step(X[i], Kd[i], A[i], dt, params, coef, scal, blend, trig, work, backup, jac)
+        status[i] = robust_step(X[i], Kd[i], A[i], dt, params, coef, scal, trig, work, backup, jac)

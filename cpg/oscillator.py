@@ -82,6 +82,7 @@ class _Oscillator:
         self._model_k = kernel.pack(model, self._kind, previous, blend, phase_offset)
         if self._data.trig.shape[1] < kernel.harmonics_of(self._model_k):
             self._data = kernel.make_data(self.n, kernel.harmonics_of(self._model_k))
+        self._step_args = (*self._model_k, *self._data)   # what every compiled step takes after dt
         self._motion, self._period = motion, period
         self._refresh()
 
@@ -94,7 +95,7 @@ class _Oscillator:
     # -- stepping ------------------------------------------------------------------------------
     def step(self) -> StepStatus:
         """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
-        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, *self._model_k, *self._data)
+        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, *self._step_args)
         if st == kernel.OK:
             self._steps += 1
             self._out_valid = False
@@ -112,8 +113,8 @@ class _Oscillator:
         """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
         step whose global index is a multiple of sample_every (0: none). Returns (steps done, rows,
         status)."""
-        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), *self._model_k,
-                                        *self._data, int(sample_every), self._steps, samples, int(row0))
+        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), *self._step_args,
+                                        int(sample_every), self._steps, samples, int(row0))
         self._steps += done
         self._out_valid = False
         if st != kernel.OK:
