@@ -383,6 +383,12 @@ class History:
         return {"total": int(total), "offset": offset, "limit": limit,
                 "items": [row_item(row._mapping) for row in rows]}
 
+    @property
+    def engine(self) -> Engine:
+        """The SQLAlchemy engine (other stores of the same database share it:
+        `server.storage.therapy`)."""
+        return self._engine
+
     def status(self) -> tuple[bool, str | None]:
         """(writable, reason when not). Never touches the database."""
         with self._status_lock:
