@@ -1,14 +1,20 @@
 """Property-based fuzzing of every REST operation from the service's own OpenAPI schema
 (schemathesis + hypothesis) against a real server: no 5xx, responses match the schema, and the
-reference never leaves the joint limits whatever the calls did."""
+reference never leaves the joint limits whatever the calls did. Then raw fuzzing: random byte
+strings and random JSON (lone surrogates, NUL, odd types) with random content types and Origins
+posted to every endpoint: never a 5xx, and the history still pages."""
 
 from __future__ import annotations
+
+import json
+import sqlite3
 
 import httpx
 import numpy as np
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import response_schema_conformance, status_code_conformance
 
@@ -77,3 +83,76 @@ def test_the_live_server_serves_the_fuzzed_schema(http):
 def test_after_the_fuzzing_the_loop_is_alive_and_inside_the_limits(http, limits):
     assert http.get("/api/health").json()["loop_alive"]
     assert_inside_limits(http, limits)
+
+
+# ------------------------------------------------------------------ raw bytes and random JSON
+
+#: every path and method the service serves (from its schema), plus unknown ones
+ENDPOINTS = sorted({(method.upper(), path) for path, ops in schema.raw_schema["paths"].items()
+                    for method in ops} | {("POST", "/api/nothing"), ("PATCH", "/api/command")})
+
+_chars = st.one_of(st.characters(), st.characters(categories=["Cs"]), st.sampled_from("\x00\"\\"))
+# (st.text would drop the lone surrogates: a list of characters joined keeps them)
+_text = st.lists(_chars, max_size=30).map("".join)
+_keys = st.one_of(st.sampled_from(["motion", "period", "gamma", "entries", "t"]), _text)
+_scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), _text,
+                     st.sampled_from(["horizontal_circle", "centre", ""]))
+_json = st.recursive(_scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(_keys, inner, max_size=4)), max_leaves=12)
+
+
+def _encode(value: object) -> bytes:
+    """JSON text as a careless or hostile client may send it: NaN allowed, lone surrogates
+    either escaped (\\udXXX) or raw (not UTF-8)."""
+    text = json.dumps(value, ensure_ascii=True)
+    return text.encode("utf-8", "surrogatepass")
+
+
+#: motion names: half odd text (lone surrogates, NUL, quotes), half real names
+_names = st.one_of(_text, st.sampled_from(["horizontal_circle", "centre", ""]))
+_entry = st.fixed_dictionaries({}, optional={"t": _scalars, "motion": _names, "period": _scalars})
+#: bodies shaped like the API's own, with odd values: the likeliest to get past the parser
+_api_shaped = st.fixed_dictionaries({}, optional={
+    "motion": _names, "period": _scalars, "gamma": _scalars,
+    "entries": st.one_of(st.lists(_entry, max_size=3), _scalars)})
+_bodies = st.one_of(st.binary(max_size=600), _json.map(_encode), _api_shaped.map(_encode),
+                    _api_shaped.map(lambda v: json.dumps(v, ensure_ascii=False).encode("utf-8", "surrogatepass")))
+_json_type = "application/json"
+_content_types = st.one_of(st.just(_json_type), st.sampled_from([
+    None, "application/json; charset=utf-8", "text/plain", "application/x-www-form-urlencoded",
+    "multipart/form-data; boundary=x", "application/merge-patch+json",
+    "application/json; charset=utf-16", "*/*", ""]))
+_origins = st.one_of(st.none(), st.sampled_from(["same", "http://evil.example", "null", ""]))
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS, ids=[f"{m} {p}" for m, p in ENDPOINTS])
+@given(body=_bodies, content_type=_content_types, origin=_origins)
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+def test_random_bytes_and_json_to_every_endpoint_are_never_a_5xx(fuzz_server, endpoint, body,
+                                                                 content_type, origin):
+    method, path = endpoint
+    headers = {}
+    if content_type is not None:
+        headers["content-type"] = content_type
+    if origin is not None:
+        headers["origin"] = fuzz_server.base_url if origin == "same" else origin
+    path = path.replace("{", "").replace("}", "")
+    r = httpx.request(method, fuzz_server.base_url + path, content=body, headers=headers,
+                      timeout=10.0)
+    assert r.status_code < 500, (method, path, body[:200], headers, r.status_code, r.text[:300])
+    if r.headers.get("content-type", "").startswith("application/json"):
+        r.json()
+
+
+def test_after_the_raw_fuzzing_the_history_pages_and_the_database_is_sound(http, fuzz_server):
+    total, offset = None, 0
+    while total is None or offset < min(total, 5000):
+        r = http.get("/api/history", params={"limit": 500, "offset": offset})
+        assert r.status_code == 200, r.text[:300]
+        total = r.json()["total"]
+        json.dumps(r.json()).encode("utf-8")
+        offset += 500
+    assert total > 0
+    with sqlite3.connect(f"file:{fuzz_server.settings.history_path}?mode=ro", uri=True) as db:
+        assert db.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
