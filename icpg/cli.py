@@ -4,8 +4,8 @@ Each subcommand lives with the package it belongs to and is imported only when i
 `icpg simulate` never pays for importing the server, viser or Pinocchio.
 
     icpg simulate SCENARIO.json -o OUT.csv     -> cpg.cli
-    icpg motions build [--robot iiwa|biped]    -> motions.cli
-    icpg scenario rehab|biped|biped-modes -o DIR -> experiments.cli
+    icpg motions build [--robot iiwa|panda]    -> motions.cli
+    icpg scenario rehab|biped|biped-modes|biped-gaits -> experiments.cli
     icpg serve [--host H] [--port P] ...       -> server.cli
     icpg db status|upgrade|export|import|backup -> server.storage.cli
 """
