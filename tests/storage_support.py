@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import os
 import pwd
-import subprocess
-import sys
 import tempfile
 import uuid
 from dataclasses import dataclass, field
@@ -54,13 +52,6 @@ def child_env(**extra: str) -> dict[str, str]:
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.update(extra)
     return env
-
-
-def run_python(code: str, *, env: dict[str, str] | None = None, user: str | None = None,
-               timeout: float = 60.0) -> subprocess.CompletedProcess:
-    """Run `python -c code` from the repository (as `user` when given); returns the result."""
-    return subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env or child_env(),
-                          capture_output=True, text=True, timeout=timeout, user=user)
 
 
 def unprivileged_user() -> str | None:
