@@ -57,7 +57,8 @@ class Settings(BaseSettings):
     converged_threshold: float = Field(
         1e-4, gt=0, description="`converged` is true when the Lyapunov value is below this")
     token: str | None = Field(
-        None, description="when set, state-changing calls need `Authorization: Bearer <token>`")
+        None, description="when set, state-changing calls and reading the history and the "
+                          "recording need `Authorization: Bearer <token>`; empty is an error")
     cors_origins: list[str] = Field(
         default_factory=list, description="origins allowed by CORS (JSON list); empty = CORS off")
     history_path: Path | None = Field(
@@ -119,8 +120,8 @@ class Settings(BaseSettings):
     allowed_hosts: list[str] = Field(
         default_factory=list,
         description="host names the API answers to besides loopback names and the bound address "
-                    "(JSON list; `*.example.org` for subdomains, `*` for any); other Host "
-                    "headers get 400 (against DNS rebinding)")
+                    "(`*.example.org` for subdomains, `*` for any); other Host headers get 400 "
+                    "(against DNS rebinding)")
     max_connections: int = Field(
         1000, ge=1, description="most connections at once (HTTP and websocket): the one idle "
                                 "longest is closed to admit a new one, else the new one gets 503")
