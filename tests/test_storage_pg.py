@@ -6,8 +6,11 @@ from __future__ import annotations
 import threading
 import time
 
+from sqlalchemy import insert, select
+
 from server.config import Settings
 from server.storage import Event, History, StorageError
+from server.storage.models import PatientRow, TherapySessionRow
 from tests.pg_support import pg_cluster  # noqa: F401 - the session fixture
 
 
@@ -76,6 +79,13 @@ def test_a_station_file_moves_into_the_clinic_database(pg_cluster, tmp_path, cap
         local.record(Event(kind="command", accepted=i % 2 == 0, client="c", message=f"m{i}",
                            request={"i": i, "text": "Ärztin ✓"}, status_code=200 if i % 2 == 0 else 422))
     local.record_refusal(Event(kind="auth", accepted=False, client="x", status_code=401))
+    with local._engine.begin() as conn:        # a patient and a session that refers to it
+        patient = conn.execute(insert(PatientRow).values(
+            station="robot-3", code="P-0042", notes="", limits="{}", last_exercise="",
+            created=1.0, updated=1.0)).inserted_primary_key[0]
+        conn.execute(insert(TherapySessionRow).values(
+            patient_id=patient, station="robot-3", state="finished", started=2.0, ended=3.0,
+            limits="{}", recording="", rows=0, lost=0))
     local.close()
     export = tmp_path / "station.json"
     assert main(["--history", str(sqlite_path), "export", "-o", str(export)]) == 0
@@ -90,6 +100,10 @@ def test_a_station_file_moves_into_the_clinic_database(pg_cluster, tmp_path, cap
         assert [i["message"] for i in page["items"][1:4]] == ["m29", "m28", "m27"]
         assert page["items"][-1]["request"] == {"i": 0, "text": "Ärztin ✓"}
         assert clinic.page(accepted=False, limit=100)["total"] == 16
+        with clinic._engine.connect() as conn:
+            joined = conn.execute(select(PatientRow.code, TherapySessionRow.state).join(
+                TherapySessionRow, TherapySessionRow.patient_id == PatientRow.id)).all()
+        assert [tuple(r) for r in joined] == [("P-0042", "finished")]
     finally:
         clinic.close()
 

@@ -325,13 +325,19 @@ def test_icpg_db_upgrade_status_export_backup(tmp_path, icpg_db):
     assert done.returncode == 0, done.stderr
     data = json.loads(out.read_text(encoding="utf-8"))
     assert data["revision"] == head_revision()
-    assert set(data["tables"]) == {"alembic_version", "events", "refusal_windows"}
+    conn = sqlite3.connect(path)
+    try:
+        every = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                            "AND name NOT LIKE 'sqlite_%'")}
+    finally:
+        conn.close()
+    assert {"alembic_version", "events", "refusal_windows"} <= every
+    assert set(data["tables"]) == every                       # every table of the database
     assert len(data["tables"]["events"]) == 26
     assert {r["station"] for r in data["tables"]["events"]} == {"robot-1"}
     done = run("db", "--history", str(path), "export", "-f", "csv", "-o", str(tmp_path / "csv"))
     assert done.returncode == 0, done.stderr
-    assert sorted(p.name for p in (tmp_path / "csv").iterdir()) == \
-        ["alembic_version.csv", "events.csv", "refusal_windows.csv"]
+    assert sorted(p.name for p in (tmp_path / "csv").iterdir()) == sorted(f"{t}.csv" for t in every)
     assert len((tmp_path / "csv" / "events.csv").read_text(encoding="utf-8").splitlines()) >= 27
     done = run("db", "--history", str(path), "backup", str(tmp_path / "copy.sqlite3"))
     assert done.returncode == 0 and len(_legacy_rows(tmp_path / "copy.sqlite3")) == 26

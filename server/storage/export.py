@@ -5,8 +5,9 @@ JSON: one object `{"format": "icpg-export", "revision": "<alembic revision>", "e
 values as stored (the JSON columns of `events` stay JSON text).
 CSV: one `<table>.csv` per table in a folder, a header row of column names.
 
-`import_json` adds the rows of an export to a database at the same revision (new ids, same
-order): it restores an export, or moves a station's SQLite history into a clinic's PostgreSQL.
+`import_json` adds the rows of an export to a database at the same revision (every table of
+the schema, new ids, same order, references remapped): it restores an export, or moves a
+station's SQLite database into a clinic's PostgreSQL.
 """
 
 from __future__ import annotations
@@ -22,10 +23,6 @@ from sqlalchemy import Connection, Engine, MetaData, insert, select
 
 from server.storage import migrate
 from server.storage.models import Base
-
-#: tables `import_json` fills, in this order (alembic_version is the target's own)
-IMPORTABLE = ("events", "refusal_windows")
-
 
 def _tables(conn: Connection) -> MetaData:
     meta = MetaData()
@@ -80,8 +77,10 @@ def export_csv(engine: Engine, folder: Path) -> dict[str, int]:
 
 
 def import_json(engine: Engine, source: IO[str], *, batch: int = 1000) -> dict[str, int]:
-    """Add the rows of a JSON export (same revision as the database) to it; returns
-    {table: rows added}. Raises ValueError for a file that is not an export of this revision."""
+    """Add the rows of a JSON export (same revision as the database) to it, every table of the
+    schema in foreign-key order; rows get new ids and references to them follow. Returns
+    {table: rows added}. Raises ValueError for a file that is not an export of this revision
+    (sqlalchemy's IntegrityError when a row clashes with one already there, e.g. a patient code)."""
     data = json.load(source)
     if not isinstance(data, dict) or data.get("format") != "icpg-export":
         raise ValueError("not an icpg export (no \"format\": \"icpg-export\")")
@@ -91,13 +90,32 @@ def import_json(engine: Engine, source: IO[str], *, batch: int = 1000) -> dict[s
                          f"database is at {head!r}: upgrade the exported database first "
                          f"(`icpg db upgrade`), then export it again")
     tables = data.get("tables") or {}
+    ordered = Base.metadata.sorted_tables
+    referenced = {fk.column.table.name for table in ordered for fk in table.foreign_keys}
+    new_ids: dict[str, dict[Any, Any]] = {name: {} for name in referenced}
     counts: dict[str, int] = {}
     with engine.begin() as conn:
-        for name in IMPORTABLE:
-            table = Base.metadata.tables[name]
+        for table in ordered:
             columns = {c.name for c in table.columns} - {"id"}
-            rows = [{k: v for k, v in row.items() if k in columns} for row in tables.get(name, [])]
-            for start in range(0, len(rows), batch):
-                conn.execute(insert(table), rows[start:start + batch])
-            counts[name] = len(rows)
+            refs = {fk.parent.name: fk.column.table.name for fk in table.foreign_keys}
+            pending: list[tuple[Any, dict[str, Any]]] = []
+            for row in tables.get(table.name, []):
+                values = {k: v for k, v in row.items() if k in columns}
+                for column, target in refs.items():
+                    if values.get(column) is not None:
+                        try:
+                            values[column] = new_ids[target][values[column]]
+                        except KeyError:
+                            raise ValueError(f"{table.name} row {row.get('id')} refers to "
+                                             f"{target} {values[column]}, which the export "
+                                             f"does not hold") from None
+                pending.append((row.get("id"), values))
+            if table.name in referenced:          # one by one: the new ids are needed
+                for old_id, values in pending:
+                    new_ids[table.name][old_id] = conn.execute(
+                        insert(table).values(**values)).inserted_primary_key[0]
+            else:
+                for start in range(0, len(pending), batch):
+                    conn.execute(insert(table), [v for _, v in pending[start:start + batch]])
+            counts[table.name] = len(pending)
     return counts
