@@ -120,23 +120,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"icpg serve: cannot listen on {settings.host}:{settings.port}: {exc}", file=sys.stderr)
         controller.stop()
         return 2
+    # the runtime process imports and warms up (seconds) while the console starts
+    controller.launch()
     # uvicorn re-raises the signal it caught once it has shut down; these handlers make that
     # re-raise harmless so the cleanup below runs (runtime stopped, history closed)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: log.info("signal %d: shutting down", signum))
-    try:
-        controller.start()
-    except Exception as exc:  # noqa: BLE001
-        print(f"icpg serve: the runtime process did not start: {exc}", file=sys.stderr)
-        sock.close()
-        controller.stop()
-        return 2
     try:
         console = _start_console(controller, settings)
     except Exception as exc:  # noqa: BLE001
         print(f"icpg serve: the console could not start: {exc}; fix it, or serve the API "
               "alone with --no-console", file=sys.stderr)
         sock.close()
+        controller.stop()
+        return 2
+    try:
+        controller.start()
+    except Exception as exc:  # noqa: BLE001
+        print(f"icpg serve: the runtime process did not start: {exc}", file=sys.stderr)
+        sock.close()
+        if console is not None:
+            console.stop()
         controller.stop()
         return 2
     # everything built so far lives until shutdown: out of the cyclic collector's reach

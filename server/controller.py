@@ -121,29 +121,39 @@ class Controller:
         self._stopped = False
 
     # ================================================================ lifecycle
-    def start(self) -> None:
-        """Start the event thread and the runtime process (returns once it publishes frames)."""
-        if self._started:
+    def launch(self) -> None:
+        """Spawn the runtime process and return at once: it imports and warms up (a few
+        seconds) while the caller starts the rest (the console, the web server). Idempotent."""
+        if self._supervisor is not None:
             return
-        self._started = True
-        self._event_thread = threading.Thread(target=self._dispatch_events, name="icpg-events",
-                                              daemon=True)
-        self._event_thread.start()
         supervisor = RuntimeSupervisor(self.settings, self._names, self.limits.n,
                                        on_event=self._on_runtime_event, on_death=self._on_death)
         self._supervisor = supervisor
         self._reader = FrameReader(supervisor.shared, self._names)
         self.recording = SharedRecording(supervisor.shared, list(self.robot.joint_names),
                                          self._names, self.settings.record_rate)
+        supervisor.launch(self._initial)
+
+    def start(self) -> None:
+        """Start the event thread and the runtime process (launched now unless `launch()` was
+        called); returns once the runtime publishes frames."""
+        if self._started:
+            return
+        self._started = True
+        self._event_thread = threading.Thread(target=self._dispatch_events, name="icpg-events",
+                                              daemon=True)
+        self._event_thread.start()
         try:
-            supervisor.start(self._initial)
+            self.launch()
+            self._supervisor.wait_ready()
         except Exception:
-            supervisor.stop()
+            if self._supervisor is not None:
+                self._supervisor.stop()
             raise
         self._record_quietly(Event(
             kind="start", accepted=True, client="server",
             message=f"service started: robot {self.robot.name}, {self.settings.loop_rate:g} Hz, "
-                    f"runtime process {supervisor.pid}", new=self._setpoint().model_dump()))
+                    f"runtime process {self._supervisor.pid}", new=self._setpoint().model_dump()))
 
     def stop(self) -> None:
         """Stop the runtime, record the stop, stop the event thread, close the history."""

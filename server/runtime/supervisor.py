@@ -86,6 +86,7 @@ class RuntimeSupervisor:
         self.deaths = 0
         self.last_exit: int | None = None
         self.died_at: float | None = None      # time.monotonic() of the last death
+        self._launched_at = 0.0
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -100,6 +101,12 @@ class RuntimeSupervisor:
     def start(self, initial: InitialState) -> None:
         """Spawn a runtime from `initial` and wait until it runs (raises RuntimeError when it
         exits or does not get ready within `runtime_start_timeout_s`)."""
+        self.launch(initial)
+        self.wait_ready()
+
+    def launch(self, initial: InitialState) -> None:
+        """Spawn a runtime from `initial` and return at once (the process imports and warms up
+        for a few seconds: do other start-up work meanwhile, then `wait_ready()`)."""
         with self._state_lock:
             if self._stopping:
                 raise RuntimeUnavailable("the service is stopping")
@@ -116,9 +123,15 @@ class RuntimeSupervisor:
             process.start()
             child_conn.close()
             self._process, self._conn = process, parent_conn
+            self._launched_at = time.monotonic()
             threading.Thread(target=self._read, args=(parent_conn, process), daemon=True,
                              name=f"icpg-runtime-reader-{self.generation}").start()
-        deadline = time.monotonic() + self.settings.runtime_start_timeout_s
+
+    def wait_ready(self) -> None:
+        """Wait until the launched runtime publishes frames (RuntimeError when it exits first or
+        takes longer than `runtime_start_timeout_s`), then watch it."""
+        process = self._process
+        deadline = self._launched_at + self.settings.runtime_start_timeout_s
         while not self._ready.wait(0.05):
             if not process.is_alive():
                 raise RuntimeError(f"the runtime process exited with code {process.exitcode} "
