@@ -245,12 +245,13 @@ def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint
         ctl.set_limits(lower.tolist(), upper.tolist(), (0.5 * robot.max_velocity).tolist(),
                        client="test")
         state = ctl.state()
-        assert state.held and state.limits_id == 1
+        assert state.held and (state.limits_pending or state.limits_id == 1)
         if state.limits_pending:                          # moving inside: motions wait
             with pytest.raises(CommandError) as err:
                 ctl.command(periodic(ctl)[0], client="test")
             assert err.value.status_code == 409
         assert wait_until(lambda: not ctl.state().limits_pending, 20)
+        assert ctl.state().limits_id == 1
         # the library circles leave this narrow band: refused, naming the joint and the value
         with pytest.raises(CommandError) as err:
             ctl.command(periodic(ctl)[0], client="test")
