@@ -13,12 +13,13 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.controller import CommandError, Controller
-from server.routes import commands, schemas, status
+from server.routes import commands, schemas, status, therapy
 from server.routes.deps import client_id, kind_of_path, require_token
 from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, ConnectionLimits,
                              HeaderGuard, HostGuard, OriginGuard, RefusalRecorder, SafeJSONResponse,
                              capped_protocol, connection_cap, install_flood_filters,
                              safe_jsonable, safe_text, served_hosts)
+from server.therapy.service import install as install_therapy
 from server.ws import FrameEncoder
 from server.ws import router as ws_router
 
@@ -132,6 +133,8 @@ def create_app(controller: Controller) -> FastAPI:
     app.include_router(status.router, responses=_GUARD_READ)
     app.include_router(commands.router, responses=_GUARD_WRITE)
     app.include_router(commands.read_router, responses=_GUARD_READ)
+    app.include_router(therapy.router, responses=_GUARD_WRITE)
+    install_therapy(app, controller)      # its service starts and stops with the lifespan
     app.include_router(ws_router)
     return app
 

@@ -1,0 +1,272 @@
+"""Therapy: patients, live-designed exercises, sessions and their reports (`server.therapy.service`).
+
+Every call here needs the bearer token when ICPG_TOKEN is set, reads included: they show
+patient data. Patients are pseudonymous (a code and free notes); their limits are per joint in
+rad and rad/s, inside the robot's (GET /api/robot).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Path, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from server.routes import schemas
+from server.routes.deps import AuthDep, ClientDep
+from server.therapy.service import TherapyService
+from server.validation import CommandError
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": schemas.Error, "description": "missing or wrong bearer token"},
+    404: {"model": schemas.Error, "description": "no such patient, session or file"},
+    409: {"model": schemas.Error, "description": "conflicts with the current state (a session "
+                                                 "runs, a name or code is taken)"},
+    422: {"model": schemas.Error, "description": "invalid value (names the field; an exercise "
+                                                 "refusal names the point, the joint and the limit)"},
+    503: {"model": schemas.Error, "description": "the runtime, the database or the build worker "
+                                                 "is unavailable; nothing was changed"},
+}
+
+router = APIRouter(prefix="/api", tags=["therapy"], dependencies=[AuthDep], responses=_ERRORS)
+
+Id = Annotated[int, Path(ge=1, le=2**62, description="id")]
+FigureName = Annotated[str, Path(max_length=200, description="a PNG file of the page")]
+Joints = Annotated[list[schemas.FiniteFloat], Field(min_length=1, max_length=64)]
+_HTML = {"content": {"text/html": {}}}
+_PNG = {"content": {"image/png": {}}}
+
+
+def get_service(request: Request) -> TherapyService:
+    service = getattr(request.app.state, "therapy", None)
+    if service is None or not service.started:
+        raise CommandError(503, "the therapy service has not started", {"therapy": "down"})
+    return service
+
+
+ServiceDep = Annotated[TherapyService, Depends(get_service)]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Limits(_Body):
+    """A patient's range of motion: per joint, rad (lower < upper, inside the robot's) and the
+    speed limit, rad/s (at most the robot's)."""
+
+    lower: Joints
+    upper: Joints
+    max_velocity: Joints
+
+
+Code = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+                            description="pseudonymous code (letters, digits, _ . -), unique")]
+Notes = Annotated[str, Field(max_length=4000, description="free notes (no personal data)")]
+
+
+class PatientCreate(_Body):
+    code: Code
+    notes: Notes = ""
+    limits: Limits
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "code": "P-0042", "notes": "left shoulder, week 3",
+        "limits": {"lower": [-0.2, 0.3, -0.1, -1.7, -0.1, 0.9, -0.2],
+                   "upper": [0.2, 0.9, 0.1, -0.8, 0.1, 1.5, 0.2],
+                   "max_velocity": [0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35]}}]})
+
+
+class PatientUpdate(_Body):
+    """What to change (fields left out stay as they are)."""
+
+    code: Code | None = None
+    notes: Notes | None = None
+    limits: Limits | None = None
+
+
+class SessionCreate(_Body):
+    patient: Annotated[int, Field(strict=True, ge=1, le=2**62, description="patient id")]
+
+
+# ---------------------------------------------------------------------- patients
+@router.get("/patients")
+def list_patients(service: ServiceDep) -> list[dict]:
+    """Every patient: id, code, notes, limits, last exercise parameters, saved exercises, and
+    `session` (the id of their running session, or null)."""
+    return service.list_patients()
+
+
+@router.post("/patients", status_code=201)
+def create_patient(body: PatientCreate, service: ServiceDep, client: ClientDep) -> dict:
+    """A new patient (201 with its `id`); 422 naming the field (a limit outside the robot's
+    names the joint); 409 when the code is taken."""
+    return service.create_patient(body.code, body.notes, body.limits, client=client)
+
+
+@router.get("/patients/{patient_id}")
+def get_patient(patient_id: Id, service: ServiceDep) -> dict:
+    return service.get_patient(patient_id)
+
+
+@router.put("/patients/{patient_id}")
+def update_patient(patient_id: Id, body: PatientUpdate, service: ServiceDep,
+                   client: ClientDep) -> dict:
+    """Change the code, notes and/or limits; new limits of a patient whose session runs apply
+    at once (the arm moves inside them first)."""
+    return service.update_patient(patient_id, code=body.code, notes=body.notes,
+                                  limits=body.limits, client=client)
+
+
+@router.delete("/patients/{patient_id}")
+def delete_patient(patient_id: Id, service: ServiceDep, client: ClientDep) -> dict:
+    """Delete the patient with their saved exercises, sessions and reports (409 while their
+    session runs)."""
+    return service.delete_patient(patient_id, client=client)
+
+
+@router.get("/patients/{patient_id}/exercises")
+def patient_exercises(patient_id: Id, service: ServiceDep) -> list[dict]:
+    """The exercises saved to the patient: the form they were built from (`spec`), the
+    designed path (`path`, [[x, y, z], ...] m, for a preview), T_min (s), the fit error (mm),
+    and whether they are playable now (they are added again when a session starts)."""
+    return service.patient_exercises(patient_id)
+
+
+@router.get("/patients/{patient_id}/report", response_class=HTMLResponse, responses={200: _HTML})
+def patient_report(patient_id: Id, service: ServiceDep,
+                   inline: Annotated[bool, Query(description="embed the figure in the page")] = False
+                   ) -> HTMLResponse:
+    """The patient's page: the trend over their reported sessions, one panel per measure, and
+    a table linking each session's report."""
+    return HTMLResponse(service.patient_report(patient_id, inline=inline))
+
+
+@router.get("/patients/{patient_id}/figures/{name}", response_class=FileResponse,
+            responses={200: _PNG})
+def patient_figure(patient_id: Id, name: FigureName, service: ServiceDep) -> FileResponse:
+    return FileResponse(service.patient_figure(patient_id, name), media_type="image/png")
+
+
+# ---------------------------------------------------------------------- exercises
+def _invalid(errors: list[dict[str, Any]]) -> RequestValidationError:
+    return RequestValidationError(errors)
+
+
+def _spec_errors(exc: ValidationError) -> list[dict[str, Any]]:
+    out = []
+    for err in exc.errors():
+        loc = list(err.get("loc", ()))
+        if loc and loc[0] in ("circle", "line", "figure_eight"):
+            loc = loc[1:]                 # the union's tag: the field is what follows
+        item = {"type": err.get("type"), "loc": ["body", *loc], "msg": err.get("msg", "")}
+        if "input" in err:
+            item["input"] = err["input"]
+        out.append(item)
+    return out
+
+
+@router.post("/exercises", status_code=201)
+def build_exercise(service: ServiceDep, client: ClientDep,
+                   body: Annotated[dict[str, Any], Body(
+                       description="{\"patient\": id, \"name\", \"shape\": circle | line | "
+                                   "figure_eight, \"radius\" (m, circle), \"length\" and "
+                                   "\"direction\" (line), \"size\" (m, figure_eight), \"centre\" "
+                                   "[x, y, z] (m), \"plane\": horizontal | vertical | tilted, "
+                                   "\"tilt_deg\" (tilted), \"period\" (s), optional \"samples\", "
+                                   "\"tolerance_mm\", \"max_harmonics\"}",
+                       examples=[{"patient": 1, "name": "circle_7cm", "shape": "circle",
+                                  "radius": 0.07, "centre": [0.6, 0.0, 0.5], "plane": "tilted",
+                                  "tilt_deg": 30, "period": 8}])]) -> dict:
+    """Build an exercise against the patient's limits (in the build worker), add it to
+    /api/motions (POST /api/command plays it) and save it to the patient. 201: {name, t_min (s,
+    the patient's), fit_error_mm, path ([[x, y, z], ...] m, the preview), description, ...};
+    422 naming the field, or (refused) the point, the joint and the limit; 409: name taken."""
+    data = dict(body)
+    patient = data.pop("patient", None)
+    if patient is None:
+        raise _invalid([{"type": "missing", "loc": ["body", "patient"],
+                         "msg": "Field required: the patient's id"}])
+    if isinstance(patient, bool) or not isinstance(patient, int) or not 1 <= patient <= 2**62:
+        raise _invalid([{"type": "int_type", "loc": ["body", "patient"],
+                         "msg": "must be a patient id (an integer >= 1)", "input": patient}])
+    from motions.exercises import parse_exercise
+
+    try:
+        spec = parse_exercise(data)
+    except ValidationError as exc:
+        raise _invalid(_spec_errors(exc)) from None
+    return service.build_exercise(patient, spec, data, client=client)
+
+
+# ---------------------------------------------------------------------- sessions
+@router.get("/sessions")
+def list_sessions(service: ServiceDep,
+                  patient: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[dict]:
+    """Sessions, oldest first (one patient's with ?patient=id)."""
+    return service.list_sessions(patient)
+
+
+@router.post("/sessions", status_code=201)
+def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -> dict:
+    """Start a session for the patient (201 with its `id`): the patient's limits become the
+    bounds (the arm moves inside them first), their saved exercises are added to the motions,
+    and the reference and the measured arm are recorded (ICPG_RECORD_RATE Hz). One session at a
+    time (409)."""
+    return service.start_session(body.patient, client=client)
+
+
+@router.get("/sessions/{session_id}")
+def get_session(session_id: Id, service: ServiceDep) -> dict:
+    """The session: state (running, reporting, reported, failed), times, limits, samples
+    recorded, and once reported its summary and per-exercise measures."""
+    return service.get_session(session_id)
+
+
+@router.post("/sessions/{session_id}/end")
+def end_session(session_id: Id, service: ServiceDep, client: ClientDep) -> dict:
+    """End the running session: the robot's limits again, the recording closed, the report
+    made in the background (GET /api/sessions/{id} says when: state `reported`)."""
+    return service.end_session(session_id, client=client)
+
+
+@router.get("/sessions/{session_id}/report", response_class=HTMLResponse,
+            responses={200: _HTML, 202: {"description": "being made: a page that reloads itself",
+                                         **_HTML}})
+def session_report(session_id: Id, service: ServiceDep,
+                   inline: Annotated[bool, Query(description="embed the figures in the page")] = False
+                   ) -> HTMLResponse:
+    """The session's report: per exercise the duration, repetitions, range of motion against
+    the patient's limits, path error, peak speed and smoothness (SPARC), with PNG figures
+    (`figures/<file>`, relative to this page) and a link to the recording."""
+    status, page = service.report_html(session_id, inline=inline)
+    return HTMLResponse(page, status_code=status)
+
+
+@router.get("/sessions/{session_id}/figures/{name}", response_class=FileResponse,
+            responses={200: _PNG})
+def session_figure(session_id: Id, name: FigureName, service: ServiceDep) -> FileResponse:
+    return FileResponse(service.session_figure(session_id, name), media_type="image/png")
+
+
+@router.get("/sessions/{session_id}/recording.csv", response_class=StreamingResponse,
+            responses={200: {"content": {"text/csv": {}}}})
+def session_recording(session_id: Id, service: ServiceDep) -> StreamingResponse:
+    """The session's recording (t, phase, motion, period, q, dq, ddq, ee, mq, mdq per sample at
+    ICPG_RECORD_RATE Hz), as far as it is written (a running session's grows)."""
+    path, size = service.recording_file(session_id)
+
+    def chunks():
+        left = size
+        with open(path, "rb") as fh:
+            while left > 0:
+                data = fh.read(min(left, 1 << 20))
+                if not data:
+                    return
+                left -= len(data)
+                yield data
+
+    return StreamingResponse(chunks(), media_type="text/csv", headers={
+        "Content-Disposition": f'attachment; filename="session-{session_id}.csv"'})

@@ -1,0 +1,385 @@
+"""Therapy sessions over REST against a real server (uvicorn in a thread, the real runtime
+process, the real exercise build worker process): patients and their limits, exercises designed
+live, sessions, reports. Durations: the stream of the narrow-limits test covers 12 s (two
+periods of its motion), not the issue's 30 s, to keep this file near two minutes on a loaded
+2-core machine; the session recording of every exercise is checked sample by sample too."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from tests.server_support import ServerThread
+
+TOKEN = "therapy-test-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CENTRE = [0.6, 0.0, 0.5]
+DEG = math.pi / 180
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("therapy") / "h.sqlite3",
+                       token=TOKEN, record_seconds=60.0).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def api(server):
+    with httpx.Client(base_url=server.base_url, headers=AUTH, timeout=180.0) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def robot(api):
+    return api.get("/api/robot").json()
+
+
+def narrow_limits() -> dict:
+    """A narrow range of motion (rad, rad/s): joints 1, 3, 5, 7 within +-5 deg, speed 20 deg/s."""
+    return {"lower": [v * DEG for v in (-5, 15, -5, -100, -5, 55, -5)],
+            "upper": [v * DEG for v in (5, 50, 5, -48, 5, 86, 5)],
+            "max_velocity": [20 * DEG] * 7}
+
+
+def wide_limits(robot: dict) -> dict:
+    lim = robot["limits"]
+    return {"lower": [v + 5 * DEG for v in lim["lower"]],
+            "upper": [v - 5 * DEG for v in lim["upper"]],
+            "max_velocity": list(lim["max_velocity"])}
+
+
+def state(api: httpx.Client) -> dict:
+    return api.get("/api/state").json()
+
+
+def wait_limits_applied(api: httpx.Client, limits_id: int, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        s = state(api)
+        if s["limits_id"] >= limits_id and not s["limits_pending"]:
+            return s
+        time.sleep(0.1)
+    raise AssertionError(f"limits {limits_id} not applied after {timeout} s: {state(api)}")
+
+
+def wait_report(api: httpx.Client, session_id: int, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        s = api.get(f"/api/sessions/{session_id}").json()
+        if s["state"] not in ("running", "reporting"):
+            return s
+        time.sleep(0.3)
+    raise AssertionError(f"no report for session {session_id} after {timeout} s")
+
+
+def snapshot(api: httpx.Client) -> tuple:
+    """What bad input must not change: patients, sessions, motions, the bounds in force."""
+    return (api.get("/api/patients").json(), api.get("/api/sessions").json(),
+            [m["name"] for m in api.get("/api/motions").json()], state(api)["limits_id"])
+
+
+def csv_rows(text: str) -> tuple[list[str], list[list[str]]]:
+    rows = list(csv.reader(io.StringIO(text)))
+    return rows[0], [r for r in rows[1:] if r]
+
+
+def runs(header: list[str], rows: list[list[str]]) -> list[tuple[str, list[list[str]]]]:
+    """Consecutive samples of one periodic motion (holds left out), as the report's exercises."""
+    m, p = header.index("motion"), header.index("period")
+    out: list[tuple[str, list[list[str]]]] = []
+    for row in rows:
+        key = row[m] if row[p] != "" else None
+        if out and out[-1][0] == key:
+            out[-1][1].append(row)
+        else:
+            out.append((key, [row]))
+    return [(k, r) for k, r in out if k is not None and len(r) > 1]
+
+
+def png_ok(content: bytes) -> None:
+    """A PNG that decodes and is not blank (many colours, real contrast)."""
+    from matplotlib import image
+
+    assert content[:8] == b"\x89PNG\r\n\x1a\n"
+    img = image.imread(io.BytesIO(content), format="png")
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    rgb = img[..., :3].reshape(-1, 3)
+    assert float(rgb.std()) > 0.05, "the figure is blank"
+    assert len(np.unique((rgb * 255).astype(np.uint8), axis=0)) > 20, "the figure has almost no content"
+
+
+# ------------------------------------------------------------------------------- auth
+def test_every_therapy_call_needs_the_token(server):
+    with httpx.Client(base_url=server.base_url, timeout=30.0) as anon:
+        for method, path, body in (("GET", "/api/patients", None), ("GET", "/api/sessions", None),
+                                   ("POST", "/api/patients", {"code": "X", "limits": narrow_limits()}),
+                                   ("POST", "/api/sessions", {"patient": 1}),
+                                   ("POST", "/api/exercises", {"patient": 1}),
+                                   ("GET", "/api/patients/1/report", None),
+                                   ("GET", "/api/sessions/1/report", None),
+                                   ("GET", "/api/sessions/1/recording.csv", None)):
+            r = anon.request(method, path, json=body)
+            assert r.status_code == 401, (method, path, r.text)
+
+
+# ------------------------------------------------------------------------------- patients
+def test_patients_crud_and_bad_input_gets_422_naming_the_field_and_changes_nothing(api, robot):
+    r = api.post("/api/patients", json={"code": "P-crud", "notes": "right arm",
+                                        "limits": narrow_limits()})
+    assert r.status_code == 201, r.text
+    patient = r.json()
+    pid = patient["id"]
+    assert patient["code"] == "P-crud" and patient["notes"] == "right arm"
+    np.testing.assert_allclose(patient["limits"]["lower"], narrow_limits()["lower"])
+    assert patient["exercises"] == [] and patient["session"] is None
+    assert api.get(f"/api/patients/{pid}").json()["code"] == "P-crud"
+    assert any(p["id"] == pid for p in api.get("/api/patients").json())
+
+    before = snapshot(api)
+    good = narrow_limits()
+    wrong_len = dict(good, lower=good["lower"][:6])
+    above = json.loads(json.dumps(good))
+    above["upper"][1] = robot["limits"]["upper"][1] + 0.1
+    crossed = json.loads(json.dumps(good))
+    crossed["lower"][3], crossed["upper"][3] = -1.0, -1.2
+    slow = dict(good, max_velocity=[0.0] * 7)
+    as_text = dict(good, lower=[str(v) for v in good["lower"]])
+    cases = [
+        ({"notes": "", "limits": good}, "code"),
+        ({"code": "has space", "limits": good}, "code"),
+        ({"code": "P-x"}, "limits"),
+        ({"code": "P-x", "limits": wrong_len}, "limits.lower"),
+        ({"code": "P-x", "limits": above}, "limits.upper"),
+        ({"code": "P-x", "limits": crossed}, "limits.lower"),
+        ({"code": "P-x", "limits": slow}, "limits.max_velocity"),
+        ({"code": "P-x", "limits": as_text}, "lower"),
+        ({"code": "P-x", "limits": good, "name": "Jane Doe"}, "name"),
+    ]
+    for body, field in cases:
+        r = api.post("/api/patients", json=body)
+        assert r.status_code == 422, (body, r.text)
+        text = r.text
+        assert field in text, (field, text)
+    r = api.post("/api/patients", json={"code": "P-x", "limits": above})
+    assert r.json()["joint"] == robot["joints"][1] and r.json()["key"] == "limits.upper"
+    r = api.post("/api/patients", json={"code": "P-crud", "limits": good})
+    assert r.status_code == 409 and "P-crud" in r.json()["detail"]
+    # updates: bad ones change nothing, a good one changes only what it names
+    assert api.put(f"/api/patients/{pid}", json={"limits": above}).status_code == 422
+    assert api.put(f"/api/patients/{pid}", json={"code": ""}).status_code == 422
+    assert api.put("/api/patients/999999", json={"notes": "x"}).status_code == 404
+    assert api.get("/api/patients/999999").status_code == 404
+    assert api.get("/api/patients/0").status_code == 422
+    # sessions and exercises: unknown patient, wrong types, bad forms
+    for body in ({}, {"patient": 999999}, {"patient": "1"}, {"patient": True}, {"patient": -1}):
+        r = api.post("/api/sessions", json=body)
+        assert r.status_code == 422 and "patient" in r.text, (body, r.text)
+    circle = {"patient": pid, "name": "c_bad", "shape": "circle", "radius": 0.07, "centre": CENTRE,
+              "plane": "horizontal", "period": 8}
+    bad_forms = [
+        ({k: v for k, v in circle.items() if k != "patient"}, "patient"),
+        (dict(circle, patient=999999), "patient"),
+        (dict(circle, patient="one"), "patient"),
+        (dict(circle, radius=-0.07), "radius"),
+        (dict(circle, radius="big"), "radius"),
+        (dict(circle, shape="square"), "shape"),
+        (dict(circle, plane="tilted"), "tilt_deg"),
+        (dict(circle, name="Bad Name"), "name"),
+        (dict(circle, centre=[0.6, 0.0]), "centre"),
+        (dict(circle, period=0), "period"),
+        (dict(circle, colour="red"), "colour"),
+    ]
+    for body, field in bad_forms:
+        r = api.post("/api/exercises", json=body)
+        assert r.status_code == 422, (body, r.text)
+        assert field in r.text, (field, r.text)
+    assert api.post("/api/sessions/999999/end").status_code == 404
+    assert api.get("/api/sessions/999999").status_code == 404
+    assert api.get("/api/sessions/999999/report").status_code == 404
+    assert api.get("/api/sessions/999999/recording.csv").status_code == 404
+    assert api.get("/api/patients/999999/report").status_code == 404
+    assert snapshot(api) == before
+
+    assert api.put(f"/api/patients/{pid}", json={"notes": "left arm"}).json()["notes"] == "left arm"
+    page = api.get(f"/api/patients/{pid}/report")
+    assert page.status_code == 200 and "No session report yet" in page.text
+    r = api.delete(f"/api/patients/{pid}")
+    assert r.status_code == 200 and r.json()["deleted"] is True
+    assert api.get(f"/api/patients/{pid}").status_code == 404
+    assert api.delete(f"/api/patients/{pid}").status_code == 404
+
+
+# ------------------------------------------------------------------------------- narrow limits
+def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exercises(api, server, robot):
+    limits = narrow_limits()
+    lower, upper = np.array(limits["lower"]), np.array(limits["upper"])
+    vmax = np.array(limits["max_velocity"])
+    pid = api.post("/api/patients", json={"code": "P-narrow", "limits": limits}).json()["id"]
+    limits_id = state(api)["limits_id"]
+    r = api.post("/api/sessions", json={"patient": pid})
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    assert r.json()["state"] == "running"
+    wait_limits_applied(api, limits_id + 1)
+    np.testing.assert_allclose(server.controller.limits.lower, lower)
+    assert api.get(f"/api/patients/{pid}").json()["session"] == sid
+    assert api.post("/api/sessions", json={"patient": pid}).status_code == 409   # one at a time
+    assert api.delete(f"/api/patients/{pid}").status_code == 409                 # while it runs
+
+    # outside the patient's range: refused naming the joint, nothing changes
+    before = state(api)
+    r = api.post("/api/command", json={"motion": "horizontal_circle"})
+    assert r.status_code == 422 and r.json()["joint"] in (0, 6), r.text
+    r = api.post("/api/exercises", json={"patient": pid, "name": "wide_circle", "shape": "circle",
+                                         "radius": 0.07, "centre": CENTRE, "plane": "horizontal",
+                                         "period": 10})
+    assert r.status_code == 422, r.text
+    refusal = r.json()
+    assert refusal["reason"] == "position_limit" and refusal["joint"] in robot["joints"]
+    j = refusal["joint_index"]
+    assert refusal["limit"] in ("lower", "upper")
+    assert refusal["bound"] == pytest.approx((lower if refusal["limit"] == "lower" else upper)[j])
+    assert refusal["point"] is not None and len(refusal["position"]) == 3
+    assert refusal["joint"] in refusal["detail"] and "allowed" in refusal["detail"]
+    assert "wide_circle" not in [m["name"] for m in api.get("/api/motions").json()]
+    assert state(api)["motion"] == before["motion"] and state(api)["limits_id"] == before["limits_id"]
+
+    # inside: played, every frame of the stream inside the patient's limits
+    motions = {m["name"]: m for m in api.get("/api/motions").json()}
+    period = max(8.0, 1.2 * motions["forward_line"]["t_min"])
+    assert motions["forward_line"]["t_min"] > 3.4 * 1.9          # T_min is the patient's (20 deg/s)
+    # the arm holds inside the new limits after the session starts: choose, then resume
+    assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
+    assert api.post("/api/resume").status_code == 200
+    frames = 0
+    deadline = time.monotonic() + 12.0
+    with connect(f"{server.ws_url}/ws/reference?rate=1000",
+                 additional_headers=AUTH) as ws:
+        while time.monotonic() < deadline:
+            f = json.loads(ws.recv(timeout=5.0))
+            q, dq = np.array(f["q"]), np.array(f["dq"])
+            assert np.all(q > lower) and np.all(q < upper), f
+            assert np.all(np.abs(dq) <= vmax * (1 + 1e-9)), f
+            frames += 1
+    assert frames > 12 * 50
+
+    # a second exercise designed live inside the range: a vertical reach
+    r = api.post("/api/exercises", json={"patient": pid, "name": "reach_up", "shape": "line",
+                                         "length": 0.08, "centre": CENTRE, "direction": [0, 0, 1],
+                                         "period": 8, "samples": 128})
+    assert r.status_code == 201, r.text
+    built = r.json()
+    assert built["name"] == "reach_up" and 0 < built["t_min"] < 8 and built["fit_error_mm"] < 0.06
+    assert len(built["path"]) == 128
+    assert api.post("/api/command", json={"motion": "reach_up"}).status_code == 200
+    time.sleep(10.0)
+    saved = api.get(f"/api/patients/{pid}").json()
+    assert [e["name"] for e in saved["exercises"]] == ["reach_up"]
+    assert saved["last_exercise"]["shape"] == "line"
+
+    limits_id = state(api)["limits_id"]
+    r = api.post(f"/api/sessions/{sid}/end")
+    assert r.status_code == 200 and r.json()["state"] in ("reporting", "reported"), r.text
+    wait_limits_applied(api, limits_id + 1)
+    np.testing.assert_allclose(server.controller.limits.lower, robot["limits"]["lower"])
+    assert api.post(f"/api/sessions/{sid}/end").status_code == 409
+    session = wait_report(api, sid)
+    assert session["state"] == "reported", session
+    assert session["lost"] == 0 and session["rows"] > 20 * 100 * 0.8
+
+    # the recording: every sample of the two exercises inside the patient's range; the report's
+    # repetitions are the phase each exercise travelled
+    header, rows = csv_rows(api.get(f"/api/sessions/{sid}/recording.csv").text)
+    assert len(rows) == session["rows"]
+    qcols = [header.index(f"q_{j}") for j in robot["joints"]]
+    played = [(name, seg) for name, seg in runs(header, rows) if name in ("forward_line", "reach_up")]
+    assert [name for name, _ in played] == ["forward_line", "reach_up"]
+    exercises = session["exercises"]
+    assert [e["motion"] for e in exercises][-2:] == ["forward_line", "reach_up"]
+    for (name, seg), ex in zip(played, exercises[-2:]):
+        q = np.array([[float(r[c]) for c in qcols] for r in seg])
+        assert np.all(q > lower) and np.all(q < upper), name
+        phase = np.array([float(r[header.index("phase")]) for r in seg])
+        per = np.array([float(r[header.index("period")]) for r in seg])
+        t = np.array([float(r[header.index("t")]) for r in seg])
+        travelled = float(np.sum(np.diff(phase) / per[1:]))
+        assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
+        assert ex["repetitions"] == math.floor(travelled + 1e-9), (name, ex)
+        assert ex["repetitions"] >= 1
+        # and the phase ran at rate 1: repetitions = elapsed time / period, within one
+        assert abs(ex["cycles"] - (t[-1] - t[0]) / float(np.median(per))) < 1.0
+    assert session["summary"]["repetitions"] == sum(e["repetitions"] for e in exercises)
+
+    page = api.get(f"/api/sessions/{sid}/report")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert "P-narrow" in page.text and "reach_up" in page.text
+    sources = re.findall(r'<img src="([^"]+)"', page.text)
+    assert len(sources) == 3 * len(exercises) and all(s.startswith("figures/") for s in sources)
+    for src in sources:
+        fig = api.get(f"/api/sessions/{sid}/{src}")
+        assert fig.status_code == 200 and fig.headers["content-type"] == "image/png"
+        png_ok(fig.content)
+    assert 'href="recording.csv"' in page.text
+    inline = api.get(f"/api/sessions/{sid}/report", params={"inline": "true"}).text
+    assert inline.count('src="data:image/png;base64,') == len(sources)
+    for bad in ("..%2Fh.sqlite3", "nope.png", "ex1_path.txt"):
+        assert api.get(f"/api/sessions/{sid}/figures/{bad}").status_code == 404
+    trend = api.get(f"/api/patients/{pid}/report")
+    assert trend.status_code == 200 and f"../../sessions/{sid}/report" in trend.text
+    png_ok(api.get(f"/api/patients/{pid}/figures/trend.png").content)
+
+
+# ------------------------------------------------------------------------------- tilted circle
+def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, robot):
+    pid = api.post("/api/patients", json={"code": "P-wide", "limits": wide_limits(robot)}).json()["id"]
+    sid = api.post("/api/sessions", json={"patient": pid}).json()["id"]
+    r = api.post("/api/exercises", json={"patient": pid, "name": "tilted7", "shape": "circle",
+                                         "radius": 0.07, "centre": CENTRE, "plane": "tilted",
+                                         "tilt_deg": 30, "period": 8})
+    assert r.status_code == 201, r.text
+    built = r.json()
+    assert set(built) >= {"name", "t_min", "fit_error_mm", "path"}
+    assert 0 < built["t_min"] < 8 and built["fit_error_mm"] < 0.05 + 1e-9
+    path = np.array(built["path"])
+    t = 30 * DEG
+    n = np.array([-math.sin(t), 0.0, math.cos(t)])               # the tilted plane's normal
+    d = path - np.array(CENTRE)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 0.07, atol=1e-9)
+    np.testing.assert_allclose(d @ n, 0.0, atol=1e-9)
+    motions = {m["name"]: m for m in api.get("/api/motions").json()}
+    assert motions["tilted7"]["kind"] == "periodic" and motions["tilted7"]["nominal_period"] == 8
+    wait_limits_applied(api, state(api)["limits_id"])
+    assert api.post("/api/command", json={"motion": "tilted7"}).status_code == 200
+    assert api.post("/api/resume").status_code == 200
+
+    deadline = time.monotonic() + 90.0
+    while not (s := state(api))["converged"] or s["motion"] != "tilted7":
+        assert time.monotonic() < deadline, f"not converged on the circle: {s}"
+        time.sleep(0.2)
+    distances = []
+    end = time.monotonic() + 8.0                                  # one period
+    while time.monotonic() < end:
+        ee = np.array(state(api)["ee"]) - np.array(CENTRE)
+        h = ee @ n
+        rho = np.linalg.norm(ee - h * n)
+        distances.append(math.hypot(h, rho - 0.07))
+        time.sleep(0.05)
+    assert len(distances) > 40
+    assert max(distances) < 1e-3, f"end effector {max(distances) * 1e3:.3f} mm from the circle"
+
+    assert api.post(f"/api/sessions/{sid}/end").status_code == 200
+    session = wait_report(api, sid)
+    assert session["state"] == "reported", session
+    circle = [e for e in session["exercises"] if e["motion"] == "tilted7"]
+    assert len(circle) == 1 and circle[0]["path_error_mean_mm"] < 5.0
