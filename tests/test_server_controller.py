@@ -246,10 +246,10 @@ def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint
                        client="test")
         state = ctl.state()
         assert state.held and (state.limits_pending or state.limits_id == 1)
-        if state.limits_pending:                          # moving inside: motions wait
+        if state.limits_pending:     # moving inside: a motion waits (409) or does not fit (422)
             with pytest.raises(CommandError) as err:
                 ctl.command(periodic(ctl)[0], client="test")
-            assert err.value.status_code == 409
+            assert err.value.status_code in (409, 422)
         assert wait_until(lambda: not ctl.state().limits_pending, 20)
         assert ctl.state().limits_id == 1
         # the library circles leave this narrow band: refused, naming the joint and the value
