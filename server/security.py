@@ -38,6 +38,7 @@ import ipaddress
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Awaitable, Callable, Iterable, MutableMapping
 from dataclasses import dataclass
@@ -75,12 +76,15 @@ MAX_HEADER_BYTES = 16384
 
 # ============================================================================ what is echoed
 
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
 def safe_text(value: str, limit: int = ECHO_CHARS) -> str:
     """`value` cut to `limit` characters (with a note of how many were cut), lone surrogates
     replaced by U+FFFD, NUL by U+2400: always encodable as UTF-8 and storable."""
     cut = len(value) - limit
     text = value[:limit] if cut > 0 else value
-    text = text.encode("utf-8", "surrogatepass").decode("utf-8", "replace").replace("\x00", "\u2400")
+    text = _SURROGATE.sub("\ufffd", text).replace("\x00", "\u2400")
     return f"{text}... ({cut} more characters)" if cut > 0 else text
 
 
@@ -89,8 +93,10 @@ def safe_jsonable(value: Any, depth: int = ECHO_DEPTH) -> Any:
     items per list/object, `depth` levels, non-finite floats and other types as short strings."""
     if isinstance(value, str):
         return safe_text(value)
-    if value is None or isinstance(value, (bool, int)):
-        return value if not isinstance(value, int) or abs(value) < 2**63 else safe_text(repr(value))
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return value if abs(value) < 2**63 else f"<an integer of {value.bit_length()} bits>"
     if isinstance(value, float):
         return value if math.isfinite(value) else repr(value)
     if depth <= 0:
@@ -567,9 +573,9 @@ class ConnectionLimits:
     idle_timeout_s: float
 
 
+_BUSY_BODY = b'{"detail":"too many connections busy at once; try again in a moment"}'
 _BUSY_503 = (b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\n"
-             b"connection: close\r\ncontent-length: 68\r\n\r\n"
-             b'{"detail":"too many connections busy at once; try again in a moment"}')
+             b"connection: close\r\ncontent-length: %d\r\n\r\n%s" % (len(_BUSY_BODY), _BUSY_BODY))
 
 
 def capped_protocol(limits: ConnectionLimits) -> type:

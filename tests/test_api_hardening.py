@@ -7,6 +7,7 @@ bind says so. After each, `/api/history` still pages and the database passes int
 from __future__ import annotations
 
 import json
+import logging
 import os
 import selectors
 import socket
@@ -293,7 +294,8 @@ def _closed_by_server(socks: list[socket.socket], wait: float) -> int:
     return len(closed)
 
 
-def test_2000_idle_connections_against_a_low_cap_and_the_api_still_answers(tmp_path):
+def test_2000_idle_connections_against_a_low_cap_and_the_api_still_answers(tmp_path, caplog):
+    caplog.set_level(logging.WARNING, logger="icpg.security")
     cap = 50
     srv = ServerThread(history_path=tmp_path / "h.sqlite3", max_connections=cap,
                        keep_alive_timeout_s=120.0).start()
@@ -309,6 +311,9 @@ def test_2000_idle_connections_against_a_low_cap_and_the_api_still_answers(tmp_p
         connections = srv._server.server_state.connections
         assert len(connections) <= cap
         assert _closed_by_server(socks, 10.0) >= len(socks) - cap
+        # about 1,950 evictions, logged at most once per 10 s
+        cap_lines = [r for r in caplog.records if r.name == "icpg.security"]
+        assert len(cap_lines) <= 3, [r.getMessage() for r in cap_lines]
         assert_history_sound(srv)
     finally:
         for s in socks:
@@ -327,7 +332,8 @@ def test_when_every_connection_is_busy_a_new_one_gets_503(tmp_path):
             ws.recv(timeout=10)
             streams.append(ws)
         answer = raw_exchange(srv.settings.port, b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
-        assert status_of(answer) == 503 and b"too many connections" in answer
+        assert status_of(answer) == 503
+        assert "too many connections" in json.loads(answer.partition(b"\r\n\r\n")[2])["detail"]
         streams.pop().close()
         time.sleep(0.5)
         assert httpx.get(f"{srv.base_url}/api/health", timeout=10.0).status_code == 200
@@ -481,8 +487,6 @@ def test_a_loopback_server_has_no_warnings(server):
 # ------------------------------------------------------------------------------ the log
 
 def test_repeated_log_lines_are_rate_limited():
-    import logging
-
     from server.security import RateLimitFilter
 
     flt = RateLimitFilter(interval_s=0.3)
