@@ -345,9 +345,19 @@ def test_scene_words_and_screenshot(tab_a: playwright_sync.Page, service: Consol
     command(service, motion="vertical_circle", period=10.0)  # the previous path stays a cycle
     time.sleep(1.5)
     canvas = scene_canvas(tab_a)
-    during = canvas.screenshot()
     ARTIFACTS.mkdir(exist_ok=True)
-    tab_a.screenshot(path=str(ARTIFACTS / "console.png"))
+    # the moving arm can hide a path for a moment: look at a few frames, keep the clearest
+    shots = []
+    for k in range(4):
+        shot = canvas.screenshot()
+        (ARTIFACTS / f"console-canvas-{k}.png").write_bytes(shot)
+        shots.append((min(count_colour(shot, CURRENT_PATH_RGB),
+                          count_colour(shot, PREVIOUS_PATH_RGB)), shot, tab_a.screenshot()))
+        time.sleep(0.2)
+    _, during, page_shot = max(shots, key=lambda shot: shot[0])
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "console.png").write_bytes(page_shot)
     time.sleep(1.0)
     later = canvas.screenshot()
     assert pixel_std(during) > 0.03, f"canvas looks blank (grey-level std {pixel_std(during):.4f})"
@@ -374,25 +384,17 @@ def test_scene_words_and_screenshot(tab_a: playwright_sync.Page, service: Consol
         shutil.copy(ARTIFACTS / "console.png", REPO / "docs" / "figures" / "console.png")
 
 
-def test_losing_the_server_shows_a_banner(browser: playwright_sync.Browser,
-                                          tmp_path_factory: pytest.TempPathFactory) -> None:
-    own = ConsoleService(tmp_path_factory.mktemp("console-lost")).start()  # no token
-    context = browser.new_context(viewport={"width": 1000, "height": 700})
-    try:
-        page = context.new_page()
-        page.goto(own.console_url)
-        page.get_by_label(words.MOTION_LABEL, exact=True).wait_for(timeout=30000)
-        dismiss_webgl_notice(page)
-        expect(page.locator("#icpg-lost")).to_be_hidden()
-        expect(page.locator("#icpg-stop")).to_be_enabled(timeout=PAGE_TIMEOUT_MS)
-        assert own.stop() == 0
-        banner = page.locator("#icpg-lost")
-        expect(banner).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-        expect(banner).to_contain_text("Connection to the service lost")
-        expect(page.locator("#icpg-stop")).to_be_disabled()
-        assert page.locator("#root").get_attribute("inert") is not None  # controls disabled
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "console-lost.png"))
-    finally:
-        context.close()
-        own.stop()
+def test_losing_the_server_shows_a_banner(tab_a: playwright_sync.Page,
+                                          service: ConsoleService) -> None:
+    """Last in this module: it stops the shared service."""
+    page = tab_a
+    expect(page.locator("#icpg-lost")).to_be_hidden()
+    expect(page.locator("#icpg-stop")).to_be_enabled(timeout=PAGE_TIMEOUT_MS)
+    assert service.stop() == 0
+    banner = page.locator("#icpg-lost")
+    expect(banner).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    expect(banner).to_contain_text("Connection to the service lost")
+    expect(page.locator("#icpg-stop")).to_be_disabled()
+    assert page.locator("#root").get_attribute("inert") is not None  # controls disabled
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console-lost.png"))

@@ -101,16 +101,19 @@
       .finally(function () { setTimeout(poll, POLL_MS); });
   }
 
-  function typing(target) {
+  function spaceIsTaken(target) {
+    // Space types in a field, presses a focused button, moves a slider: leave it to them
+    // (Escape always stops)
     if (!target || !target.tagName) return false;
     var tag = target.tagName.toLowerCase();
-    return tag === "input" || tag === "textarea" || tag === "select" || target.isContentEditable;
+    var role = target.getAttribute ? target.getAttribute("role") : null;
+    return tag === "input" || tag === "textarea" || tag === "select" || tag === "button" ||
+      target.isContentEditable || role === "slider" || role === "option" || role === "button";
   }
 
   document.addEventListener("keydown", function (event) {
     if (event.key === "Escape" || ((event.key === " " || event.code === "Space") &&
-        !typing(event.target) && !(event.target && event.target.getAttribute &&
-                                   event.target.getAttribute("role") === "slider"))) {
+        !spaceIsTaken(event.target))) {
       if (event.repeat) return;
       event.preventDefault();
       pressStop();
