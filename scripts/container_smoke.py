@@ -5,7 +5,7 @@
     .venv/bin/python scripts/container_smoke.py --compare-cold   # and a container without the cache
 
 Steps (each timed in the output):
-1. a private podman store in a temp dir (podman_sandbox.py, settings from shared/notes/docker.md);
+1. a private podman store in a temp dir (podman_sandbox.py, which explains its settings);
 2. the base image: a LOCAL STAND-IN for python:3.11-slim made with debootstrap
    (container_images.py; cached between runs as an archive);
 3. a wheelhouse of the image's dependencies (build_wheelhouse.py; cached, re-checked by pip);

@@ -3,8 +3,8 @@
 Nothing global changes: podman reads its storage and engine settings from files in a temporary
 directory (`CONTAINERS_STORAGE_CONF`, `CONTAINERS_CONF`), keeps its images and containers there,
 and everything it starts or creates is recorded by id and removed by id on `close()`, after
-which the directory itself is deleted. The settings are the four that
-`shared/notes/docker.md` found necessary on these machines:
+which the directory itself is deleted. The settings are the four found necessary on
+machines like this project's dev and CI machines:
 
 - storage driver `overlay` (vfs works but grows to gigabytes), graphroot/runroot in the temp dir;
 - OCI runtime `runc` (crun fails on the hybrid cgroup layout here);

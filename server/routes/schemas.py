@@ -54,8 +54,8 @@ class ProgramRequest(_Request):
     entries: Annotated[list[ProgramEntry], Field(min_length=1, max_length=1000)]
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"entries": [
-        {"t": 0, "motion": "horizontal_circle", "period": 10},
-        {"t": 26, "period": 7}, {"t": 48, "motion": "vertical_circle", "period": 7}]}]})
+        {"t": 0, "motion": "horizontal_circle", "period": 12},
+        {"t": 60, "period": 9}, {"t": 120, "motion": "centre"}]}]})
 
 
 class Error(BaseModel):
