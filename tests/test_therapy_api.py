@@ -28,8 +28,10 @@ DEG = math.pi / 180
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
+    # converged: the Lyapunov value below 1e-7 (the default 1e-4 is reached while the hand
+    # is still millimetres from a new motion's path)
     srv = ServerThread(history_path=tmp_path_factory.mktemp("therapy") / "h.sqlite3",
-                       token=TOKEN, record_seconds=60.0).start()
+                       token=TOKEN, record_seconds=60.0, converged_threshold=1e-7).start()
     yield srv
     srv.stop()
 
@@ -273,6 +275,7 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
             assert np.all(np.abs(dq) <= vmax * (1 + 1e-9)), f
             frames += 1
     assert frames > 12 * 50
+    print(f"narrow limits: {frames} stream frames over 12 s, all inside the patient's limits")
 
     # a second exercise designed live inside the range: a vertical reach
     r = api.post("/api/exercises", json={"patient": pid, "name": "reach_up", "shape": "line",
@@ -313,13 +316,17 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         phase = np.array([float(r[header.index("phase")]) for r in seg])
         per = np.array([float(r[header.index("period")]) for r in seg])
         t = np.array([float(r[header.index("t")]) for r in seg])
-        travelled = float(np.sum(np.diff(phase) / per[1:]))
+        step = np.diff(phase)
+        moving = (step >= 0) & (step < per[1:] / 2)      # a resume re-anchors the phase: not travel
+        travelled = float(np.sum(step[moving] / per[1:][moving]))
         assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
         assert ex["repetitions"] == math.floor(travelled + 1e-9), (name, ex)
         assert ex["repetitions"] >= 1
         # and the phase ran at rate 1: repetitions = elapsed time / period, within one
         assert abs(ex["cycles"] - (t[-1] - t[0]) / float(np.median(per))) < 1.0
     assert session["summary"]["repetitions"] == sum(e["repetitions"] for e in exercises)
+    print("session report: " + ", ".join(f"{e['motion']} {e['repetitions']} repetitions "
+                                         f"({e['cycles']:.3f} cycles)" for e in exercises))
 
     page = api.get(f"/api/sessions/{sid}/report")
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
@@ -363,23 +370,64 @@ def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, r
     assert api.post("/api/command", json={"motion": "tilted7"}).status_code == 200
     assert api.post("/api/resume").status_code == 200
 
+    def distance(s: dict) -> float:
+        """The end effector's distance to the designed circle, m."""
+        ee = np.array(s["ee"]) - np.array(CENTRE)
+        h = ee @ n
+        return math.hypot(h, np.linalg.norm(ee - h * n) - 0.07)
+
+    # once converged (the Lyapunov value below the fixture's threshold), the hand stays within
+    # 1 mm of the circle for a whole period
     deadline = time.monotonic() + 90.0
-    while not (s := state(api))["converged"] or s["motion"] != "tilted7":
+    while not ((s := state(api))["converged"] and s["motion"] == "tilted7"):
         assert time.monotonic() < deadline, f"not converged on the circle: {s}"
-        time.sleep(0.2)
+        time.sleep(0.1)
     distances = []
     end = time.monotonic() + 8.0                                  # one period
     while time.monotonic() < end:
-        ee = np.array(state(api)["ee"]) - np.array(CENTRE)
-        h = ee @ n
-        rho = np.linalg.norm(ee - h * n)
-        distances.append(math.hypot(h, rho - 0.07))
+        distances.append(distance(state(api)))
         time.sleep(0.05)
     assert len(distances) > 40
-    assert max(distances) < 1e-3, f"end effector {max(distances) * 1e3:.3f} mm from the circle"
+    assert max(distances) < 1e-3, (f"end effector {max(distances) * 1e3:.3f} mm from the circle",
+                                   [round(d * 1e3, 3) for d in distances])
+    print(f"tilted 7 cm circle: {len(distances)} samples over a period, end effector at most "
+          f"{max(distances) * 1e3:.3f} mm from it; t_min {built['t_min']:.2f} s, fit "
+          f"{built['fit_error_mm']:.4f} mm")
 
     assert api.post(f"/api/sessions/{sid}/end").status_code == 200
     session = wait_report(api, sid)
     assert session["state"] == "reported", session
     circle = [e for e in session["exercises"] if e["motion"] == "tilted7"]
     assert len(circle) == 1 and circle[0]["path_error_mean_mm"] < 5.0
+
+
+# ------------------------------------------------------------------------------- restart
+def test_after_a_restart_a_session_adds_the_patients_saved_exercises_again(server, api, tmp_path):
+    """Runs last: stops the module's server and starts a new one on the same database."""
+    pid = next(p["id"] for p in api.get("/api/patients").json() if p["code"] == "P-narrow")
+    history_path = server.settings.history_path
+    server.stop()
+    again = ServerThread(history_path=history_path, token=TOKEN, record_seconds=60.0).start()
+    try:
+        with httpx.Client(base_url=again.base_url, headers=AUTH, timeout=120.0) as http:
+            assert "reach_up" not in [m["name"] for m in http.get("/api/motions").json()]
+            patient = http.get(f"/api/patients/{pid}").json()
+            assert [e["name"] for e in patient["exercises"]] == ["reach_up"]
+            saved = http.get(f"/api/patients/{pid}/exercises").json()
+            assert saved[0]["playable"] is False and len(saved[0]["path"]) == 128
+            r = http.post("/api/sessions", json={"patient": pid})
+            assert r.status_code == 201 and r.json()["exercises_skipped"] == [], r.text
+            motions = {m["name"]: m for m in http.get("/api/motions").json()}
+            assert motions["reach_up"]["t_min"] == pytest.approx(saved[0]["t_min"], rel=1e-6)
+            assert http.get(f"/api/patients/{pid}/exercises").json()[0]["playable"] is True
+            sid = r.json()["id"]
+            wait_limits_applied(http, state(http)["limits_id"])
+            assert http.post("/api/command", json={"motion": "reach_up"}).status_code == 200
+            assert http.post("/api/resume").status_code == 200
+            time.sleep(1.0)
+            assert http.post(f"/api/sessions/{sid}/end").status_code == 200
+            assert wait_report(http, sid)["state"] in ("reported", "failed")
+            # the earlier sessions' reports are still served
+            assert len(http.get("/api/sessions", params={"patient": pid}).json()) == 2
+    finally:
+        again.stop()
