@@ -5,6 +5,7 @@ present afterwards, a read-only file, and PostgreSQL killed mid-burst. Commands 
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import sqlite3
@@ -107,6 +108,39 @@ print("released", flush=True)
 """
 
 
+def _descendants(pid: int) -> list[int]:
+    """Every living process below `pid` (children first found through /proc's parent links)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat[stat.rindex(")") + 2:].split()[1])
+        children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def _kill_9_server(server: ServerProcess) -> None:
+    """kill -9 of the whole server: the API process and what it started (the runtime, the
+    shared-memory tracker), so none of them keeps the output pipe open."""
+    below = _descendants(server.process.pid)
+    server.process.send_signal(signal.SIGKILL)
+    for pid in below:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    server.stop(signal.SIGKILL)
+
+
 def _second_server(history: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "icpg.cli", "serve", "--port", str(free_port()),
                            "--no-console", "--history", str(history)], cwd=REPO, env=child_env(),
@@ -131,11 +165,11 @@ def test_one_server_per_file_and_a_write_lock_plus_kill_9_lose_no_acknowledged_c
         assert locker.stdout.split() == ["locked", "released"], locker.stderr
         health.join(15)
         burst.wait_acks(len(burst.acked) + 10)
-        first.stop(signal.SIGKILL)
+        _kill_9_server(first)
         burst.stop()
     finally:
         if first.process.poll() is None:
-            first.stop(signal.SIGKILL)
+            _kill_9_server(first)
     assert burst.refused, ("commands during the 8 s lock must be refused (busy timeout 5 s); "
                            f"other answers: {burst.other[:3]}")
     assert any(str(path) in str(m) for m in burst.refused), burst.refused[:3]
