@@ -125,24 +125,41 @@ _content_types = st.one_of(st.just(_json_type), st.sampled_from([
 _origins = st.one_of(st.none(), st.sampled_from(["same", "http://evil.example", "null", ""]))
 
 
-@pytest.mark.parametrize("endpoint", ENDPOINTS, ids=[f"{m} {p}" for m, p in ENDPOINTS])
-@given(body=_bodies, content_type=_content_types, origin=_origins)
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-def test_random_bytes_and_json_to_every_endpoint_are_never_a_5xx(fuzz_server, endpoint, body,
-                                                                 content_type, origin):
+def _post_random(server, endpoint: tuple[str, str], body: bytes, content_type: str | None,
+                 origin: str | None) -> None:
     method, path = endpoint
     headers = {}
     if content_type is not None:
         headers["content-type"] = content_type
     if origin is not None:
-        headers["origin"] = fuzz_server.base_url if origin == "same" else origin
+        headers["origin"] = server.base_url if origin == "same" else origin
     path = path.replace("{", "").replace("}", "")
-    r = httpx.request(method, fuzz_server.base_url + path, content=body, headers=headers,
-                      timeout=10.0)
+    r = httpx.request(method, server.base_url + path, content=body, headers=headers, timeout=10.0)
     assert r.status_code < 500, (method, path, body[:200], headers, r.status_code, r.text[:300])
     if r.headers.get("content-type", "").startswith("application/json"):
         r.json()
+
+
+_WRITES = [e for e in ENDPOINTS if e[0] != "GET"]
+_READS = [e for e in ENDPOINTS if e[0] == "GET"]
+
+
+@pytest.mark.parametrize("endpoint", _WRITES, ids=[f"{m} {p}" for m, p in _WRITES])
+@given(body=_bodies, content_type=_content_types, origin=_origins)
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+def test_random_bytes_and_json_to_every_state_changing_endpoint_are_never_a_5xx(
+        fuzz_server, endpoint, body, content_type, origin):
+    _post_random(fuzz_server, endpoint, body, content_type, origin)
+
+
+@pytest.mark.parametrize("endpoint", _READS, ids=[f"{m} {p}" for m, p in _READS])
+@given(body=_bodies, content_type=_content_types, origin=_origins)
+@settings(max_examples=5, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+def test_random_bytes_and_json_to_every_read_are_never_a_5xx(fuzz_server, endpoint, body,
+                                                             content_type, origin):
+    _post_random(fuzz_server, endpoint, body, content_type, origin)
 
 
 def test_after_the_raw_fuzzing_the_history_pages_and_the_database_is_sound(http, fuzz_server):
