@@ -116,6 +116,21 @@ def take_control(page: playwright_sync.Page) -> None:
     expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
 
 
+def crop_png(png: bytes, box: dict) -> bytes:
+    """The part of a PNG screenshot inside a Playwright bounding box, as PNG bytes."""
+    import io
+
+    import matplotlib.image
+    import numpy as np
+
+    rgb = np.asarray(matplotlib.image.imread(io.BytesIO(png), format="png"))
+    x0, y0 = int(box["x"]), int(box["y"])
+    part = np.ascontiguousarray(rgb[y0:y0 + int(box["height"]), x0:x0 + int(box["width"]), :3])
+    out = io.BytesIO()
+    matplotlib.image.imsave(out, part, format="png")
+    return out.getvalue()
+
+
 def blur(page: playwright_sync.Page) -> None:
     """Take the keyboard focus off any input (as a click on the 3D view would)."""
     page.evaluate("document.activeElement && document.activeElement.blur()")
@@ -343,23 +358,27 @@ def test_scene_words_and_screenshot(tab_a: playwright_sync.Page, service: Consol
     command(service, motion="horizontal_circle", period=7.0)
     time.sleep(4.0)  # part of a lap of trace
     command(service, motion="vertical_circle", period=10.0)  # the previous path stays a cycle
+    switched = time.monotonic()
     time.sleep(1.5)
     canvas = scene_canvas(tab_a)
+    box = canvas.bounding_box()
+    assert box is not None
     ARTIFACTS.mkdir(exist_ok=True)
-    # the moving arm can hide a path for a moment: look at a few frames, keep the clearest
+    # the moving arm can hide a path for a moment, and software WebGL on a busy machine renders a
+    # frame every few seconds: look at page screenshots (one capture each) while the previous path
+    # is still due on screen (one cycle, 10 s), keep the clearest
     shots = []
-    for k in range(4):
-        shot = canvas.screenshot()
-        (ARTIFACTS / f"console-canvas-{k}.png").write_bytes(shot)
-        shots.append((min(count_colour(shot, CURRENT_PATH_RGB),
-                          count_colour(shot, PREVIOUS_PATH_RGB)), shot, tab_a.screenshot()))
-        time.sleep(0.2)
+    while not shots or (time.monotonic() - switched < 8.0 and len(shots) < 4):
+        page_shot = tab_a.screenshot()
+        scene = crop_png(page_shot, box)
+        shots.append((min(count_colour(scene, CURRENT_PATH_RGB),
+                          count_colour(scene, PREVIOUS_PATH_RGB)), scene, page_shot))
+        if shots[-1][0] > 30:
+            break
     _, during, page_shot = max(shots, key=lambda shot: shot[0])
-
-    ARTIFACTS.mkdir(exist_ok=True)
     (ARTIFACTS / "console.png").write_bytes(page_shot)
     time.sleep(1.0)
-    later = canvas.screenshot()
+    later = crop_png(tab_a.screenshot(), box)
     assert pixel_std(during) > 0.03, f"canvas looks blank (grey-level std {pixel_std(during):.4f})"
     green, orange = count_colour(during, CURRENT_PATH_RGB), count_colour(during, PREVIOUS_PATH_RGB)
     assert green > 30 and orange > 30, f"path pixels: green {green}, orange {orange}"

@@ -201,7 +201,9 @@ class ConsoleGate:
             remote = connection.remote_address or ("?", 0)
             address = f"{remote[0]}:{remote[1]}"
             path = request.path.partition("?")[0]
-            if request.headers.get("Upgrade", "").lower() == "websocket":
+            # any request that asks for a websocket at all is checked (not only the exact
+            # spelling viser looks for); everything else gets an HTTP answer, never a handshake
+            if "websocket" in ",".join(request.headers.get_all("Upgrade")).lower():
                 refusal, visitor = self.check_websocket(request, address)
                 if refusal is None:
                     with self._lock:
