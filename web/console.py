@@ -214,7 +214,10 @@ class Console:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         """A tab opened the websocket (the gate admitted it): build its controls."""
         assert self._server is not None and self._context is not None
-        connection = self._server._websock_server._live_connections.get(client.client_id)
+        # viser keeps each client's raw websocket here (viser.infra.WebsockServer); the gate
+        # remembered who it admitted on that connection. Without it the tab gets no controls.
+        live = getattr(getattr(self._server, "_websock_server", None), "_live_connections", {})
+        connection = live.get(client.client_id)
         visitor = self.gate.claim(connection) if connection is not None else None
         if visitor is None:  # not admitted by the gate: never give it controls
             log.warning("console: client %d has no admitted handshake; no controls", client.client_id)
