@@ -86,13 +86,12 @@ def _start_console(controller: Any, settings: Settings) -> Any:
                           max_message_bytes=settings.console_max_message_bytes)
         console.start()
     except Exception as exc:
-        reason = f"{type(exc).__name__}: {exc}"
+        reason = str(exc) or type(exc).__name__
         log.error("console could not start on %s:%d: %s", settings.console_host,
                   settings.console_port, reason)
         if report is not None:
             report(True, False, reason, None)
-        raise RuntimeError(f"the console could not start on {settings.console_host}:"
-                           f"{settings.console_port}: {reason}") from exc
+        raise RuntimeError(f"{reason} ({settings.console_host}:{settings.console_port})") from exc
     if report is not None:
         report(True, True, None, console.url)
     return console
