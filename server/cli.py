@@ -114,13 +114,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"icpg serve: {exc}", file=sys.stderr)
         return 2
     try:
+        # the runtime process imports and warms up (seconds) while the history opens and the
+        # console starts
+        controller.launch()
+    except Exception as exc:  # noqa: BLE001
+        print(f"icpg serve: {exc}", file=sys.stderr)
+        controller.stop()
+        return 2
+    try:
         server, sock = make_server(controller, log_level=settings.log_level)
     except OSError as exc:
         print(f"icpg serve: cannot listen on {settings.host}:{settings.port}: {exc}", file=sys.stderr)
         controller.stop()
         return 2
-    # the runtime process imports and warms up (seconds) while the console starts
-    controller.launch()
     # uvicorn re-raises the signal it caught once it has shut down; these handlers make that
     # re-raise harmless so the cleanup below runs (runtime stopped, history closed)
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -155,5 +161,5 @@ def main(argv: list[str] | None = None) -> int:
             except Exception:  # noqa: BLE001
                 log.exception("console did not stop cleanly")
         controller.stop()
-        log.info("stopped")
+        log.info("stopped: runtime stopped, shared memory released, history closed")
     return 0 if server.started else 1

@@ -87,7 +87,8 @@ class Settings(BaseSettings):
     max_overrun_share: float = Field(
         0.01, ge=0, le=1,
         description="/api/health turns `degraded` when more than this share of the loop's "
-                    "periods over its timing window overran (0.01 = 1 in 100)")
+                    "periods over its timing window overran (0.01 = 1 in 100; the window "
+                    "starts when the service starts serving)")
     fault_hold_s: float = Field(
         10.0, ge=0, description="health stays `degraded` this long after the last loop fault, s")
     loop_priority: int = Field(

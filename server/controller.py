@@ -103,7 +103,8 @@ class Controller:
             dq=np.zeros_like(q0), ddq=np.zeros_like(q0),
             ee=np.asarray(self.robot.forward_kinematics(q0), dtype=np.float64), mq=q0.copy(),
             mdq=np.zeros_like(q0), status="stale")
-        self.history = history if history is not None else History.from_settings(settings)
+        # opened by `launch()` while the runtime process boots (schema upgrades take seconds)
+        self.history: History | None = history
         self._supervisor: RuntimeSupervisor | None = None
         self._reader: FrameReader | None = None
         self.recording: SharedRecording | None = None
@@ -119,11 +120,14 @@ class Controller:
         self._event_thread: threading.Thread | None = None
         self._started = False
         self._stopped = False
+        self._serving_mark: int | None = None
 
     # ================================================================ lifecycle
     def launch(self) -> None:
-        """Spawn the runtime process and return at once: it imports and warms up (a few
-        seconds) while the caller starts the rest (the console, the web server). Idempotent."""
+        """Spawn the runtime process, open the history meanwhile, and return: the runtime
+        imports and warms up (a few seconds) while the caller starts the rest (the console, the
+        web server). Raises what opening the history raises (the runtime is stopped then).
+        Idempotent."""
         if self._supervisor is not None:
             return
         supervisor = RuntimeSupervisor(self.settings, self._names, self.limits.n,
@@ -133,10 +137,17 @@ class Controller:
         self.recording = SharedRecording(supervisor.shared, list(self.robot.joint_names),
                                          self._names, self.settings.record_rate)
         supervisor.launch(self._initial)
+        if self.history is None:
+            try:
+                self.history = History.from_settings(self.settings)
+            except Exception:
+                supervisor.stop()
+                self._supervisor = None
+                raise
 
     def start(self) -> None:
-        """Start the event thread and the runtime process (launched now unless `launch()` was
-        called); returns once the runtime publishes frames."""
+        """Start the event thread and the runtime process (launched now, with the history
+        opened, unless `launch()` was called); returns once the runtime publishes frames."""
         if self._started:
             return
         self._started = True
@@ -150,6 +161,9 @@ class Controller:
             if self._supervisor is not None:
                 self._supervisor.stop()
             raise
+        # the timing window starts here: the runtime's first ticks overlap the service's own
+        # start-up (imports, the console) and are not what clients get
+        self._serving_mark = self._reader.timing_index()
         self._record_quietly(Event(
             kind="start", accepted=True, client="server",
             message=f"service started: robot {self.robot.name}, {self.settings.loop_rate:g} Hz, "
@@ -168,7 +182,8 @@ class Controller:
         self._events.put(None)
         if self._event_thread is not None:
             self._event_thread.join(2.0)
-        self.history.close()
+        if self.history is not None:
+            self.history.close()
 
     @property
     def supervisor(self) -> RuntimeSupervisor | None:
@@ -212,6 +227,8 @@ class Controller:
         """Record and notify an event whose loss would not change the robot (start, stop,
         runtime events, refusals): a history failure is logged, not raised."""
         try:
+            if self.history is None:
+                raise StorageError("the history is not open yet")
             self.history.record(event)
         except StorageError as exc:
             log.error("history: %s event not recorded: %s", event.kind, exc)
@@ -321,7 +338,8 @@ class Controller:
                               p99_period_error_ms=0.0, mean_work_ms=0.0, p99_work_ms=0.0,
                               ticks=0, steps=0, overruns=0, skipped=0, errors=0, window=0,
                               window_overruns=0, window_overrun_share=0.0)
-        return LoopTiming(**self._reader.timing(self.settings.loop_rate).as_dict())
+        return LoopTiming(**self._reader.timing(self.settings.loop_rate,
+                                                since=self._serving_mark).as_dict())
 
     def state(self) -> State:
         """Everything GET /api/state returns."""
@@ -366,7 +384,8 @@ class Controller:
         if timing.window and share > self.settings.max_overrun_share:
             reasons.append(f"the loop missed {share:.2%} of its deadlines over the last "
                            f"{timing.window} periods (more than {self.settings.max_overrun_share:.2%})")
-        writable, why = self.history.status()
+        writable, why = (self.history.status() if self.history is not None
+                         else (False, "the history is not open yet"))
         if not writable:
             reasons.append(f"history not writable: {why}; commands are refused")
         console = dict(self._console)

@@ -37,7 +37,7 @@ def test_history_survives_a_graceful_restart(tmp_path, sig):
         assert http.post("/api/command", json={"motion": "nonexistent"}).status_code == 422
     assert first.stop(sig) == 0, first.output
     assert port_is_free(first.port)
-    assert "history flushed" in first.output
+    assert "history closed" in first.output
 
     second = ServerProcess("--history", str(history), port=first.port).start()
     try:
@@ -107,7 +107,8 @@ def test_the_console_starts_beside_the_api_and_stops_with_it(tmp_path):
                         "--console-port", str(console_port))
     srv.start()
     try:
-        assert httpx.get(f"{srv.base_url}/api/health").json()["status"] == "ok"
+        health = httpx.get(f"{srv.base_url}/api/health").json()
+        assert health["status"] == "ok", health["reasons"]
         console_up = httpx.get(f"http://127.0.0.1:{console_port}/", timeout=10).status_code == 200
     finally:
         rc = srv.stop()

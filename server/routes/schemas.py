@@ -144,6 +144,10 @@ class HistoryItem(BaseModel):
     changed: list[str]
     previous: dict[str, Any]
     new: dict[str, Any]
+    station: str = Field(description="the icpg serve station that wrote the row")
+    seq: int | None = Field(None, description="loop sequence number of the first frame that "
+                                              "showed an accepted command")
+    t: float | None = Field(None, description="CPG time at which it took effect, s")
 
 
 class HistoryPage(BaseModel):

@@ -137,8 +137,20 @@ class FrameReader:
     def faults(self) -> int:
         return int(self.shared.header[Header.FAULTS])
 
-    def timing(self, rate_hz: float) -> LoopTiming:
+    def timing_index(self) -> int:
+        """Periods recorded so far (a mark for `timing(since=...)`)."""
+        return int(self.shared.header[Header.TIMING_INDEX])
+
+    def timing(self, rate_hz: float, since: int | None = None) -> LoopTiming:
+        """Loop timing over its window, or over the periods recorded after mark `since` while
+        fewer than a window of them exist (start-up is not the service's steady state)."""
         periods, work = self.shared.copy_timing()
+        if since is not None:
+            index = self.timing_index()
+            count = index - since
+            if 0 <= count < periods.size:
+                keep = np.arange(index - count, index) % periods.size
+                periods, work = periods[keep], work[keep]
         return timing_statistics(periods, work, self.counters(), rate_hz)
 
 
