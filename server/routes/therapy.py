@@ -198,7 +198,7 @@ def build_exercise(service: ServiceDep, client: ClientDep,
         spec = parse_exercise(data)
     except ValidationError as exc:
         raise _invalid(_spec_errors(exc)) from None
-    return service.build_exercise(patient, spec, data, client=client)
+    return service.build_exercise(patient, spec, client=client)
 
 
 # ---------------------------------------------------------------------- sessions

@@ -179,15 +179,18 @@ def _one_line(exc: BaseException, limit: int = 500) -> str:
 class TherapyService:
     """Patients, exercises, sessions and reports on top of a `Controller` (see the module doc).
 
-    Build with `TherapyService(controller)`; `start()` at service start (spawns the build
-    worker in the background, resumes reports an earlier run left unfinished), `stop()` at
+    Build with `TherapyService(controller)`; `start()` at service start, after the controller's
+    (binds the stores to its history, spawns the build worker in the background, resumes reports
+    an earlier run left unfinished), `stop()` at
     shutdown (stops a running session's recorder; its report is made at the next start)."""
 
     def __init__(self, controller: Any, data_dir: Path | None = None) -> None:
         self.controller = controller
-        self.patients = PatientStore(controller.history)
-        self.sessions = SessionStore(controller.history)
-        self.data_dir = Path(data_dir) if data_dir is not None else data_folder(controller.history)
+        # bound at start(): the controller opens its history when it launches the runtime
+        self.patients: PatientStore = None  # type: ignore[assignment]
+        self.sessions: SessionStore = None  # type: ignore[assignment]
+        self._data_dir = data_dir
+        self.data_dir = Path(data_dir) if data_dir is not None else Path()
         self._lock = threading.RLock()
         self._trend_lock = threading.Lock()
         self._active: _Active | None = None
@@ -205,6 +208,13 @@ class TherapyService:
         the reports of sessions an earlier run of this station left running or unreported."""
         if self._started:
             return
+        history = self.controller.history
+        if history is None:
+            raise RuntimeError("the therapy service starts after the controller (its history)")
+        self.patients = PatientStore(history)
+        self.sessions = SessionStore(history)
+        if self._data_dir is None:
+            self.data_dir = data_folder(history)
         self._started = True
         self._reports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="icpg-report")
         threading.Thread(target=self._warm_worker, name="icpg-exercise-worker", daemon=True).start()
@@ -395,8 +405,7 @@ class TherapyService:
         return {"id": patient_id, "deleted": True, "sessions_deleted": len(sessions)}
 
     # ---------------------------------------------------------------- exercises
-    def build_exercise(self, patient_id: int, spec: Any, body: dict[str, Any], *,
-                       client: str) -> dict:
+    def build_exercise(self, patient_id: int, spec: Any, *, client: str) -> dict:
         """Build `spec` (a parsed exercise form) against the patient's limits in the worker,
         add it to the motions and save it to the patient. 422 naming the point, the joint and
         the limit when it cannot be done; 409 when the name is taken."""
@@ -428,6 +437,12 @@ class TherapyService:
             raise CommandError(503, f"the exercise was not built: the build worker "
                                     f"{'took too long' if isinstance(exc, TimeoutError) else 'died'}"
                                     "; try again", {"worker": "unavailable"}) from None
+        except Exception as exc:  # noqa: BLE001 - the pipeline failed on these values
+            log.warning("therapy: exercise %r not built: %r", spec.name, exc)
+            raise self._refuse("exercise", client, CommandError(
+                422, f"exercise {spec.name!r} could not be built from these values "
+                     f"({_one_line(exc, 200)}): change the size, centre or period",
+                {"key": "exercise", "reason": "build_failed"}), request) from None
         description = describe(spec)
         c.add_motion(build.motion, description=description, client=client)
         path = np.asarray(build.path, dtype=np.float64).tolist()
@@ -533,9 +548,9 @@ class TherapyService:
                 raise self._refuse("session", client, exc, request) from None
             except StorageError as exc:
                 raise self._storage(exc) from None
-            cursor = c.recording.count()
             lim = patient.limits
             c.set_limits(lim["lower"], lim["upper"], lim["max_velocity"], client=client)
+            cursor = c.recording.count()        # from the hold that brings the arm inside
             started = time.time()
             try:
                 skipped = self._readd_exercises(patient_id, client)
@@ -775,7 +790,10 @@ def install(app: Any, controller: Any) -> TherapyService:
     @contextlib.asynccontextmanager
     async def lifespan(the_app: Any):
         async with previous(the_app) as state:
-            await run_in_threadpool(service.start)
+            try:
+                await run_in_threadpool(service.start)
+            except Exception:  # noqa: BLE001 - the rest of the service runs; therapy says 503
+                log.exception("therapy: the service did not start; its calls answer 503")
             try:
                 yield state
             finally:
