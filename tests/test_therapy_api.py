@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
+from tests.pg_support import pg_cluster  # noqa: F401 - the session fixture
 from tests.server_support import ServerThread
 
 TOKEN = "therapy-test-token"
@@ -431,3 +432,43 @@ def test_after_a_restart_a_session_adds_the_patients_saved_exercises_again(serve
             assert len(http.get("/api/sessions", params={"patient": pid}).json()) == 2
     finally:
         again.stop()
+
+
+# ------------------------------------------------------------------------------- PostgreSQL
+def test_patient_and_session_stores_on_postgresql(pg_cluster):  # noqa: F811 - the fixture
+    """The therapy tables through migration 0003 on PostgreSQL: unique codes and exercise
+    names, a patient's sessions and exercises deleted with them, other stations' rows shared."""
+    from server.config import Settings
+    from server.storage import History
+    from server.storage.therapy import Conflict, PatientStore, SessionStore
+
+    url = pg_cluster.create_database("therapy")
+    one = History.from_settings(Settings(console=False, database_url=url, station="robot-1"))
+    two = History.from_settings(Settings(console=False, database_url=url, station="robot-2"))
+    try:
+        patients, sessions = PatientStore(one), SessionStore(one)
+        lim = narrow_limits()
+        pid = patients.create(code="P-pg", notes="Ärztin ✓", limits=lim)
+        with pytest.raises(Conflict):
+            PatientStore(two).create(code="P-pg", notes="", limits=lim)
+        patients.add_exercise(pid, name="c7", description="circle", spec={"shape": "circle"},
+                              record={"name": "c7"}, path=[[0.6, 0.0, 0.5]], t_min=2.4,
+                              fit_error_mm=0.02)
+        with pytest.raises(Conflict):
+            patients.add_exercise(pid, name="c7", description="", spec={}, record={}, path=[],
+                                  t_min=1.0, fit_error_mm=0.0)
+        sid = sessions.create(pid, limits=lim, started=time.time())
+        sessions.update(sid, state="reported", summary={"repetitions": 3}, rows=10)
+        other = SessionStore(two).create(pid, limits=lim, started=time.time())
+        got = PatientStore(two).get(pid)
+        assert got.notes == "Ärztin ✓" and got.last_exercise == {"shape": "circle"}
+        np.testing.assert_allclose(got.limits["upper"], lim["upper"])
+        assert [s.id for s in SessionStore(two).list(patient_id=pid)] == [sid, other]
+        assert [s.id for s in SessionStore(two).list(station_only=True)] == [other]
+        assert sessions.get(sid).summary == {"repetitions": 3}
+        assert patients.delete(pid) is True
+        assert sessions.get(sid) is None and sessions.get(other) is None
+        assert patients.exercises(pid) == [] and patients.count() == 0
+    finally:
+        one.close()
+        two.close()
