@@ -352,13 +352,19 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
 def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, robot):
     pid = api.post("/api/patients", json={"code": "P-wide", "limits": wide_limits(robot)}).json()["id"]
     sid = api.post("/api/sessions", json={"patient": pid}).json()["id"]
-    r = api.post("/api/exercises", json={"patient": pid, "name": "tilted7", "shape": "circle",
-                                         "radius": 0.07, "centre": CENTRE, "plane": "tilted",
-                                         "tilt_deg": 30, "period": 8})
+    form = {"patient": pid, "name": "tilted7", "shape": "circle", "radius": 0.07,
+            "centre": CENTRE, "plane": "tilted", "tilt_deg": 30, "period": 8}
+    names = [m["name"] for m in api.get("/api/motions").json()]
+    preview = api.post("/api/exercises/preview", json=form)           # drawn while designing
+    assert preview.status_code == 200 and len(preview.json()["path"]) == 256, preview.text
+    assert [m["name"] for m in api.get("/api/motions").json()] == names
+    assert api.get(f"/api/patients/{pid}").json()["exercises"] == []
+    r = api.post("/api/exercises", json=form)
     assert r.status_code == 201, r.text
     built = r.json()
     assert set(built) >= {"name", "t_min", "fit_error_mm", "path"}
     assert 0 < built["t_min"] < 8 and built["fit_error_mm"] < 0.05 + 1e-9
+    assert built["path"] == preview.json()["path"] and built["t_min"] == preview.json()["t_min"]
     path = np.array(built["path"])
     t = 30 * DEG
     n = np.array([-math.sin(t), 0.0, math.cos(t)])               # the tilted plane's normal

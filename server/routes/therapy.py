@@ -168,22 +168,36 @@ def _spec_errors(exc: ValidationError) -> list[dict[str, Any]]:
     return out
 
 
+ExerciseBody = Annotated[dict[str, Any], Body(
+    description="{\"patient\": id, \"name\", \"shape\": circle | line | figure_eight, "
+                "\"radius\" (m, circle), \"length\" and \"direction\" (line), \"size\" (m, "
+                "figure_eight), \"centre\" [x, y, z] (m), \"plane\": horizontal | vertical | "
+                "tilted, \"tilt_deg\" (tilted), \"period\" (s), optional \"samples\", "
+                "\"tolerance_mm\", \"max_harmonics\"}",
+    examples=[{"patient": 1, "name": "circle_7cm", "shape": "circle", "radius": 0.07,
+               "centre": [0.6, 0.0, 0.5], "plane": "tilted", "tilt_deg": 30, "period": 8}])]
+
+
 @router.post("/exercises", status_code=201)
-def build_exercise(service: ServiceDep, client: ClientDep,
-                   body: Annotated[dict[str, Any], Body(
-                       description="{\"patient\": id, \"name\", \"shape\": circle | line | "
-                                   "figure_eight, \"radius\" (m, circle), \"length\" and "
-                                   "\"direction\" (line), \"size\" (m, figure_eight), \"centre\" "
-                                   "[x, y, z] (m), \"plane\": horizontal | vertical | tilted, "
-                                   "\"tilt_deg\" (tilted), \"period\" (s), optional \"samples\", "
-                                   "\"tolerance_mm\", \"max_harmonics\"}",
-                       examples=[{"patient": 1, "name": "circle_7cm", "shape": "circle",
-                                  "radius": 0.07, "centre": [0.6, 0.0, 0.5], "plane": "tilted",
-                                  "tilt_deg": 30, "period": 8}])]) -> dict:
+def build_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> dict:
     """Build an exercise against the patient's limits (in the build worker), add it to
     /api/motions (POST /api/command plays it) and save it to the patient. 201: {name, t_min (s,
     the patient's), fit_error_mm, path ([[x, y, z], ...] m, the preview), description, ...};
     422 naming the field, or (refused) the point, the joint and the limit; 409: name taken."""
+    patient, spec = _parse_exercise(body)
+    return service.build_exercise(patient, spec, client=client)
+
+
+@router.post("/exercises/preview")
+def preview_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> dict:
+    """The same build and checks as POST /api/exercises, answered (200, same fields) without
+    adding or saving anything: for a form whose path is drawn while it is being designed."""
+    patient, spec = _parse_exercise(body)
+    return service.build_exercise(patient, spec, client=client, preview=True)
+
+
+def _parse_exercise(body: dict[str, Any]) -> tuple[int, Any]:
+    """(patient id, exercise spec) of a body, or a 422 naming the field."""
     data = dict(body)
     patient = data.pop("patient", None)
     if patient is None:
@@ -195,10 +209,9 @@ def build_exercise(service: ServiceDep, client: ClientDep,
     from motions.exercises import parse_exercise
 
     try:
-        spec = parse_exercise(data)
+        return patient, parse_exercise(data)
     except ValidationError as exc:
         raise _invalid(_spec_errors(exc)) from None
-    return service.build_exercise(patient, spec, client=client)
 
 
 # ---------------------------------------------------------------------- sessions

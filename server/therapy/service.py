@@ -405,20 +405,24 @@ class TherapyService:
         return {"id": patient_id, "deleted": True, "sessions_deleted": len(sessions)}
 
     # ---------------------------------------------------------------- exercises
-    def build_exercise(self, patient_id: int, spec: Any, *, client: str) -> dict:
+    def build_exercise(self, patient_id: int, spec: Any, *, client: str,
+                       preview: bool = False) -> dict:
         """Build `spec` (a parsed exercise form) against the patient's limits in the worker,
-        add it to the motions and save it to the patient. 422 naming the point, the joint and
-        the limit when it cannot be done; 409 when the name is taken."""
+        add it to the motions and save it to the patient (`preview`: build and answer only,
+        nothing added or saved). 422 naming the point, the joint and the limit when it cannot
+        be done; 409 when the name is taken."""
         from motions.exercises import ExerciseRefused, build_in_worker, describe
 
-        request = {"patient": patient_id, "name": spec.name, "shape": spec.shape}
+        request = {"patient": patient_id, "name": spec.name, "shape": spec.shape,
+                   "preview": preview}
         c = self.controller
         try:
             patient = self.patients.get(patient_id)
             if patient is None:
                 raise CommandError(422, f"patient: no patient with id {patient_id}",
                                    {"key": "patient"})
-            if spec.name in c.motions or self.patients.exercise_named(spec.name) is not None:
+            if not preview and (spec.name in c.motions
+                                or self.patients.exercise_named(spec.name) is not None):
                 raise CommandError(409, f"a motion named {spec.name!r} exists already; choose "
                                         "another name", {"key": "name"})
         except CommandError as exc:
@@ -444,8 +448,14 @@ class TherapyService:
                      f"({_one_line(exc, 200)}): change the size, centre or period",
                 {"key": "exercise", "reason": "build_failed"}), request) from None
         description = describe(spec)
-        c.add_motion(build.motion, description=description, client=client)
         path = np.asarray(build.path, dtype=np.float64).tolist()
+        answer = {"name": spec.name, "patient": patient_id, "description": description,
+                  "t_min": float(build.t_min), "t_min_robot": float(build.t_min_robot),
+                  "fit_error_mm": float(build.fit_error_mm), "period": float(spec.period),
+                  "harmonics": int(build.harmonics), "path": path}
+        if preview:
+            return answer
+        c.add_motion(build.motion, description=description, client=client)
         try:
             self.patients.add_exercise(
                 patient_id, name=spec.name, description=description,
@@ -458,10 +468,7 @@ class TherapyService:
                                     f"saved to the patient: {exc}", {"storage": "unavailable"}) from None
         self._record("exercise", client, f"exercise {spec.name!r} built for patient "
                                          f"{patient_id}: {description}", request)
-        return {"name": spec.name, "patient": patient_id, "description": description,
-                "t_min": float(build.t_min), "t_min_robot": float(build.t_min_robot),
-                "fit_error_mm": float(build.fit_error_mm), "period": float(spec.period),
-                "harmonics": int(build.harmonics), "path": path}
+        return answer
 
     def _readd_exercises(self, patient_id: int, client: str) -> list[dict]:
         """Add the patient's saved exercises the controller does not have (after a restart);
