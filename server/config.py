@@ -88,7 +88,8 @@ class Settings(BaseSettings):
         0.01, ge=0, le=1,
         description="/api/health turns `degraded` when more than this share of the loop's "
                     "periods over its timing window overran (0.01 = 1 in 100; the window "
-                    "starts when the service starts serving)")
+                    "starts when the service starts serving, and is judged once it holds a "
+                    "second of periods)")
     fault_hold_s: float = Field(
         10.0, ge=0, description="health stays `degraded` this long after the last loop fault, s")
     loop_priority: int = Field(
@@ -99,9 +100,10 @@ class Settings(BaseSettings):
     loop_cpu: int | None = Field(
         None, ge=0, description="pin the runtime process (the loop) to this CPU; default: any")
     loop_spin_us: float = Field(
-        200.0, ge=0, le=1000,
+        0.0, ge=0, le=1000,
         description="the loop sleeps until this many microseconds before each deadline and "
-                    "busy-waits the rest (0 = sleep only)")
+                    "busy-waits the rest (0 = sleep only: measured better on a 2-core machine, "
+                    "see bench/bench_load.py --spin-us)")
     runtime_start_timeout_s: float = Field(
         120.0, gt=0, description="how long the runtime process may take to start (the first "
                                  "start may compile the CPG kernel), s")

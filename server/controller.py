@@ -236,19 +236,19 @@ class Controller:
 
     def refuse(self, kind: str, *, client: str, status_code: int, message: str,
                request: dict[str, Any] | None = None) -> None:
-        """Record a refusal that happened outside the controller (bad auth, malformed body).
-        Unauthenticated refusals are counted and sampled, not stored one row each."""
+        """Record a refusal that happened before the command path (bad auth, a malformed or
+        oversize body, a foreign Host or Origin). These are counted and sampled, not stored one
+        row each (`History.record_refusal`), so a flood cannot fill the disk; listeners hear
+        every one."""
         event = Event(kind=kind, accepted=False, client=client, status_code=status_code,
                       message=message, request=dict(request or {}),
                       previous=self._setpoint().model_dump())
-        if status_code == 401:
+        if self.history is not None:
             try:
                 self.history.record_refusal(event)
             except StorageError as exc:
                 log.error("history: refusal not recorded: %s", exc)
-            self._notify(event)
-        else:
-            self._record_quietly(event)
+        self._notify(event)
 
     def _refused(self, kind: str, client: str, request: dict[str, Any], exc: CommandError) -> None:
         self._record_quietly(Event(kind=kind, accepted=False, client=client,
@@ -381,7 +381,8 @@ class Controller:
             reasons.append(f"loop fault {since:.1f} s ago: {self._last_fault['message']}")
         timing = self.loop_timing()
         share = timing.window_overrun_share
-        if timing.window and share > self.settings.max_overrun_share:
+        # a share needs enough periods to mean something: at least a second's worth
+        if timing.window >= self.settings.loop_rate and share > self.settings.max_overrun_share:
             reasons.append(f"the loop missed {share:.2%} of its deadlines over the last "
                            f"{timing.window} periods (more than {self.settings.max_overrun_share:.2%})")
         writable, why = (self.history.status() if self.history is not None

@@ -53,13 +53,11 @@ class ServerThread:
         self.controller = None
         self._server = None
         self._thread: threading.Thread | None = None
-        self._switch = sys.getswitchinterval()
 
     def start(self) -> "ServerThread":
         from server.app import make_server
         from server.controller import Controller
 
-        sys.setswitchinterval(self.settings.switch_interval_s)
         self.controller = Controller(self.settings)
         self.controller.start()
         self._server, self._sock = make_server(self.controller, log_level="warning")
@@ -69,6 +67,12 @@ class ServerThread:
         wait_healthy(self.base_url, 30.0)
         return self
 
+    def __enter__(self) -> "ServerThread":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
     def stop(self) -> None:
         if self._server is not None:
             self._server.should_exit = True
@@ -77,7 +81,6 @@ class ServerThread:
             self._sock.close()
         if self.controller is not None:
             self.controller.stop()
-        sys.setswitchinterval(self._switch)
 
 
 class ServerProcess:

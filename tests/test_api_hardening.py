@@ -135,7 +135,14 @@ def test_any_body_gets_a_clear_4xx_and_the_history_still_pages(server, path, bod
     assert_history_sound(server)
 
 
-def test_the_lone_surrogate_names_the_problem_and_is_not_stored(server):
+def test_the_lone_surrogate_names_the_problem_and_is_not_stored(tmp_path):
+    # a server of its own: refusals of one kind are sampled (the first few a minute are rows),
+    # and this one must be among them
+    with ServerThread(history_path=tmp_path / "h.sqlite3").start() as server:
+        _lone_surrogate_refused_and_stored_clean(server)
+
+
+def _lone_surrogate_refused_and_stored_clean(server) -> None:
     r = post_raw(server, "/api/command", b'{"motion": "\\ud800"}', {"X-ICPG-Client": "surrogate"})
     assert r.status_code == 422
     assert "surrogate" in r.json()["detail"] and "body.motion" in r.json()["detail"]

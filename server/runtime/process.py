@@ -49,6 +49,9 @@ log = logging.getLogger("icpg.runtime")
 
 #: A fault is reported to the API process at most this often (s); the count is always exact.
 FAULT_REPORT_INTERVAL_S = 1.0
+#: The runtime says it is ready once its loop has run this long (s): the first ticks of a new
+#: process take first-time paths and overlap the service's own start-up.
+READY_AFTER_S = 0.5
 #: How often the receiver thread checks that the API process still exists (s).
 PARENT_CHECK_S = 0.1
 #: New bounds: the posture held while switching keeps this share of each joint's new range
@@ -642,10 +645,18 @@ def runtime_main(config: RuntimeConfig, conn: Any) -> None:
     settings = runtime.settings
     sys.setswitchinterval(settings.switch_interval_s)
 
+    ready = Ready(pid=os.getpid(), generation=config.generation)
+    warm_until = int(READY_AFTER_S * settings.loop_rate)
+
     def tick(steps: int) -> None:
         runtime.tick(steps)
         if runtime.stop_requested:
             loop.stop()
+        nonlocal warm_until
+        if warm_until > 0:
+            warm_until -= steps
+            if warm_until <= 0:            # the loop has run a while: ready for clients
+                runtime.outbox.put(ready)
 
     loop = FixedRateLoop(tick, settings.loop_rate, periods=shared.periods,
                          work=shared.work, counters=header, index_at=Header.TIMING_INDEX,
@@ -669,7 +680,6 @@ def runtime_main(config: RuntimeConfig, conn: Any) -> None:
                               daemon=True)
     sender.start()
     receiver.start()
-    runtime.outbox.put(Ready(pid=os.getpid(), generation=config.generation))
     log.info("runtime %d (generation %d) at %g Hz%s", os.getpid(), config.generation,
              settings.loop_rate, "; " + "; ".join(notes) if notes else "")
     try:
