@@ -68,7 +68,8 @@ def _client_process(stream_url: str, console_url: str | None, clients: int, view
     async def main() -> None:
         streams = [await connect(stream_url, max_size=2**20, ping_interval=None)
                    for _ in range(clients)]
-        views = [await connect(console_url, max_size=2**26, ping_interval=None,
+        page = console_url.replace("ws://", "http://") if console_url else None
+        views = [await connect(console_url, max_size=2**26, ping_interval=None, origin=page,
                                subprotocols=[f"viser-v{viser.__version__}"])
                  for _ in range(viewers)] if console_url else []
         frames = [0] * clients
@@ -129,11 +130,11 @@ def _cpu(proc: psutil.Process | None) -> float:
 class Service:
     """`icpg serve` with its console, and handles on its two processes."""
 
-    def __init__(self, tmp: str, seconds: float, loop_rate: float) -> None:
+    def __init__(self, tmp: str, seconds: float, loop_rate: float, extra: list[str]) -> None:
         self.console_port = free_port()
         self.srv = ServerProcess("--rate", f"{loop_rate:g}", "--history", f"{tmp}/history.sqlite3",
                                  "--log-level", "warning", "--console",
-                                 "--console-port", str(self.console_port),
+                                 "--console-port", str(self.console_port), *extra,
                                  env={"ICPG_TIMING_WINDOW_S": f"{seconds:g}"})
         self.srv.start()
         health = httpx.get(f"{self.srv.base_url}/api/health").json()
@@ -263,22 +264,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=30.0, help="duration of each phase, s")
     parser.add_argument("--loop-rate", type=float, default=1000.0, help="CPG loop rate, Hz")
     parser.add_argument("--commands", type=int, default=200, help="commands in the ack phase")
+    parser.add_argument("--spin-us", type=float, default=None,
+                        help="the loop's spin before each deadline (default: the service's)")
+    parser.add_argument("--loop-nice", type=int, default=None,
+                        help="niceness of the runtime (default: the service's)")
+    parser.add_argument("--loop-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of the runtime (0: default scheduling)")
+    parser.add_argument("--phases", default="idle,streams,heavy,ack",
+                        help="which phases to run (comma-separated)")
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
+    extra = ["--loop-priority", str(args.loop_priority)]
+    if args.spin_us is not None:
+        extra += ["--loop-spin-us", f"{args.spin_us:g}"]
+    if args.loop_nice is not None:
+        extra += ["--loop-nice", str(args.loop_nice)]
+    wanted = set(args.phases.split(","))
     counts = [int(c) for c in args.clients.split(",") if c]
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        svc = Service(tmp, args.seconds, args.loop_rate)
+        svc = Service(tmp, args.seconds, args.loop_rate, extra)
         try:
             time.sleep(2.0)
             print(f"machine: {psutil.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} "
-                  f"at start; default scheduling; console {'on' if svc.console_ok else 'NOT running'}; "
+                  f"at start; {'SCHED_FIFO %d' % args.loop_priority if args.loop_priority else 'default scheduling'}; "
+                  f"spin {args.spin_us if args.spin_us is not None else 'default'} us; "
+                  f"runtime nice {args.loop_nice if args.loop_nice is not None else 'default'}; "
+                  f"console {'on' if svc.console_ok else 'NOT running'}; "
                   f"{args.seconds:g} s per phase, streams at {args.rate:g} Hz")
             print(f"{'phase':>10} {'p99 err ms':>10} {'max ms':>7} {'overruns':>8} {'per 10k':>7} "
                   f"{'frames/client min (of N)':>24} {'delivered':>9} {'viewer KiB/s':>12} "
                   f"{'errors':>6} {'CPU api/runtime/clients':>24} {'load':>5}")
-            phases = [("idle", 0, 0, False)] + [(f"3v+{n}", n, args.viewers, False) for n in counts]
-            phases.append(("heavy", 100, args.viewers, True))
+            phases = [("idle", 0, 0, False)] if "idle" in wanted else []
+            if "streams" in wanted:
+                phases += [(f"3v+{n}", n, args.viewers, False) for n in counts]
+            if "heavy" in wanted:
+                phases.append(("heavy", 100, args.viewers, True))
             for name, clients, viewers, heavy in phases:
                 r = run_phase(svc, name, clients, viewers, args.rate, args.seconds, heavy)
                 results.append(r)
@@ -296,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
                     d = r["downloads"]
                     print(f"{'':>10} heavy reads: {d['count']} recording.csv downloads "
                           f"({d['bytes'] / 2**20:.0f} MiB, {d['errors']} errors) during the phase")
+            if "ack" not in wanted:
+                return 0
             ack = asyncio.run(_ack_latency(svc.srv, args.commands))
             results.append({"phase": "ack", **ack})
             print(f"{'ack':>10} {ack['commands']} commands: sent -> 200 p50 "

@@ -97,6 +97,16 @@ class Settings(BaseSettings):
         description="SCHED_FIFO real-time priority of the runtime process (1-99; needs "
                     "CAP_SYS_NICE), with its memory locked (mlockall) when allowed; 0 = normal "
                     "scheduling")
+    loop_nice: int = Field(
+        -10, ge=-20, le=19,
+        description="niceness of the runtime process under default scheduling (negative: a "
+                    "bigger CPU share and earlier wake-ups than the web server; needs root or "
+                    "CAP_SYS_NICE, else the niceness stays as it is, with a warning)")
+    loop_slice_us: float = Field(
+        100.0, ge=0, le=100000,
+        description="under default scheduling, ask Linux's EEVDF scheduler (6.12 or newer) for "
+                    "this time slice for the loop thread, us: a short slice lets it preempt "
+                    "the web server as soon as it wakes (0 = the kernel's default)")
     loop_cpu: int | None = Field(
         None, ge=0, description="pin the runtime process (the loop) to this CPU; default: any")
     loop_spin_us: float = Field(

@@ -565,6 +565,34 @@ class Runtime:
         return _Ready(command)
 
 
+class _SchedAttr(ctypes.Structure):
+    """Linux's `struct sched_attr` (sched_setattr(2))."""
+
+    _fields_ = [("size", ctypes.c_uint32), ("policy", ctypes.c_uint32),
+                ("flags", ctypes.c_uint64), ("nice", ctypes.c_int32),
+                ("priority", ctypes.c_uint32), ("runtime", ctypes.c_uint64),
+                ("deadline", ctypes.c_uint64), ("period", ctypes.c_uint64),
+                ("util_min", ctypes.c_uint32), ("util_max", ctypes.c_uint32)]
+
+
+_SYS_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274}
+
+
+def _request_slice(slice_us: float) -> str:
+    """Ask the fair scheduler for a custom slice for this thread (EEVDF, Linux 6.12+): a waking
+    task with a short slice gets an early deadline and preempts at once. Still SCHED_OTHER."""
+    number = _SYS_SCHED_SETATTR.get(os.uname().machine)
+    if number is None:
+        return f"time slice not set (sched_setattr unknown on {os.uname().machine})"
+    libc = ctypes.CDLL(None, use_errno=True)
+    attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr), policy=0, flags=0,
+                      nice=os.getpriority(os.PRIO_PROCESS, 0), runtime=int(slice_us * 1000))
+    result = libc.syscall(number, 0, ctypes.byref(attr), 0)
+    if result != 0:
+        return f"time slice {slice_us:g} us refused: {os.strerror(ctypes.get_errno())}"
+    return f"time slice {slice_us:g} us"
+
+
 def _lock_memory() -> str:
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
@@ -575,6 +603,16 @@ def _lock_memory() -> str:
 def _configure_process(settings: Any) -> list[str]:
     """CPU affinity, SCHED_FIFO and mlockall as the settings ask; returns what happened."""
     notes = []
+    if settings.loop_nice:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, settings.loop_nice)
+            notes.append(f"nice {settings.loop_nice}")
+        except OSError as exc:
+            notes.append(f"nice {settings.loop_nice} refused ({exc}); niceness "
+                         f"{os.getpriority(os.PRIO_PROCESS, 0)}")
+            log.warning("runtime: nice %d refused (%s)", settings.loop_nice, exc)
+    if settings.loop_slice_us and settings.loop_priority <= 0:
+        notes.append(_request_slice(settings.loop_slice_us))
     if settings.loop_cpu is not None:
         try:
             os.sched_setaffinity(0, {settings.loop_cpu})
