@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -471,7 +472,17 @@ _POOL: ProcessPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
+def _exit_with_parent(parent: int) -> None:
+    """Worker thread: end the worker when the process that started it is gone (killed)."""
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(0)
+
+
 def _worker_init(robots: tuple[str, ...]) -> None:
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     for name in robots:  # import Pinocchio, load the model: the first build pays nothing of it
         _robot(name)
 
