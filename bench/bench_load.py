@@ -149,6 +149,17 @@ class Service:
         self.srv.stop()
 
 
+def _wait_streams_closed(srv: ServerProcess, timeout: float = 30.0) -> int:
+    """Wait until the service has let go of the phase's stream clients; returns how many it
+    still counts after `timeout` s (0 when all are gone)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        count = httpx.get(f"{srv.base_url}/api/health", timeout=10).json()["stream_clients"]
+        if count == 0 or time.monotonic() > deadline:
+            return count
+        time.sleep(0.2)
+
+
 def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, seconds: float,
               heavy: bool = False) -> dict:
     srv = svc.srv
@@ -197,6 +208,7 @@ def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, 
     after = svc.loop()
     if worker is not None:
         worker.join(30)
+    left = _wait_streams_closed(srv)
     periods = after["steps"] - before["steps"]
     frames = result["frames"]
     expected = rate * seconds
@@ -209,7 +221,7 @@ def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, 
         "delivered_min": min(frames) / expected if frames else None,
         "view_kib_s": sum(result["view_bytes"]) / 1024 / seconds if result["view_bytes"] else 0,
         "errors": result["errors"][:3], "error_count": len(result["errors"]),
-        "downloads": downloads,
+        "downloads": downloads, "streams_left": left,
         "cpu_api": 100 * (cpu1[0] - cpu0[0]) / wall, "cpu_runtime": 100 * (cpu1[1] - cpu0[1]) / wall,
         "cpu_clients": 100 * (cpu1[2] - cpu0[2]) / wall, "load": os.getloadavg()[0],
     }
@@ -313,6 +325,9 @@ def main(argv: list[str] | None = None) -> int:
                       flush=True)
                 if r["errors"]:
                     print(f"{'':>10} errors: {r['errors']}")
+                if r["streams_left"]:
+                    print(f"{'':>10} {r['streams_left']} stream clients still counted 30 s after "
+                          "the phase")
                 if heavy:
                     d = r["downloads"]
                     print(f"{'':>10} heavy reads: {d['count']} recording.csv downloads "
