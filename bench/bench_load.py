@@ -208,6 +208,10 @@ def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, 
     after = svc.loop()
     if worker is not None:
         worker.join(30)
+        if worker.is_alive():            # a client stuck in its closing handshake
+            print(f"{'':>10} the client process did not exit within 30 s; terminated")
+            worker.terminate()
+            worker.join(5)
     left = _wait_streams_closed(srv)
     periods = after["steps"] - before["steps"]
     frames = result["frames"]
