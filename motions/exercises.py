@@ -481,8 +481,9 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(0)
 
 
-def _worker_init(robots: tuple[str, ...]) -> None:
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+def _worker_init(robots: tuple[str, ...], parent: int) -> None:
+    # `parent` comes from the process that made the pool: it may be gone before this runs
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     for name in robots:  # import Pinocchio, load the model: the first build pays nothing of it
         _robot(name)
 
@@ -496,7 +497,8 @@ def _pool(robots: tuple[str, ...] = ("iiwa",)) -> ProcessPoolExecutor:
     with _POOL_LOCK:
         if _POOL is None:
             _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_worker_init, initargs=(robots,))
+                                        initializer=_worker_init,
+                                        initargs=(robots, os.getpid()))
         return _POOL
 
 
