@@ -121,7 +121,9 @@ def test_position_and_velocity_are_continuous_across_a_switch(server, periodic, 
     dq_step = np.abs(np.diff(dq, axis=0))
     assert np.all(np.abs(np.diff(q, axis=0)) <= vmax * span * (1 + 1e-9))
     assert np.all(dq_step <= 2.0 * np.abs(ddq).max(axis=0) * span + 1e-6)
-    assert dq_step[switch - 1].max() < 0.02                  # the step across the switch itself
+    # the step across the switch itself, per loop period between the two frames (a jump to the
+    # new motion's velocity would be 0.1-0.7 rad/s in one period)
+    assert dq_step[switch - 1].max() < 0.02 * max(1.0, span[switch - 1, 0] / dt)
     assert np.all(np.abs(dq) < vmax)
 
 
