@@ -361,7 +361,7 @@ class Controller:
             psi_mode=snapshot.psi_mode if snapshot else "unknown",
             limits_id=snapshot.limits_id if snapshot else 0,
             limits_pending=snapshot.limits_pending if snapshot else False,
-            program=self._program_summary(snapshot), loop=self.loop_timing())
+            program=self._program_summary(), loop=self.loop_timing())
 
     def health(self) -> dict[str, Any]:
         """{"status": "ok" | "degraded", "reasons": [...], and each part's state}."""
@@ -675,7 +675,7 @@ class Controller:
                              elapsed=snapshot.program_elapsed, client=self._program_client,
                              next_t=entries[index].t if index < len(entries) else None)
 
-    def _program_summary(self, snapshot: Snapshot | None) -> ProgramSummary:
+    def _program_summary(self) -> ProgramSummary:
         status = self.program_status()
         return ProgramSummary(state=status.state, next_index=status.next_index,
                               elapsed=status.elapsed, next_t=status.next_t,

@@ -17,7 +17,7 @@ import numpy as np
 
 from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
-from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING, FLAG_PROGRAM,
+from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
                                    FLAG_RECOVERED, HOLD_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
 
@@ -61,9 +61,6 @@ class Snapshot:
     def recovered(self) -> bool:
         return bool(self.flags & FLAG_RECOVERED)
 
-    @property
-    def program_running(self) -> bool:
-        return bool(self.flags & FLAG_PROGRAM)
 
 
 class FrameReader:
