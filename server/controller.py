@@ -37,7 +37,7 @@ import numpy as np
 
 from server.config import Settings
 from server.frame import Frame
-from server.records import (CommandResult, LoopTiming, MotionInfo, ProgramEntryResolved,
+from server.records import (CommandResult, ExerciseSet, LoopTiming, MotionInfo, ProgramEntryResolved,
                             ProgramStatus, ProgramSummary, Setpoint, State)
 from server.runtime.commands import (AddMotion, CancelProgram, Command, Hold, InitialState,
                                      MotionData, ProgramEntry, Resume, RuntimeEvent, SetGamma,
@@ -47,11 +47,18 @@ from server.runtime.reader import HOLD_MOTION, FrameReader, SharedRecording, Sna
 from server.runtime.shared import HOLD_ID
 from server.runtime.supervisor import RuntimeSupervisor, RuntimeUnavailable
 from server.storage import Event, History, StorageError
-from server.validation import CommandError, LibraryMotion, ResolvedEntry, Validator
+from server.validation import (MAX_PROGRAM_SECONDS, CommandError, LibraryMotion, ResolvedEntry,
+                               Validator)
 
 __all__ = ["HOLD_MOTION", "CommandError", "Controller"]
 
 log = logging.getLogger(__name__)
+
+#: most sets in one program of sets; longest rest between two sets, s
+MAX_SETS = 100
+MAX_REST_S = 3600.0
+#: the name a program's rest (the arm holds the posture reached) has in the program's entries
+REST_MOTION = "rest"
 
 
 class Controller:
@@ -638,12 +645,87 @@ class Controller:
                 raise
             commands = tuple(ProgramEntry(t=e.t, motion=e.motion.id, period=e.period)
                              for e in resolved)
-            result = self._execute("program", client, request,
-                                   lambda i: StartProgram(id=i, entries=commands))
-            self._program_entries = [self._entry_record(e) for e in resolved]
-            self._program_client = client
-            return {"accepted": True, "message": result.message,
-                    "program": self.program_status().model_dump()}
+            return self._start(commands, [self._entry_record(e) for e in resolved],
+                               kind="program", request=request, client=client)
+
+    def start_sets(self, sets: list[ExerciseSet], *, rest_s: float = 0.0,
+                   client: str) -> dict[str, Any]:
+        """Run a program of sets from now: each set plays its exercise at its period for its
+        repetitions (cycles of the phase, counted while the program runs, so a Stop does not
+        eat into them) or minutes, with a rest of `rest_s` s (the arm holds the posture it
+        reached) between sets, and a rest after the last. Every set is checked (the exercise
+        exists and is periodic, the period is above T_min under the bounds in force) before
+        anything runs; replaces a running program; ends a hold at the first set."""
+        request = {"sets": [s.model_dump(exclude_none=True) for s in sets], "rest_s": rest_s}
+        with self._command_lock:
+            try:
+                if not sets:
+                    raise CommandError(422, "sets: a program needs at least one set", {"key": "sets"})
+                if len(sets) > MAX_SETS:
+                    raise CommandError(422, f"sets: at most {MAX_SETS} sets, got {len(sets)}",
+                                       {"key": "sets"})
+                if not (math.isfinite(rest_s) and 0.0 <= rest_s <= MAX_REST_S):
+                    raise CommandError(422, f"rest_s must be in [0, {MAX_REST_S:g}] s, got "
+                                            f"{rest_s!r}", {"key": "rest_s"})
+                commands: list[ProgramEntry] = []
+                records: list[ProgramEntryResolved] = []
+                planned = 0.0            # program time each entry starts at, if all runs to plan
+                trigger: dict[str, float] = {}
+                for k, one in enumerate(sets):
+                    where = f"sets[{k}]"
+                    try:
+                        info = self.validator.lookup(one.exercise)
+                        if info.kind != "periodic":
+                            raise CommandError(422, f"{info.name!r} is a posture; a set needs "
+                                                    "an exercise that repeats", {"key": "exercise"})
+                        period = self.validator.resolve_period(info, one.period)
+                    except CommandError as exc:
+                        exc.detail.setdefault("index", k)
+                        exc.message = f"{where}: {exc.message}"
+                        exc.args = (exc.message,)
+                        raise
+                    if k and rest_s > 0:
+                        self._add_entry(commands, records, REST_MOTION, None, None, planned,
+                                        trigger)
+                        trigger = {"after_s": rest_s}
+                        planned += rest_s
+                    self._add_entry(commands, records, info, info.id, period, planned, trigger)
+                    if one.repetitions is not None:
+                        trigger = {"after_cycles": float(one.repetitions)}
+                        planned += one.repetitions * period
+                    else:
+                        trigger = {"after_s": 60.0 * float(one.minutes)}
+                        planned += 60.0 * float(one.minutes)
+                if planned > MAX_PROGRAM_SECONDS:
+                    raise CommandError(422, f"the sets last {planned / 3600:.1f} h; at most "
+                                            f"{MAX_PROGRAM_SECONDS / 3600:g} h", {"key": "sets"})
+                self._add_entry(commands, records, REST_MOTION, None, None, planned, trigger)
+            except CommandError as exc:
+                self._refused("program", client, request, exc)
+                raise
+            return self._start(tuple(commands), records, kind="program", request=request,
+                               client=client)
+
+    @staticmethod
+    def _add_entry(commands: list[ProgramEntry], records: list[ProgramEntryResolved],
+                   info: LibraryMotion | str, motion_id: int | None, period: float | None,
+                   planned: float, trigger: dict[str, float]) -> None:
+        """One set or rest: the runtime's entry (motion HOLD_ID for a rest) and its record."""
+        rest = info == REST_MOTION
+        commands.append(ProgramEntry(t=planned, motion=HOLD_ID if rest else int(motion_id),
+                                     period=period, **trigger))
+        records.append(ProgramEntryResolved(t=planned, motion=REST_MOTION if rest else info.name,
+                                            period=period, **trigger))
+
+    def _start(self, commands: tuple[ProgramEntry, ...], records: list[ProgramEntryResolved], *,
+               kind: str, request: dict[str, Any], client: str) -> dict[str, Any]:
+        """Send a validated program (command lock held) and remember its entries."""
+        result = self._execute(kind, client, request,
+                               lambda i: StartProgram(id=i, entries=commands))
+        self._program_entries = records
+        self._program_client = client
+        return {"accepted": True, "message": result.message,
+                "program": self.program_status().model_dump()}
 
     def cancel_program(self, *, client: str) -> dict[str, Any]:
         """Cancel the running or paused program (409 when none); the current motion keeps

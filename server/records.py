@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 ProgramState = Literal["none", "running", "paused", "finished", "cancelled"]
 
@@ -47,9 +47,35 @@ class MotionInfo(BaseModel):
 
 
 class ProgramEntryResolved(BaseModel):
-    t: float = Field(description="program time of the entry, s")
-    motion: str
+    t: float = Field(description="program time of the entry, s (of a timeline entry; for a "
+                                 "set, the time it starts when every set before it runs to plan)")
+    motion: str = Field(description="motion name; 'rest' holds the posture reached")
     period: float | None
+    after_cycles: float | None = Field(
+        default=None, description="due once the entry before has played this many cycles")
+    after_s: float | None = Field(
+        default=None, description="due this many s of program time after the entry before")
+
+
+class ExerciseSet(BaseModel):
+    """One set of a program of sets: an exercise (a motion name) at a period, for a number of
+    repetitions (cycles of its phase) or minutes (exactly one of the two)."""
+
+    exercise: str = Field(min_length=1, max_length=200, description="motion name (GET /api/motions)")
+    period: float | None = Field(default=None, gt=0, le=3600, allow_inf_nan=False,
+                                 description="s; the exercise's nominal period when left out")
+    repetitions: int | None = Field(default=None, ge=1, le=10000, strict=True,
+                                    description="cycles to play")
+    minutes: float | None = Field(default=None, gt=0, le=24 * 60, allow_inf_nan=False,
+                                  description="minutes to play")
+
+    model_config = {"extra": "forbid"}
+
+    @model_validator(mode="after")
+    def _one_length(self) -> "ExerciseSet":
+        if (self.repetitions is None) == (self.minutes is None):
+            raise ValueError("a set needs exactly one of repetitions or minutes")
+        return self
 
 
 class ProgramStatus(BaseModel):

@@ -264,3 +264,52 @@ def test_the_recording_can_be_drained_incrementally_without_losing_rows(rt):
     t = np.concatenate(got)[:, 0]
     assert len(t) == 95 and np.allclose(np.diff(t), 0.01)
     assert recording.format_rows(got[0][:1]).count(",") == recording.rows_since(0)[0].shape[1] - 1
+
+
+def test_a_program_of_sets_counts_repetitions_by_phase_rests_and_a_stop_does_not_count(rt):
+    """Entries due after a number of cycles of the set before (phase, counted only while the
+    program runs) or some seconds after it; motion HOLD_ID is a rest that holds the posture."""
+    a, b = (rt.id(n) for n in periodic(rt)[:2])
+    rt.tick()
+    rt.send(StartProgram(id=rt.next_id(), entries=(
+        ProgramEntry(0.0, a, 8.0),
+        ProgramEntry(0.0, HOLD_ID, None, after_cycles=2.0),
+        ProgramEntry(0.0, b, 9.0, after_s=0.5),
+        ProgramEntry(0.0, HOLD_ID, None, after_s=1.0))))
+    played = 0.0                      # phase advanced while the program ran set a, s
+    last_phase = rt.reader.latest().frame.phase
+    held_for = 0
+    while True:
+        if played > 5.0 and held_for == 0:
+            rt.send(Hold(id=rt.next_id()))             # a Stop in the middle of the set
+        if held_for == 1500:
+            rt.send(Resume(id=rt.next_id()))
+        rt.tick()
+        snap = rt.reader.latest()
+        if snap.held:
+            held_for += 1
+        step = snap.frame.phase - last_phase
+        if snap.program_state == "running" and snap.frame.motion == periodic(rt)[0] \
+                and 0 <= step < 4.0:           # as the report counts: a jump is no movement
+            played += step
+        last_phase = snap.frame.phase
+        if snap.program_index >= 2:
+            break
+        assert snap.frame.t < 40.0, "the rest after 2 repetitions never came"
+    assert held_for >= 1500
+    # the rest came after exactly 2 cycles of 8 s of phase played (one loop period of slack)
+    assert played == pytest.approx(16.0, abs=2 * rt.runtime.dt)
+    rest_q = snap.frame.q.copy()
+    rt.tick(1, 400)
+    snap = rt.reader.latest()
+    assert snap.frame.motion == "hold" and not snap.held       # a rest, not a Stop
+    assert snap.program_index == 2 and np.abs(snap.frame.dq).max() < 0.05
+    rt.tick(1, 150)                                            # 0.5 s after the rest: set b
+    snap = rt.reader.latest()
+    assert snap.frame.motion == periodic(rt)[1] and snap.frame.period == 9.0
+    assert np.abs(snap.frame.q - rest_q).max() < 0.05          # it starts from the rest posture
+    rt.tick(1, 1010)
+    snap = rt.reader.latest()
+    assert snap.program_state == "finished" and snap.frame.motion == "hold" and not snap.held
+    steps = [m for m in rt.messages() if isinstance(m, RuntimeEvent) and m.kind == "program_step"]
+    assert [s.message.split(" ")[0] for s in steps] == [periodic(rt)[0], "rest", periodic(rt)[1], "rest"]

@@ -67,11 +67,19 @@ class Resume:
 
 @dataclass(frozen=True)
 class ProgramEntry:
-    """At `t` s of program time, switch to `motion` (id) at `period` (s or None)."""
+    """Switch to `motion` (id) at `period` (s or None) when the entry is due.
+
+    Due at `t` s of program time; or, when `after_cycles` is set, once the entry before it has
+    played that many cycles of its motion (its phase advanced by after_cycles x its period,
+    counted only while the program runs); or, when `after_s` is set, that many s of program
+    time after the entry before it was applied. `motion` = HOLD_ID is a rest: the arm holds the
+    posture it has reached (a program step, not a Stop: the program goes on)."""
 
     t: float
     motion: int
     period: float | None
+    after_cycles: float | None = None
+    after_s: float | None = None
 
 
 @dataclass(frozen=True)

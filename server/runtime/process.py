@@ -58,6 +58,8 @@ PARENT_CHECK_S = 0.1
 #: from either bound, and they take effect once the output is within half that margin of the
 #: posture and every joint moves slower than LIMITS_STILL of its new speed limit.
 LIMITS_MARGIN = 0.02
+#: what a program's rest (an entry with motion HOLD_ID) is called in events
+REST_NAME = "rest"
 LIMITS_STILL = 0.05
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -70,6 +72,19 @@ class _Program:
     next_index: int = 0
     elapsed: float = 0.0
     state: str = "running"          # running | paused | finished | cancelled
+    #: program time at which the last entry was applied (s), and the cycles its motion has
+    #: played since (counted while running, from the phase)
+    mark_elapsed: float = 0.0
+    cycles: float = 0.0
+    last_phase: float | None = None
+
+    def due(self, entry: ProgramEntry) -> bool:
+        """Whether `entry` (the next one) is due now."""
+        if entry.after_cycles is not None:
+            return self.cycles >= entry.after_cycles - 1e-9
+        if entry.after_s is not None:
+            return self.elapsed - self.mark_elapsed >= entry.after_s - 1e-9
+        return entry.t <= self.elapsed + 1e-9
 
 
 @dataclass(frozen=True)
@@ -386,6 +401,12 @@ class Runtime:
                         f"{len(program.entries)} entries", previous=self.setpoint,
                 new=self.setpoint, request={"reason": reason}))
 
+    def _rest(self) -> None:
+        """Hold the posture reached (a program's rest between sets; smooth like a Stop)."""
+        posture = self._cpg.ConstantMotion(self.y.copy(), name="rest")
+        self.osc.set_motion(posture, None, phase_on_switch="keep",
+                            blend=self.settings.switch_blend_s)
+
     def _play(self, motion_id: int, period: float | None, *, same_phase: bool) -> None:
         blend = self.settings.switch_blend_s
         phase = "keep" if same_phase else self.settings.phase_on_switch
@@ -437,7 +458,10 @@ class Runtime:
             self._ack(command, False, "nothing to resume: no motion was playing before the hold",
                       previous, 409)
             return
-        self._play(target.motion, target.period, same_phase=False)
+        if target.motion == HOLD_ID:        # held during a program's rest: rest again
+            self._rest()
+        else:
+            self._play(target.motion, target.period, same_phase=False)
         self.setpoint = Setpoint(motion=target.motion, period=target.period, gamma=previous.gamma)
         self.resume_to = None
         self.recovered = False
@@ -445,7 +469,7 @@ class Runtime:
         resumed = program is not None and program.state == "paused"
         if resumed:
             program.state = "running"
-        name = self.motion_names[target.motion]
+        name = REST_NAME if target.motion == HOLD_ID else self.motion_names[target.motion]
         self._ack(command, True, f"resumed {name}" + (f" at {target.period:g} s"
                                                       if target.period is not None else "")
                   + ("; program continues" if resumed else ""), previous)
@@ -495,24 +519,36 @@ class Runtime:
     def _run_program(self, steps: int) -> None:
         """Advance program time by `steps` loop periods and apply every entry that is due."""
         program = self.program
-        if program is None or program.state != "running":
+        if program is None or program.state not in ("running", "paused"):
+            return
+        phase = float(self.osc.phase)
+        last, program.last_phase = program.last_phase, phase
+        if program.state != "running":
             return
         program.elapsed += steps * self.dt
+        period = self.setpoint.period
+        if last is not None and period and self.setpoint.motion != HOLD_ID \
+                and 0.0 <= phase - last < 0.5 * period:
+            # as the report counts repetitions: a jump of the phase at a switch is no movement
+            program.cycles += (phase - last) / period
         entries = program.entries
-        while program.next_index < len(entries) and \
-                entries[program.next_index].t <= program.elapsed + 1e-9:
+        while program.next_index < len(entries) and program.due(entries[program.next_index]):
             index = program.next_index
             entry = entries[index]
             program.next_index += 1
+            program.mark_elapsed, program.cycles = program.elapsed, 0.0
             previous = self.setpoint
             try:
-                same = not previous.held and previous.motion == entry.motion
-                if not (same and previous.period == entry.period):
-                    self._play(entry.motion, entry.period, same_phase=same)
+                if entry.motion == HOLD_ID:
+                    self._rest()
+                else:
+                    same = not previous.held and previous.motion == entry.motion
+                    if not (same and previous.period == entry.period):
+                        self._play(entry.motion, entry.period, same_phase=same)
                 self.setpoint = Setpoint(motion=entry.motion, period=entry.period,
                                          gamma=previous.gamma)
                 self.resume_to = None
-                name = self.motion_names[entry.motion]
+                name = REST_NAME if entry.motion == HOLD_ID else self.motion_names[entry.motion]
                 self._emit(RuntimeEvent(
                     kind="program_step", accepted=True, seq=self._frame_seq, t=self._frame_t,
                     message=name + (f" at {entry.period:g} s" if entry.period is not None else ""),
