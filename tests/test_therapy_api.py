@@ -1,8 +1,7 @@
 """Therapy sessions over REST against a real server (uvicorn in a thread, the real runtime
 process, the real exercise build worker process): patients and their limits, exercises designed
-live, sessions, reports. Durations: the stream of the narrow-limits test covers 12 s (two
-periods of its motion), not the issue's 30 s, to keep this file near two minutes on a loaded
-2-core machine; the session recording of every exercise is checked sample by sample too."""
+live, sessions, reports. The narrow-limits test checks every frame of a 30 s stream, and the
+session recording of every exercise sample by sample."""
 
 from __future__ import annotations
 
@@ -266,7 +265,7 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
     assert api.post("/api/resume").status_code == 200
     frames = 0
-    deadline = time.monotonic() + 12.0
+    deadline = time.monotonic() + 30.0
     with connect(f"{server.ws_url}/ws/reference?rate=1000",
                  additional_headers=AUTH) as ws:
         while time.monotonic() < deadline:
@@ -275,8 +274,8 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
             assert np.all(q > lower) and np.all(q < upper), f
             assert np.all(np.abs(dq) <= vmax * (1 + 1e-9)), f
             frames += 1
-    assert frames > 12 * 50
-    print(f"narrow limits: {frames} stream frames over 12 s, all inside the patient's limits")
+    assert frames > 30 * 50
+    print(f"narrow limits: {frames} stream frames over 30 s, all inside the patient's limits")
 
     # a second exercise designed live inside the range: a vertical reach
     r = api.post("/api/exercises", json={"patient": pid, "name": "reach_up", "shape": "line",
@@ -286,8 +285,32 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     built = r.json()
     assert built["name"] == "reach_up" and 0 < built["t_min"] < 8 and built["fit_error_mm"] < 0.06
     assert len(built["path"]) == 128
-    assert api.post("/api/command", json={"motion": "reach_up"}).status_code == 200
-    time.sleep(10.0)
+    # played as a program of sets: every set checked first (422 naming the set), then 2
+    # repetitions and a rest
+    for bad, words in (({"sets": [{"exercise": "nope", "repetitions": 2}]}, "reach_up"),
+                       ({"sets": [{"exercise": "reach_up", "repetitions": 0}]}, "repetitions"),
+                       ({"sets": [{"exercise": "reach_up", "repetitions": 2, "minutes": 1}]},
+                        "exactly one"),
+                       ({"sets": [{"exercise": "centre", "minutes": 1}]}, "posture"),
+                       ({"sets": [{"exercise": "reach_up", "period": 0.5, "repetitions": 2}]},
+                        "T_min"),
+                       ({"sets": [], "rest_s": 1}, "sets"),
+                       ({"sets": [{"exercise": "reach_up", "minutes": 1}], "rest_s": -1}, "rest_s")):
+        r = api.post(f"/api/sessions/{sid}/sets", json=bad)
+        assert r.status_code == 422 and words in r.text, (bad, r.text)
+    assert api.get("/api/program").json()["state"] != "running"
+    assert api.post("/api/sessions/999999/sets", json={
+        "sets": [{"exercise": "reach_up", "repetitions": 2}]}).status_code == 404
+    r = api.post(f"/api/sessions/{sid}/sets", json={
+        "sets": [{"exercise": "reach_up", "period": 8, "repetitions": 2}], "rest_s": 1})
+    assert r.status_code == 200, r.text
+    assert [e["motion"] for e in r.json()["program"]["entries"]] == ["reach_up", "rest"]
+    deadline = time.monotonic() + 60.0
+    while api.get("/api/program").json()["state"] != "finished":
+        assert time.monotonic() < deadline, api.get("/api/program").json()
+        time.sleep(0.2)
+    s = state(api)
+    assert s["motion"] == "hold" and not s["held"]          # resting after the last set
     saved = api.get(f"/api/patients/{pid}").json()
     assert [e["name"] for e in saved["exercises"]] == ["reach_up"]
     assert saved["last_exercise"]["shape"] == "line"
@@ -321,10 +344,12 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         moving = (step >= 0) & (step < per[1:] / 2)      # a resume re-anchors the phase: not travel
         travelled = float(np.sum(step[moving] / per[1:][moving]))
         assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
-        assert ex["repetitions"] == math.floor(travelled + 1e-9), (name, ex)
+        # whole cycles, the last counted when it ends within one 10 ms sample of the recording
+        assert ex["repetitions"] == math.floor(travelled + 1.01 * 0.01 / float(per[-1]) + 1e-9), (name, ex)
         assert ex["repetitions"] >= 1
         # and the phase ran at rate 1: repetitions = elapsed time / period, within one
         assert abs(ex["cycles"] - (t[-1] - t[0]) / float(np.median(per))) < 1.0
+    assert exercises[-1]["repetitions"] == 2 and exercises[-1]["cycles"] == pytest.approx(2.0, abs=0.01)
     assert session["summary"]["repetitions"] == sum(e["repetitions"] for e in exercises)
     print("session report: " + ", ".join(f"{e['motion']} {e['repetitions']} repetitions "
                                          f"({e['cycles']:.3f} cycles)" for e in exercises))
@@ -339,6 +364,9 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         assert fig.status_code == 200 and fig.headers["content-type"] == "image/png"
         png_ok(fig.content)
     assert 'href="recording.csv"' in page.text
+    # what happened: the commands and the program's steps, and no fault
+    assert "What happened" in page.text and "program_step" in page.text and "refused" in page.text
+    assert re.search(r'<div class="v">0</div><div class="k">faults</div>', page.text)
     inline = api.get(f"/api/sessions/{sid}/report", params={"inline": "true"}).text
     assert inline.count('src="data:image/png;base64,') == len(sources)
     for bad in ("..%2Fh.sqlite3", "nope.png", "ex1_path.txt"):

@@ -67,6 +67,10 @@ def test_repetitions_match_the_synthetic_phase():
     assert repetitions(t, np.nan) == 0
     assert repetitions(0.5 * t, 5.0) == 3                     # 18.75 s of phase: 3.75 cycles
     assert repetitions(np.array([]), 5.0) == 0
+    # a set of 2 repetitions ends at the loop period its 2nd cycle completes: the recording's
+    # last sample of it may come up to one sample (10 ms) earlier; 2 samples short is not done
+    assert repetitions(np.arange(0, 10.0 - 0.01 + 1e-9, 0.01), 5.0) == 2
+    assert repetitions(np.arange(0, 10.0 - 0.03 + 1e-9, 0.01), 5.0) == 1
 
 
 def test_sparc_per_repetition_splits_whole_cycles():

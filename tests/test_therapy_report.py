@@ -13,7 +13,7 @@ from cpg import JointLimits
 from motions.library import load_library
 from motions.robots import load_robot
 from server.therapy.report import (
-    ExerciseSegment, SessionSummary, parse_recording, read_recording, render_patient_trend, render_session_report,
+    ExerciseSegment, SessionEvent, SessionSummary, parse_recording, read_recording, render_patient_trend, render_session_report,
 )
 
 ROBOT = load_robot("iiwa")
@@ -161,3 +161,29 @@ def test_bad_recordings_and_segments_are_refused():
         ExerciseSegment("x", 5.0, 5.0)
     with pytest.raises(ValueError, match="desired_path"):
         ExerciseSegment("x", 0.0, 5.0, np.zeros((4, 2)))
+
+
+def test_the_report_lists_what_happened_and_counts_the_faults(session, tmp_path):
+    rec, segments, _, _ = session
+    t0 = 1_800_000_000.0
+    events = [SessionEvent(t0 + 1.0, "command", True, "console Ann from 127.0.0.1:5000",
+                           "horizontal_circle at 6 s"),
+              SessionEvent(t0 + 3.5, "command", False, "rest 127.0.0.1:6000",
+                           "period 1 s is at or below T_min = 4.2 s"),
+              SessionEvent(t0 + 65.2, "fault", False, "runtime", "CPG output is not finite; "
+                           "holding the last valid output")]
+    page = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path), events=events,
+                                 started=t0).html
+    table = page.split("What happened", 1)[1]
+    rows = re.findall(r"<tr(?: class=\"warn\")?><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>"
+                      r"<td>([^<]*)</td><td>([^<]*)</td></tr>", table)
+    assert rows == [("0:01.0", "command", "horizontal_circle at 6 s", "console Ann", "done"),
+                    ("0:03.5", "command", "period 1 s is at or below T_min = 4.2 s",
+                     "rest 127.0.0.1:6000", "refused"),
+                    ("1:05.2", "fault", "CPG output is not finite; holding the last valid output",
+                     "runtime", "fault")]
+    assert table.count('<tr class="warn">') == 2
+    assert re.search(r'<div class="v">1</div><div class="k">faults</div>', page)
+    assert "1 fault during the session" in page
+    quiet = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path)).html
+    assert "No command, refusal or fault was recorded" in quiet and "fault during" not in quiet

@@ -15,6 +15,7 @@ from fastapi.responses import FileResponse, HTMLResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.routes import schemas
+from server.records import ExerciseSet
 from server.routes.deps import AuthDep, ClientDep
 from server.therapy.service import TherapyService
 from server.validation import CommandError
@@ -85,6 +86,19 @@ class PatientUpdate(_Body):
     code: Code | None = None
     notes: Notes | None = None
     limits: Limits | None = None
+
+
+class SessionSets(_Body):
+    """A program of sets: each set an exercise at a period for a number of repetitions or
+    minutes, with a rest between sets (the arm holds the posture it reached)."""
+
+    sets: Annotated[list[ExerciseSet], Field(min_length=1, max_length=100)]
+    rest_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False,
+                                   description="rest between two sets, s")] = 0.0
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "sets": [{"exercise": "circle_7cm", "period": 8, "repetitions": 10},
+                 {"exercise": "circle_7cm", "period": 6, "minutes": 2}], "rest_s": 20}]})
 
 
 class SessionCreate(_Body):
@@ -229,6 +243,17 @@ def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -
     and the reference and the measured arm are recorded (ICPG_RECORD_RATE Hz). One session at a
     time (409)."""
     return service.start_session(body.patient, client=client)
+
+
+@router.post("/sessions/{session_id}/sets")
+def run_sets(session_id: Id, body: SessionSets, service: ServiceDep, client: ClientDep) -> dict:
+    """Play a program of sets in the running session: each set plays its exercise at its
+    period (T_min is the patient's) for its repetitions (cycles of the phase; a Stop does not
+    count) or minutes, then the arm rests `rest_s` s; after the last set it rests. Every set is
+    checked before anything runs (422 naming the set); GET /api/program shows the progress,
+    DELETE /api/program ends it early. 409 when the session is not running, or while the arm
+    still moves inside the patient's limits after the session start."""
+    return service.run_sets(session_id, body.sets, rest_s=body.rest_s, client=client)
 
 
 @router.get("/sessions/{session_id}")

@@ -383,6 +383,21 @@ class History:
         return {"total": int(total), "offset": offset, "limit": limit,
                 "items": [row_item(row._mapping) for row in rows]}
 
+    def between(self, ts_start: float, ts_end: float, *, limit: int = 1000) -> list[dict[str, Any]]:
+        """This station's events with ts_start <= ts <= ts_end (unix s), oldest first, at most
+        `limit` (the oldest kept); items as in `page`. Raises StorageError when the database
+        cannot be read."""
+        self._wait_marks(1.0)
+        where = [EventRow.station == self.station, EventRow.ts >= float(ts_start),
+                 EventRow.ts <= float(ts_end)]
+        try:
+            with self._engine.connect() as conn:
+                rows = conn.execute(select(EventRow.__table__).where(*where)
+                                    .order_by(EventRow.id.asc()).limit(int(limit))).all()
+        except Exception as exc:  # noqa: BLE001 - one line naming the database, never a 500
+            raise StorageError(f"cannot read the history from {self.where}: {_short(exc)}") from None
+        return [row_item(row._mapping) for row in rows]
+
     @property
     def engine(self) -> Engine:
         """The SQLAlchemy engine (other stores of the same database share it:

@@ -96,9 +96,17 @@ def cycles(phase, period) -> np.ndarray:
 
 
 def repetitions(phase, period) -> int:
-    """Whole repetitions completed: floor of the phase travelled / period (see `cycles`)."""
+    """Whole repetitions completed: floor of the phase travelled / period (see `cycles`), a
+    repetition that ends within one sample of the last sample counted as complete (a set of N
+    repetitions ends at the loop period its N-th cycle completes, up to one recording interval
+    after the last sample of the set)."""
     c = cycles(phase, period)
-    return int(math.floor(c[-1] + 1e-9)) if c.size else 0
+    if c.size == 0:
+        return 0
+    steps = np.diff(c)
+    steps = steps[steps > 0]
+    last_step = float(np.median(steps)) if steps.size else 0.0
+    return int(math.floor(c[-1] + 1.01 * last_step + 1e-9))
 
 
 def sparc_per_repetition(speed, fs: float, cycle_count, *, min_samples: int = 8) -> np.ndarray:

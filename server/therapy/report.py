@@ -570,6 +570,8 @@ h1{font-size:1.6em;margin-bottom:0} .sub{color:#666;margin-top:4px}
 .card .v{font-size:1.7em;font-weight:600;color:#1f5fa8} .card .k{font-size:.85em;color:#555}
 section{border-top:1px solid #ddd;margin-top:28px;padding-top:8px} img{max-width:100%;display:block;margin:10px 0}
 .note{color:#666;font-size:.85em} .warn{color:#c0282d;font-weight:600}
+table.events{border-collapse:collapse;font-size:.9em} .events td,.events th{padding:3px 10px;
+border-bottom:1px solid #eee;text-align:left} .events tr.warn{font-weight:400}
 """
 
 
@@ -595,6 +597,53 @@ def _outside_note(ex: ExerciseMetrics) -> str:
             "in this exercise (red in the joints figure).</p>")
 
 
+#: history kinds that are faults of the service (shown in red and counted on the report)
+FAULT_KINDS = frozenset({"fault", "runtime_died"})
+#: most history lines listed on a report (the rest are counted)
+MAX_EVENT_ROWS = 300
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """One line of the service's history during a session: ts (unix s), kind (command, hold,
+    program_step, fault, ...), whether it took effect, who (client) and what (message)."""
+
+    ts: float
+    kind: str
+    accepted: bool
+    client: str
+    message: str
+
+    @property
+    def is_fault(self) -> bool:
+        return self.kind in FAULT_KINDS
+
+
+def _who_words(client: str) -> str:
+    return client.split(" from ")[0] if client else ""
+
+
+def _events_section(events: Sequence[SessionEvent], t0: float) -> str:
+    """The "What happened" table: every command, refusal, program step and fault, with the
+    time from the session's start."""
+    if not events:
+        return ('<section><h2>What happened</h2><p class="note">No command, refusal or fault was '
+                "recorded during the session.</p></section>")
+    rows = []
+    for e in list(events)[:MAX_EVENT_ROWS]:
+        dt = max(0.0, e.ts - t0)
+        result = "fault" if e.is_fault else ("done" if e.accepted else "refused")
+        cls = ' class="warn"' if e.is_fault or not e.accepted else ""
+        rows.append(f"<tr{cls}><td>{int(dt // 60)}:{dt % 60:04.1f}</td><td>{html.escape(e.kind)}</td>"
+                    f"<td>{html.escape(e.message)}</td><td>{html.escape(_who_words(e.client))}</td>"
+                    f"<td>{result}</td></tr>")
+    more = (f'<p class="note">... and {len(events) - MAX_EVENT_ROWS} more (see the history, '
+            "GET /api/history).</p>" if len(events) > MAX_EVENT_ROWS else "")
+    return ('<section><h2>What happened</h2><table class="events"><tr><th>time</th><th>what</th>'
+            "<th>details</th><th>who</th><th>result</th></tr>" + "".join(rows) + "</table>" + more
+            + "</section>")
+
+
 @dataclass(frozen=True)
 class SessionReport:
     """What `render_session_report` made: the measures, the PNG files written (paths), the HTML page."""
@@ -606,7 +655,8 @@ class SessionReport:
 
 def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], limits, robot, out_dir: str, *,
                           title: str = "Session report", patient: str = "", label: str = "",
-                          csv_href: str = "recording.csv", img_prefix: str = "", robot_limits=None) -> SessionReport:
+                          csv_href: str = "recording.csv", img_prefix: str = "", robot_limits=None,
+                          events: Sequence[SessionEvent] = (), started: float | None = None) -> SessionReport:
     """Measures, figures and the HTML page of one session.
 
     Args:
@@ -617,6 +667,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         csv_href: the link to the recording CSV on the page. img_prefix: prepended to each PNG file
             name in the <img> tags (e.g. "figures/" or a URL path).
         robot_limits: the robot's cpg.JointLimits, drawn behind the patient's (None: not drawn).
+        events: the history during the session (commands, refusals, program steps, faults),
+            listed with their time from `started` (unix s; default the first event's).
 
     Returns:
         SessionReport(metrics, figures (absolute paths), html (a complete page, UTF-8 text)).
@@ -668,13 +720,20 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         _card(f"{len(sm.exercises)}", "exercises"), _card(f"{sm.peak_speed_cm_s:.1f} cm/s", "peak hand speed"),
         _card("-" if sm.sparc is None else f"{sm.sparc:.2f}", "smoothness (SPARC)"),
         _card(f"{sm.path_error_mean_mm:.1f} mm", "average path error"),
+        _card(f"{sum(e.is_fault for e in events)}", "faults"),
     ])
+    faults = [e for e in events if e.is_fault]
+    fault_note = ("" if not faults else
+                  f'<p class="warn">{len(faults)} fault{"s" if len(faults) > 1 else ""} during the session '
+                  f"(the arm held its last safe output each time): see What happened below.</p>")
+    t0 = started if started is not None else (events[0].ts if events else 0.0)
     page = (
         f'<!doctype html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
         f"<style>{_CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p class=\"sub\">{who}</p>"
-        f'<div class="cards">{session_cards}</div>{source}'
+        f'<div class="cards">{session_cards}</div>{source}{fault_note}'
         + "".join(sections)
+        + _events_section(events, t0)
         + '<section><p class="note">Smoothness is SPARC, the spectral arc length of the hand speed '
         "(Balasubramanian et al. 2015), per repetition: closer to 0 is smoother; compare it for the same "
         "exercise across sessions. Path error is the hand's distance to the target path. Range used is the "

@@ -601,6 +601,22 @@ class TherapyService:
         self._queue_report(session_id)
         return self.get_session(session_id)
 
+    def run_sets(self, session_id: int, sets: list[Any], *, rest_s: float = 0.0,
+                 client: str) -> dict:
+        """Play a program of sets (`server.records.ExerciseSet`: exercise, period, repetitions
+        or minutes) in the running session `session_id`, with `rest_s` s of rest between sets
+        (`Controller.start_sets`; 409 when the session is not the one running)."""
+        request = {"session": session_id}
+        with self._lock:
+            s = self._session(session_id)
+            active = self._active
+            if active is None or active.session_id != session_id:
+                raise self._refuse("program", client, CommandError(
+                    409, f"session {session_id} is not running (state {s.state}): start a "
+                         "session first", {"state": s.state}), request)
+        result = self.controller.start_sets(list(sets), rest_s=rest_s, client=client)
+        return result | {"session": session_id}
+
     # ---------------------------------------------------------------- reports
     def _queue_report(self, session_id: int) -> None:
         if self._reports is None:
@@ -619,8 +635,9 @@ class TherapyService:
         return self._report_robot
 
     def _segments(self, rec: Any) -> list[Any]:
-        """The exercises of a recording: each run of samples of one periodic motion (holds and
-        postures left out), named in plain words, with the designed path when known."""
+        """The exercises of a recording: each run of samples of one periodic motion at one
+        period (a set; holds, rests and postures left out), named in plain words, with the
+        designed path when known."""
         from server.therapy.report import ExerciseSegment
 
         segments = []
@@ -629,7 +646,8 @@ class TherapyService:
         k, N = 0, len(rec)
         while k < N:
             j = k
-            while j + 1 < N and motion[j + 1] == motion[k] and periodic[j + 1] == periodic[k]:
+            while j + 1 < N and motion[j + 1] == motion[k] and periodic[j + 1] == periodic[k] \
+                    and (not periodic[k] or rec.period[j + 1] == rec.period[k]):
                 j += 1
             t0, t1 = float(rec.t[k]), float(rec.t[j])
             if periodic[k] and j > k and t1 > t0:
@@ -673,7 +691,7 @@ class TherapyService:
                 rec, self._segments(rec), _joint_limits(s.limits), robot, str(folder / "figures"),
                 title=f"Session {session_id}", patient=patient.code if patient else "",
                 label=label, csv_href="recording.csv", img_prefix="figures/",
-                robot_limits=robot.limits)
+                robot_limits=robot.limits, events=self._session_events(s), started=s.started)
             (folder / "report.html").write_text(report.html, encoding="utf-8")
             self.sessions.update(session_id, state=REPORTED, metrics=report.metrics.to_dict(),
                                  summary=report.metrics.summary().to_dict())
@@ -683,6 +701,19 @@ class TherapyService:
                 self.sessions.update(session_id, state=FAILED, error=_one_line(exc))
             except StorageError:
                 log.exception("therapy: session %d not marked failed", session_id)
+
+    def _session_events(self, s: SessionRecord) -> list[Any]:
+        """The history between the session's start and end (commands, refusals, faults)."""
+        from server.therapy.report import SessionEvent
+
+        end = s.ended if s.ended is not None else time.time()
+        try:
+            items = self.controller.history.between(s.started - 1.0, end + 1.0)
+        except StorageError as exc:
+            log.warning("therapy: session %d report without its history: %s", s.id, exc)
+            return []
+        return [SessionEvent(ts=i["ts"], kind=i["kind"], accepted=i["accepted"],
+                             client=i["client"], message=i["message"]) for i in items]
 
     def wait_report(self, session_id: int, timeout: float) -> str:
         """Wait (at most `timeout` s) until the session's report is made or failed; its state."""
