@@ -503,6 +503,16 @@ def test_patient_and_session_stores_on_postgresql(pg_cluster):  # noqa: F811 - t
         assert patients.delete(pid) is True
         assert sessions.get(sid) is None and sessions.get(other) is None
         assert patients.exercises(pid) == [] and patients.count() == 0
+        # a session report's "what happened": this station's events in a time window, oldest first
+        from server.storage import Event
+        t0 = time.time() + 1000.0
+        for k, (history, kind) in enumerate(((one, "command"), (two, "command"), (one, "fault"),
+                                             (one, "hold"))):
+            history.record(Event(kind=kind, accepted=kind != "fault", client="test",
+                                 message=f"event {k}", ts=t0 + k))
+        assert [(e["kind"], e["message"]) for e in one.between(t0, t0 + 2.5)] == [
+            ("command", "event 0"), ("fault", "event 2")]
+        assert [e["message"] for e in one.between(t0, t0 + 10, limit=1)] == ["event 0"]
     finally:
         one.close()
         two.close()
