@@ -66,8 +66,9 @@ def settings_from_args(argv: list[str]) -> Settings:
         raise  # unreachable
 
 
-def _start_console(controller: Any, settings: Settings) -> Any:
+def _start_console(controller: Any, settings: Settings, therapy: Any = None) -> Any:
     """Start the therapist console when asked, and tell `/api/health` about it either way.
+    `therapy`: the app's TherapyService (the console's therapy panel and reports), or None.
 
     Returns the running console, or None with --no-console. Raises when the console was asked
     for and cannot start (not importable, port taken, ...): `icpg serve` then exits non-zero.
@@ -83,7 +84,8 @@ def _start_console(controller: Any, settings: Settings) -> Any:
         console = Console(controller, settings.console_host, settings.console_port,
                           token=settings.token, allowed_origins=list(settings.console_origins),
                           allowed_hosts=list(getattr(settings, "allowed_hosts", []) or []),
-                          max_message_bytes=settings.console_max_message_bytes)
+                          max_message_bytes=settings.console_max_message_bytes,
+                          therapy=therapy)
         console.start()
     except Exception as exc:
         reason = str(exc) or type(exc).__name__
@@ -132,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: log.info("signal %d: shutting down", signum))
     try:
-        console = _start_console(controller, settings)
+        console = _start_console(controller, settings,
+                                 getattr(server.config.app.state, "therapy", None))
     except Exception as exc:  # noqa: BLE001
         print(f"icpg serve: the console could not start: {exc}; fix it, or serve the API "
               "alone with --no-console", file=sys.stderr)

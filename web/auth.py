@@ -10,7 +10,11 @@ server's opening handshake (`process_request`) and its message limit (`max_size`
 - with a token set, the upgrade also needs the session cookie that `GET /icpg/login` (with
   `Authorization: Bearer <token>`) hands out; without it the page shows only the login form, and
   the websocket is refused (401);
-- a message larger than `max_message_bytes` closes the connection (code 1009) before it is parsed.
+- a message larger than `max_message_bytes` closes the connection (code 1009) before it is parsed;
+- `/icpg/report/session/<id>`, `/icpg/report/session/<id>/recording.csv` and
+  `/icpg/report/patient/<id>` (ids: 1 to 12 digits) are answered by the `reports` callback
+  (`ReportPage`), run in a thread, behind the same login cookie (401 without it): the therapy
+  reports, which a link cannot fetch from the REST API (that needs a bearer header).
 
 Every refusal is reported to `on_refusal(client, status_code, message, request)` so the service's
 history and the console's feed show it. `guard_viser(gate)` installs the gate into the
@@ -25,6 +29,7 @@ import hmac
 import http
 import ipaddress
 import logging
+import re
 import secrets
 import threading
 from collections import OrderedDict
@@ -54,8 +59,30 @@ PAGE_TITLE = "icpg console"
 LOGIN_PATH = "/icpg/login"
 ALIVE_PATH = "/icpg/alive"
 STATIC_PREFIX = "/icpg/static/"
+REPORT_PREFIX = "/icpg/report/"
+#: A report path: what (session, patient, recording) and the id, 1 to 12 digits.
+_REPORT_PATH = re.compile(r"^/icpg/report/(?:(session|patient)/([0-9]{1,12})|"
+                          r"session/([0-9]{1,12})/(recording)\.csv)$")
+#: What a report page may load: its own inline style and data: images, nothing else.
+REPORT_CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; "
+              "frame-ancestors 'none'; form-action 'none'")
 
 RefusalSink = Callable[[str, int, str, dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class ReportPage:
+    """What the `reports` callback answers: an HTTP status, the body and its content type
+    (a file name makes it a download)."""
+
+    status: int
+    body: bytes
+    content_type: str = "text/html; charset=utf-8"
+    file_name: str | None = None
+
+
+#: reports(kind, id) -> ReportPage; kind is "session", "patient" or "recording".
+ReportSource = Callable[[str, int], ReportPage]
 
 
 @dataclass(frozen=True)
@@ -102,11 +129,13 @@ class ConsoleGate:
         max_message_bytes: largest message a browser may send over the websocket (bytes).
         on_refusal: called with (client, status_code, message, request) for every refusal.
         cookie_name: name of the session cookie (one per console port: cookies ignore ports).
+        reports: answers the report paths (see the module doc), or None (they answer 404);
+            it may be set after construction.
     """
 
     def __init__(self, token: str | None, *, allowed_origins: list[str] | tuple[str, ...] = (),
                  allowed_hosts: list[str] | tuple[str, ...] = (), max_message_bytes: int = 65536, on_refusal: RefusalSink | None = None,
-                 cookie_name: str = "icpg_console") -> None:
+                 cookie_name: str = "icpg_console", reports: ReportSource | None = None) -> None:
         if max_message_bytes < 1024:
             raise ValueError(f"max_message_bytes must be >= 1024, got {max_message_bytes}")
         self.token = token or None
@@ -120,6 +149,7 @@ class ConsoleGate:
         self._admitted: dict[int, Visitor] = {}  # id(connection) -> visitor, while open
         self._lock = threading.Lock()
         self._index: bytes | None = None
+        self.reports = reports
 
     # -- sessions -----------------------------------------------------------------------
     def login(self, token: str, name: str) -> str | None:
@@ -218,6 +248,8 @@ class ConsoleGate:
                 return _response(200 if ok else 401, b"ok\n" if ok else b"login\n", "text/plain")
             if path.startswith(STATIC_PREFIX):
                 return self._static_response(path[len(STATIC_PREFIX):])
+            if path.startswith(REPORT_PREFIX):
+                return await self._report_response(request, path, address)
             if path in ("/", "/index.html"):
                 if self.token is not None and self.session_name(request.headers) is None:
                     return _response(200, _static("login.html"), "text/html; charset=utf-8")
@@ -240,6 +272,28 @@ class ConsoleGate:
         response = _response(204, b"", "text/plain")
         response.headers["Set-Cookie"] = (f"{self.cookie_name}={sid}; Path=/; HttpOnly; "
                                           "SameSite=Strict")
+        return response
+
+    async def _report_response(self, request: Request, path: str, address: str) -> Response:
+        """A report page from `reports`, with the login cookie when a token is set."""
+        if self.token is not None and self.session_name(request.headers) is None:
+            return self._refuse(address, 401, "report without a login refused", request)
+        match = _REPORT_PATH.match(path)
+        if match is None or self.reports is None:
+            return _response(404, b"not found\n", "text/plain")
+        kind = match.group(1) or match.group(4)
+        ident = int(match.group(2) or match.group(3))
+        try:
+            page = await asyncio.to_thread(self.reports, kind, ident)
+        except Exception:  # noqa: BLE001 - a failing report source is the service's 503
+            log.exception("console: report %s %d failed", kind, ident)
+            return _response(503, b"the report could not be read; try again\n", "text/plain")
+        response = _response(page.status, page.body, page.content_type)
+        response.headers["Content-Security-Policy"] = REPORT_CSP
+        response.headers["X-Content-Type-Options"] = "nosniff"
+        response.headers["Referrer-Policy"] = "no-referrer"
+        if page.file_name:
+            response.headers["Content-Disposition"] = f'attachment; filename="{page.file_name}"'
         return response
 
     def _static_response(self, name: str) -> Response:

@@ -21,6 +21,12 @@ One console thread (`icpg-console`) moves the robot from `controller.latest()` a
 (default 40 Hz), redraws the end-effector trace at half that rate, refreshes the charts
 (`plot_rate_hz`), and writes the service's state into every tab (on every controller event, and
 at least `state_poll_hz` times a second).
+
+With a therapy service (`therapy=`, the app's `server.therapy.service.TherapyService`), each tab
+also gets the therapy panel (`web.therapy_panel`: patient, session, exercise design), and the
+console serves the session and patient reports behind its login (`/icpg/report/...`, see
+`web.auth`). Motions added while the service runs (saved exercises) join every tab's motion list
+once `controller.motions` grows, and T_min follows the bounds in force (a patient's limits).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import viser
 
 from web import words
 from web.auth import ConsoleGate, guard_viser
+from web.auth import ReportPage
 from web.controls import (ControlLock, ControlsContext, MotionInfo, Tab, TabControls,
                           paper_rehabilitation_program)
 from web.feed import Feed, FeedItem
@@ -71,6 +78,7 @@ class Console:
         rate_hz: robot and trace updates per second (>= 30).
         plot_rate_hz: chart updates per second.
         state_poll_hz: state refreshes per second when no controller event arrives.
+        therapy: the service's `TherapyService`, or None for no therapy panel and no reports.
 
     Attributes:
         measured_rate_hz: robot updates sent to the page per second, over the last 2 s.
@@ -81,7 +89,8 @@ class Console:
     def __init__(self, controller: Any, host: str = "127.0.0.1", port: int = 8080, *,
                  token: str | None = None, allowed_origins: list[str] | tuple[str, ...] = (),
                  allowed_hosts: list[str] | tuple[str, ...] = (), max_message_bytes: int = 65536, rate_hz: float = 40.0,
-                 plot_rate_hz: float = 5.0, state_poll_hz: float = 4.0) -> None:
+                 plot_rate_hz: float = 5.0, state_poll_hz: float = 4.0,
+                 therapy: Any = None) -> None:
         if rate_hz < 30.0:
             raise ValueError(f"rate_hz must be >= 30 updates per second, got {rate_hz!r}")
         if plot_rate_hz <= 0 or state_poll_hz <= 0:
@@ -118,6 +127,12 @@ class Console:
         self.feed = Feed()
         self._context: ControlsContext | None = None
         self._view: StateView | None = None
+        self._therapy = therapy
+        self.therapy_hub: Any = None  # web.therapy_panel.TherapyHub, with a therapy service
+        self._motions_key: tuple | None = None
+        self._fk_robot: Any = None  # the console thread's own robot model (exercise paths)
+        if therapy is not None:
+            self.gate.reports = self._report_page
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -161,6 +176,8 @@ class Console:
             self._server = None
             raise
         self._controller.add_listener(self._on_controller_event)
+        if self.therapy_hub is not None:
+            self.therapy_hub.start()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self._stop.clear()
@@ -185,13 +202,22 @@ class Console:
                                 centre=self._centre_position())
         timing_window = float(getattr(controller.settings, "timing_window_s", 10.0))
         self.panels = LivePanels(server.gui, robot.limits, robot.joint_names, timing_window)
-        motions = [self._motion_info(e, robot.limits) for e in self._entries.values()]
+        motions = self._motion_infos()
         self._path_m = {m.name: m.path_m for m in motions}
         self._context = ControlsContext(
             controller=controller, motions=motions,
             aos_gamma=float(robot.gains.gamma) or 10.0,
             command_error=self._command_error_class(), program=self._program_entries(),
             lock=self.lock, on_command=self._state_dirty.set, on_lock_change=self._on_lock_change)
+        if self._therapy is not None:
+            from web.therapy_panel import TherapyContext, TherapyHub
+
+            self.therapy_hub = TherapyHub(TherapyContext(
+                service=self._therapy, controller=controller, lock=self.lock,
+                command_error=self._command_error_class(),
+                joint_labels=words.joint_labels(list(robot.joint_names)),
+                robot_limits=getattr(controller, "robot_limits", robot.limits),
+                on_command=self._state_dirty.set))
         self._refresh_state()
 
     def stop(self) -> None:
@@ -200,6 +226,8 @@ class Console:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        if self.therapy_hub is not None:
+            self.therapy_hub.stop()
         if self._server is not None:
             try:
                 self._controller.remove_listener(self._on_controller_event)
@@ -232,6 +260,10 @@ class Console:
             return
         if self._view is not None:
             controls.sync(self._view)
+        if self.therapy_hub is not None:
+            from web.therapy_panel import TherapyPanel
+
+            self.therapy_hub.add(TherapyPanel(client, tab, self.therapy_hub.ctx, self.therapy_hub))
         log.info("console: %s opened a tab", tab.client)
         self._state_dirty.set()
 
@@ -241,6 +273,10 @@ class Console:
         if controls is None:
             return
         controls.close()
+        if self.therapy_hub is not None:
+            panel = self.therapy_hub.remove(client.client_id)
+            if panel is not None:
+                panel.close()
         if self.lock.release(controls.tab):
             self.feed.add(FeedItem(ts=time.time(), who=words.who(controls.tab.client),
                                    what="closed the tab; nobody has control", accepted=True))
@@ -265,18 +301,6 @@ class Console:
 
         return CommandError
 
-    @staticmethod
-    def _motion_info(entry: Any, limits: Any) -> MotionInfo:
-        """T_min comes from the motion and the robot's limits, as the controller checks it."""
-        periodic = entry.kind == "periodic"
-        path_m = 0.0
-        if periodic:
-            path_m = words.path_length_m(np.asarray(entry.task_path(count=200), dtype=np.float64))
-        return MotionInfo(name=entry.name, periodic=periodic,
-                          t_min=float(entry.motion.t_min(limits)) if periodic else 0.0,
-                          nominal_period=float(entry.nominal_period) if periodic else None,
-                          path_m=path_m)
-
     def _centre_position(self) -> np.ndarray | None:
         """End-effector position (3,) m of the library's first constant posture, if any."""
         for entry in self._entries.values():
@@ -295,13 +319,72 @@ class Console:
         return paper_rehabilitation_program(horizontal, vertical, centre)
 
     def _task_path(self, motion: str, period: float | None) -> np.ndarray | None:
-        entry = self._entries.get(motion)
-        if entry is None or entry.kind != "periodic":
-            return None
+        """The desired end-effector path (200, 3) m of a periodic motion, None for a posture:
+        a library motion's task path, or for a motion added later (an exercise) the end
+        effector of its joint motion over one period."""
         key = (motion, None)  # the geometric path does not depend on the period
-        if key not in self._paths:
-            self._paths[key] = np.asarray(entry.task_path(period=period, count=200), dtype=np.float64)
-        return self._paths[key]
+        if key in self._paths:
+            return self._paths[key]
+        entry = self._entries.get(motion)
+        if entry is not None:
+            if entry.kind != "periodic":
+                return None
+            path = np.asarray(entry.task_path(period=period, count=200), dtype=np.float64)
+        else:
+            info = getattr(self._controller, "motions", {}).get(motion)
+            if info is None or info.kind != "periodic":
+                return None
+            path = self._joint_motion_path(info.motion)
+        self._paths[key] = path
+        return path
+
+    def _joint_motion_path(self, motion: Any, count: int = 200) -> np.ndarray:
+        """End-effector points (count, 3) m of a `cpg.FourierMotion` over one period, from the
+        console's own robot model (Pinocchio data is not shared between threads)."""
+        if self._fk_robot is None:
+            from motions.robots import load_robot
+
+            self._fk_robot = load_robot(self._controller.robot.name)
+        _, q, _ = motion.sample(None, count)
+        return np.asarray(self._fk_robot.forward_kinematics_many(q), dtype=np.float64)
+
+    def _motion_infos(self, listed: list[Any] | None = None) -> list[MotionInfo]:
+        """Every motion the controller plays now (`listed`, default `controller.motion_list()`),
+        in its order, with T_min under the bounds in force and the length of its path (m)."""
+        out = []
+        listed = self._controller.motion_list() if listed is None else listed
+        for m in listed:
+            periodic = m.kind == "periodic"
+            path = self._task_path(m.name, None) if periodic else None
+            out.append(MotionInfo(name=m.name, periodic=periodic,
+                                  t_min=float(m.t_min) if periodic else 0.0,
+                                  nominal_period=float(m.nominal_period) if periodic else None,
+                                  path_m=words.path_length_m(path) if path is not None else 0.0))
+        self._motions_key = _motion_key(listed)
+        return out
+
+    def _refresh_motions(self) -> None:
+        """New motions (exercises) or new T_min (new bounds): every tab's motion list again."""
+        listed = self._controller.motion_list()
+        if self._context is None or _motion_key(listed) == self._motions_key:
+            return
+        motions = self._motion_infos(listed)
+        self._path_m = {m.name: m.path_m for m in motions}
+        self._context.motions = motions
+        with self._tabs_lock:
+            tabs = list(self.tabs.values())
+        for controls in tabs:
+            try:
+                controls.set_motions(motions)
+            except Exception:  # noqa: BLE001 - a tab closing mid-update must not stop the others
+                log.debug("console: motions of tab %d not updated", controls.tab.client_id,
+                          exc_info=True)
+
+    def _report_page(self, kind: str, ident: int) -> ReportPage:
+        """The gate's report callback (runs in a worker thread of viser's event loop)."""
+        from web.therapy_panel import report_page
+
+        return report_page(self._therapy, kind, ident, self._command_error_class())
 
     # -- events --------------------------------------------------------------------------------
     def _on_controller_event(self, event: Any = None, *args: Any, **kwargs: Any) -> None:
@@ -316,6 +399,7 @@ class Console:
     def _refresh_state(self) -> None:
         """Read the controller's state and write it into the inputs, indicators and paths."""
         controller = self._controller
+        self._refresh_motions()
         view = StateView.from_state(controller.state(), controller.program_status())
         assert self.panels is not None and self.scene is not None
         self._view = view
@@ -392,3 +476,9 @@ class Console:
                 self._stop.wait(delay)
             else:
                 deadline = time.monotonic()  # fell behind: do not try to catch up in a burst
+
+
+def _motion_key(listed: list[Any]) -> tuple:
+    """What the tabs' motion lists depend on: each motion's name and T_min, in order (the bounds
+    change T_min; `Controller._use_limits` updates one motion after the other)."""
+    return tuple((m.name, float(m.t_min)) for m in listed)

@@ -403,6 +403,19 @@ class TabControls:
         self.draft_text.visible = True
 
     # -- controller -> page -----------------------------------------------------------------
+    def set_motions(self, motions: list[MotionInfo]) -> None:
+        """The motions the service plays now (exercises added, T_min under new bounds): the
+        motion list and the period bounds follow at the next `sync`."""
+        if not motions:
+            return
+        with self._lock:
+            self._motions = {m.name: m for m in motions}
+            self._by_display = {display_name(m.name): m.name for m in motions}
+            options = tuple(self._by_display)
+            if tuple(self.motion.options) != options:
+                self.motion.options = options
+            self._force = True
+
     def sync(self, view: StateView) -> None:
         """Show the service's state in this tab's inputs (no command is sent).
 

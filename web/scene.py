@@ -1,6 +1,7 @@
 """The console's 3D scene: the robot from its URDF, the end-effector trace, desired paths, markers.
 
-Everything is drawn on the viser server (not per client), so every open tab sees the same robot.
+Everything is drawn on the viser server (not per client), so every open tab sees the same robot,
+except an exercise's preview (`PreviewPath`), drawn in the scene of the tab that designs it.
 Positions are in the robot base frame, in m; joint positions in rad.
 """
 
@@ -20,6 +21,7 @@ TRACE_RGB = np.array([31, 119, 180], dtype=np.float64)  # blue: where the hand w
 TRACE_OLD_RGB = np.array([205, 222, 240], dtype=np.float64)  # pale blue, still seen on white
 CURRENT_PATH_RGB = (44, 160, 44)  # green: the desired path of the motion now commanded
 PREVIOUS_PATH_RGB = (255, 127, 14)  # orange: the motion before the last switch
+PREVIEW_RGB = (148, 103, 189)  # purple, dashed: an exercise designed, not played
 CENTRE_RGB = (214, 39, 40)  # red: the centre posture
 ROBOT_RGB = (0.86, 0.86, 0.88)  # light grey links (0-1)
 
@@ -27,6 +29,9 @@ ROBOT_RGB = (0.86, 0.86, 0.88)  # light grey links (0-1)
 #: runs on a path (converged) the trace shows as a line inside it and the path as its border.
 TRACE_THICKNESS_PX = 3.5
 PATH_THICKNESS_PX = 6.0
+
+#: A preview is dashed: this many segments drawn, then this many left out, along the path.
+PREVIEW_DASH_ON, PREVIEW_DASH_OFF = 4, 3
 
 #: How long the trace lasts when there is no cycle to measure it by (a constant posture), s.
 POSTURE_TRACE_S = 5.0
@@ -53,6 +58,54 @@ def open_path_segments(points: np.ndarray) -> np.ndarray:
     if points.shape[0] < 2:
         return np.zeros((0, 2, 3))
     return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def dashed_segments(points: np.ndarray, on: int = PREVIEW_DASH_ON,
+                    off: int = PREVIEW_DASH_OFF) -> np.ndarray:
+    """The closed path (N, 3) m as dashes: of its N segments, `on` kept then `off` left out,
+    repeated; shape (M, 2, 3). Fewer than on + off segments: all of them (too short to dash)."""
+    segments = closed_path_segments(points)
+    if on < 1 or off < 0:
+        raise ValueError(f"dash of {on} on, {off} off: need on >= 1, off >= 0")
+    if segments.shape[0] < on + off:
+        return segments
+    keep = (np.arange(segments.shape[0]) % (on + off)) < on
+    return segments[keep]
+
+
+class PreviewPath:
+    """A designed exercise's path, dashed purple, in one tab's scene (`client.scene`), with a
+    "preview" label at its first point: what the arm would follow, before it is played."""
+
+    def __init__(self, scene: Any, name: str = "/therapy/preview") -> None:
+        self._scene = scene
+        self._name = name
+        self._handles: list[Any] = []
+        self.points: np.ndarray | None = None
+
+    def show(self, points: np.ndarray, label: str = "preview") -> None:
+        """Draw the closed path `points` (N, 3) m, replacing the one shown."""
+        points = np.asarray(points, dtype=np.float64)
+        segments = dashed_segments(points)
+        self.hide()
+        if segments.shape[0] == 0:
+            return
+        self._handles.append(self._scene.add_line_segments(
+            self._name, segments, PREVIEW_RGB, thickness=PATH_THICKNESS_PX,
+            thickness_units="screen"))
+        self._handles.append(self._scene.add_label(f"{self._name}_label", label,
+                                                   position=tuple(points[0] + (0.0, 0.0, 0.03))))
+        self.points = points
+
+    def hide(self) -> None:
+        """Remove the preview (nothing when none is shown)."""
+        for handle in self._handles:
+            try:
+                handle.remove()
+            except Exception:  # noqa: BLE001 - the tab may be gone already
+                pass
+        self._handles.clear()
+        self.points = None
 
 
 def fading_colors(ages: np.ndarray, window: float) -> np.ndarray:

@@ -125,3 +125,90 @@ def who(client: str) -> str:
     if text.startswith("program"):
         return "the program"
     return text
+
+
+# ------------------------------------------------------------------ the therapy panel
+#: Folder titles.
+PATIENT_FOLDER = "Patient"
+SESSION_FOLDER = "Session"
+DESIGN_FOLDER = "Design an exercise"
+#: The patient picker and its buttons.
+PATIENT_LABEL = "Patient"
+PATIENT_HINT = "The patient whose range of motion and exercises the panel shows."
+NO_PATIENT = "(choose a patient)"
+NEW_PATIENT_LABEL = "New patient"
+EDIT_PATIENT_LABEL = "Edit this patient"
+#: The patient form (a window over the page).
+CODE_LABEL = "Patient code"
+CODE_HINT = "A pseudonym, e.g. P-014: no names or other personal data."
+NOTES_LABEL = "Notes"
+NOTES_HINT = "Free notes for the therapists (no personal data)."
+RANGE_SUFFIX = " range (deg)"
+RANGE_HINT = ("The angles this joint may reach, lowest to highest, in degrees, e.g. -20 to 20. "
+              "The arm never leaves this range while the patient's session runs.")
+SPEED_LABEL = "Top speed (deg/s)"
+SPEED_HINT = ("The fastest any joint may turn for this patient, in degrees per second. A joint "
+              "whose own top speed is lower keeps its own.")
+SAVE_PATIENT_LABEL = "Save the patient"
+CANCEL_LABEL = "Cancel"
+#: The session.
+START_SESSION_LABEL = "Start the session"
+START_SESSION_HINT = ("Records everything from now on. The arm first moves to a still posture "
+                      "inside the patient's range and waits there; then play an exercise.")
+END_SESSION_LABEL = "End the session"
+END_SESSION_HINT = "Stops the recording; the report is made in the background."
+REPORT_LINK = "Open the report"
+PROGRESS_LINK = "Patient's progress"
+#: The exercise design form.
+SHAPE_LABEL = "Shape"
+SHAPES = ("circle", "line", "figure-eight")
+SIZE_LABEL = "Size (cm)"
+SIZE_HINT = "circle: its radius; line: its length; figure-eight: its width. In centimetres."
+CENTRE_LABEL = "Centre (cm)"
+CENTRE_HINT = ("Where the middle of the shape is, from the foot of the robot, in centimetres: "
+               "forward, left, up (x, y, z), e.g. 60, 0, 50.")
+PLANE_LABEL = "Plane"
+PLANES = ("horizontal", "vertical", "tilted")
+PLANE_HINT = ("horizontal: like a table top. vertical: facing the robot. tilted: a table top "
+              "whose far side is raised by the tilt angle.")
+TILT_LABEL = "Tilt (deg)"
+TILT_HINT = "Only for a tilted plane: 0 is horizontal, 90 vertical; a positive tilt raises the far side."
+DIRECTION_LABEL = "Line direction"
+DIRECTIONS = ("forward and back", "side to side", "up and down")
+DIRECTION_HINT = "Only for a line: the way the hand goes, there and back."
+DESIGN_PERIOD_LABEL = "Time for one repetition (s)"
+DESIGN_PERIOD_HINT = "Seconds for one lap of the shape (the period); it can be changed when playing."
+NAME_LABEL = "Exercise name"
+NAME_HINT = ("How the exercise is listed, e.g. circle 7 cm; written in lower case with _ for "
+             "spaces. Left empty, it is made from the shape and size.")
+PREVIEW_LABEL = "Preview"
+PREVIEW_HINT = ("Works the exercise out for this patient and draws it, dashed purple, in the "
+                "3D view. Nothing moves and nothing is saved.")
+SAVE_EXERCISE_LABEL = "Save the exercise"
+SAVE_EXERCISE_HINT = "Saves the exercise to the patient; it can then be played, now and later."
+SAVED_LABEL = "Saved exercise"
+PLAY_PERIOD_LABEL = "Play at (s per repetition)"
+PLAY_LABEL = "Play"
+PLAY_HINT = "The arm moves to the exercise and plays it (also after the start of a session)."
+
+
+def degrees_text(value: float) -> str:
+    """An angle in degrees as typed: at most one decimal, no trailing zeros (`-20`, `12.5`)."""
+    return f"{round(float(value), 1):g}"
+
+
+def elapsed_text(seconds: float) -> str:
+    """`4:05` (minutes:seconds) or `1:02:03` for a session's running time."""
+    s = max(0, int(seconds))
+    h, rest = divmod(s, 3600)
+    m, sec = divmod(rest, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
+def build_text(t_min: float, fit_error_mm: float, period: float) -> str:
+    """What a built exercise allows, in words: the fastest safe period and how exactly the arm
+    can follow the drawn shape (fit error, mm); T_min is the hint line."""
+    return (f"Fastest safe period for this patient: **{math.ceil(t_min * 10) / 10:.1f} s** "
+            f"(designed at {period:g} s). The arm follows the drawn shape within "
+            f"{fit_error_mm:.2f} mm.<br/><small>T<sub>min</sub> = {t_min:.2f} s, fit error "
+            f"{fit_error_mm:.3f} mm</small>")

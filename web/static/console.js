@@ -45,8 +45,8 @@
 
   function nameInputs() {
     // viser's text inputs carry a <label for=...> whose id the input does not have: name the
-    // input by its label, so screen readers (and tests) find it
-    var labels = document.querySelectorAll("#root label[for]");
+    // input by its label (in the panel and in windows over it), so screen readers (and tests) find it
+    var labels = document.querySelectorAll("label[for]");
     for (var i = 0; i < labels.length; i++) {
       var label = labels[i];
       if (document.getElementById(label.htmlFor)) continue;

@@ -1,0 +1,231 @@
+"""The therapy flows of the console driven in Chromium: `icpg serve` with a token (real uvicorn,
+controller, runtime process, exercise build worker process and viser console on loopback ports)
+and Debian's Chromium, headless, driven by Playwright, as a therapist uses the page: sign in,
+take control, create a patient with a narrow range of motion, design a 7 cm circle in a tilted
+plane, preview it (drawn dashed purple in the 3D view), save it, start a session, play the
+exercise, end the session, open its report and the patient's progress from the links. The
+history must show every step with the console's client name. Screenshots go to artifacts/.
+
+Skipped only when /usr/bin/chromium is absent (`.ci/run` installs it); under CI (CI set in the
+environment) a missing Chromium fails the tests instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from playwright import sync_api as playwright_sync
+
+from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
+                                   count_colour, wait_for)
+from web import words
+from web.scene import PREVIEW_RGB
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
+                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    pytest.mark.timeout(240),
+]
+
+expect = playwright_sync.expect
+
+TOKEN = "therapy-console-5"
+#: Playwright waits this long (ms) for the page to show a value pushed by the service.
+PAGE_TIMEOUT_MS = 10000
+#: A build waits for the exercise worker process, which starts with the service (s).
+BUILD_TIMEOUT_MS = 60000
+#: The patient's range of motion per joint (deg) and top speed (deg/s): narrow, yet the 7 cm
+#: circle tilted by 30 deg at (60, 0, 50) cm fits (it uses about +-6, 27..39, +-1, -92..-61,
+#: +-0.5, 62..80, +-7 deg).
+RANGES = ("-20 to 20", "10 to 55", "-15 to 15", "-110 to -45", "-15 to 15", "45 to 95",
+          "-20 to 20")
+SPEED = "25"
+NAME = "Tess"
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService]:
+    running = ConsoleService(tmp_path_factory.mktemp("console-therapy"), token=TOKEN).start()
+    try:
+        yield running
+    finally:
+        running.stop()
+
+
+@pytest.fixture(scope="module")
+def page(service: ConsoleService) -> Iterator[playwright_sync.Page]:
+    with playwright_sync.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
+        try:
+            context = browser.new_context(viewport={"width": 1400, "height": 1000})
+            tab = context.new_page()
+            tab.goto(service.console_url)
+            tab.locator("#name").fill(NAME)
+            tab.locator("#token").fill(TOKEN)
+            tab.get_by_role("button", name="Sign in").click()
+            tab.get_by_label(words.PATIENT_LABEL, exact=True).wait_for(timeout=30000)
+            try:  # viser's notice that WebGL runs in software
+                tab.locator(".mantine-Notification-closeButton").first.click(timeout=3000)
+            except playwright_sync.TimeoutError:
+                pass
+            yield tab
+        finally:
+            browser.close()
+
+
+def scene_box(page: playwright_sync.Page) -> dict:
+    """The bounding box of the three.js canvas (the largest <canvas>)."""
+    canvases = page.locator("canvas")
+    boxes = [canvases.nth(i).bounding_box() or {"x": 0, "y": 0, "width": 0, "height": 0}
+             for i in range(canvases.count())]
+    return max(boxes, key=lambda b: b["width"] * b["height"])
+
+
+def crop(png: bytes, box: dict) -> bytes:
+    import io
+
+    import matplotlib.image
+    import numpy as np
+
+    rgb = np.asarray(matplotlib.image.imread(io.BytesIO(png), format="png"))
+    x0, y0 = int(box["x"]), int(box["y"])
+    part = np.ascontiguousarray(rgb[y0:y0 + int(box["height"]), x0:x0 + int(box["width"]), :3])
+    out = io.BytesIO()
+    matplotlib.image.imsave(out, part, format="png")
+    return out.getvalue()
+
+
+def console_events(service: ConsoleService, since: int) -> list[dict]:
+    return [e for e in service.history(since)[1]
+            if str(e["client"]).startswith(f"console {NAME} from 127.0.0.1:")]
+
+
+def test_patient_exercise_session_and_report_from_the_console(page: playwright_sync.Page,
+                                                              service: ConsoleService) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    since, _ = service.history()
+    page.get_by_role("button", name=words.TAKE_CONTROL_LABEL, exact=True).click()
+    expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    # the therapy records start with the API, a moment after the console
+    expect(page.get_by_text("No patient yet", exact=False)).to_be_visible(timeout=30000)
+
+    # -- a patient with a narrow range of motion, typed in degrees
+    page.get_by_role("button", name=words.NEW_PATIENT_LABEL, exact=True).click()
+    page.get_by_label(words.CODE_LABEL, exact=True).fill("P-014")
+    page.get_by_label(words.NOTES_LABEL, exact=True).fill("left arm, week 3")
+    for j, text in enumerate(RANGES):
+        page.get_by_label(f"joint {j + 1}{words.RANGE_SUFFIX}", exact=True).fill(text)
+    page.get_by_label(words.SPEED_LABEL, exact=True).fill(SPEED)
+    page.get_by_role("button", name=words.SAVE_PATIENT_LABEL, exact=True).click()
+    expect(page.get_by_text("Saved: patient", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    expect(page.get_by_label(words.PATIENT_LABEL, exact=True)).to_have_value("P-014")
+    patient = next(p for p in service.get("/api/patients") if p["code"] == "P-014")
+    assert patient["notes"] == "left arm, week 3"
+    assert patient["limits"]["lower"][3] == pytest.approx(math.radians(-110))
+    assert patient["limits"]["upper"][5] == pytest.approx(math.radians(95))
+    assert patient["limits"]["max_velocity"] == pytest.approx([math.radians(25)] * 7)
+
+    # -- design: the form's first values are a 7 cm circle tilted by 30 deg at (60, 0, 50) cm
+    page.get_by_label(words.NAME_LABEL, exact=True).fill("Circle 7 cm")
+    page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
+    expect(page.get_by_text("Preview of", exact=False)).to_be_visible(timeout=BUILD_TIMEOUT_MS)
+    expect(page.get_by_text("Fastest safe period for this patient", exact=False)).to_be_visible()
+    expect(page.get_by_text("within", exact=False).first).to_be_visible()
+    assert "circle_7_cm" not in [m["name"] for m in service.get("/api/motions")]  # not saved
+    box = scene_box(page)
+    purple, shot = 0, b""
+    deadline = time.monotonic() + 15.0
+    while purple <= 30 and time.monotonic() < deadline:  # software WebGL: a frame now and then
+        shot = page.screenshot()
+        purple = count_colour(crop(shot, box), PREVIEW_RGB, tolerance=30.0)
+    (ARTIFACTS / "console-therapy-preview.png").write_bytes(shot)
+    assert purple > 30, f"preview pixels (dashed purple) in the 3D view: {purple}"
+
+    page.get_by_role("button", name=words.SAVE_EXERCISE_LABEL, exact=True).click()
+    expect(page.get_by_text("Saved circle_7_cm to the patient", exact=False)).to_be_visible(
+        timeout=BUILD_TIMEOUT_MS)
+    motions = {m["name"]: m for m in service.get("/api/motions")}
+    assert motions["circle_7_cm"]["nominal_period"] == 8.0
+    # the new motion joins the tab's motion list
+    page.get_by_label(words.MOTION_LABEL, exact=True).click()
+    expect(page.get_by_role("option", name="circle 7 cm", exact=True)).to_be_visible(
+        timeout=PAGE_TIMEOUT_MS)
+    page.get_by_label(words.MOTION_LABEL, exact=True).click()  # closed again (Escape stops the arm)
+
+    # -- session: start, play the saved exercise, end
+    page.get_by_role("button", name=words.START_SESSION_LABEL, exact=True).click()
+    expect(page.get_by_text(re.compile(r"^Session \d+ running$"))).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    session = next(s for s in service.get("/api/sessions") if s["state"] == "running")
+    assert session["patient"] == patient["id"]
+    expect(page.get_by_label(words.SAVED_LABEL, exact=True)).to_have_value("circle_7_cm")
+    expect(page.get_by_label(words.PLAY_PERIOD_LABEL, exact=True)).to_have_value("8")
+    page.get_by_role("button", name=words.PLAY_LABEL, exact=True).click()
+    wait_for(lambda: (s := service.state())["motion"] == "circle_7_cm" and not s["held"], 20.0,
+             "the exercise playing")
+    expect(page.get_by_text("Playing circle 7 cm", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    time.sleep(4.0)
+    page.screenshot(path=str(ARTIFACTS / "console-therapy-session.png"))
+    page.get_by_role("button", name=words.END_SESSION_LABEL, exact=True).click()
+    link = page.get_by_role("link", name=words.REPORT_LINK, exact=True)
+    expect(link).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    assert link.get_attribute("target") == "_blank"
+    url = f"{service.console_url.rstrip('/')}/icpg/report/session/{session['id']}"
+
+    # -- the report opens in a new tab, with the login cookie; its figures are inline
+    with page.context.expect_page() as opened:
+        link.click()
+    report = opened.value
+    deadline = time.monotonic() + 90.0
+    while True:  # a 202 page reloads itself while the report is made
+        report.wait_for_load_state()
+        try:
+            if report.locator("img").count() > 0:
+                break
+        except playwright_sync.Error:  # the page reloaded under us
+            pass
+        assert time.monotonic() < deadline, f"no report after 90 s: {report.content()[:500]}"
+        time.sleep(1.0)
+    assert report.url == url
+    sources = [report.locator("img").nth(k).get_attribute("src")
+               for k in range(report.locator("img").count())]
+    assert sources and all(s.startswith("data:image/png;base64,") for s in sources), sources[:1]
+    assert report.locator("img").first.evaluate("img => img.naturalWidth") > 100
+    expect(report.get_by_text("circle_7_cm", exact=False).first).to_be_visible()
+    report.screenshot(path=str(ARTIFACTS / "console-therapy-report.png"), full_page=True)
+    report.close()
+    # the same address without the login cookie: 401; an unknown id: 404
+    assert httpx.get(url, timeout=10.0).status_code == 401
+    cookie = service.login_cookie("script")
+    assert httpx.get(url, headers={"Cookie": cookie}, timeout=30.0).status_code == 200
+    missing = f"{service.console_url.rstrip('/')}/icpg/report/session/999999"
+    assert httpx.get(missing, headers={"Cookie": cookie}, timeout=10.0).status_code == 404
+    assert httpx.get(f"{service.console_url.rstrip('/')}/icpg/report/session/x1",
+                     headers={"Cookie": cookie}, timeout=10.0).status_code == 404
+
+    with page.context.expect_page() as opened:
+        page.get_by_role("link", name=words.PROGRESS_LINK, exact=True).click()
+    progress = opened.value
+    progress.wait_for_load_state()
+    expect(progress.locator("img").first).to_be_attached(timeout=PAGE_TIMEOUT_MS)
+    assert progress.locator("img").first.get_attribute("src").startswith("data:image/png")
+    assert progress.locator(f'a[href="/icpg/report/session/{session["id"]}"]').count() == 1
+    progress.close()
+
+    # -- the history recorded every step as done by the console, with its client name
+    events = console_events(service, since)
+    kinds = {(e["kind"], e["accepted"]) for e in events}
+    for kind in ("patient", "exercise", "session", "command"):
+        assert (kind, True) in kinds, (kind, sorted(kinds))
+    messages = " | ".join(e["message"] for e in events)
+    assert f"patient {patient['id']} (P-014) created" in messages, messages
+    assert "exercise 'circle_7_cm' built" in messages, messages
+    assert f"session {session['id']} ended" in messages, messages
+    played = [e for e in events if e["kind"] == "command" and e["accepted"]]
+    assert any(e["request"].get("motion") == "circle_7_cm" for e in played), played
