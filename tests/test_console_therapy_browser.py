@@ -131,8 +131,26 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert patient["limits"]["lower"][3] == pytest.approx(math.radians(-110))
     assert patient["limits"]["upper"][5] == pytest.approx(math.radians(95))
     assert patient["limits"]["max_velocity"] == pytest.approx([math.radians(25)] * 7)
+    # edited: new notes; the ranges shown in degrees are not sent again when left as they are
+    page.get_by_role("button", name=words.EDIT_PATIENT_LABEL, exact=True).click()
+    expect(page.get_by_label("joint 4" + words.RANGE_SUFFIX, exact=True)).to_have_value("-110 to -45")
+    page.get_by_label(words.NOTES_LABEL, exact=True).fill("left arm, week 4")
+    page.get_by_role("button", name=words.SAVE_PATIENT_LABEL, exact=True).click()
+    wait_for(lambda: service.get(f"/api/patients/{patient['id']}")["notes"] == "left arm, week 4",
+             10.0, "the notes edited")
+    assert service.get(f"/api/patients/{patient['id']}")["limits"] == patient["limits"]
 
-    # -- design: the form's first values are a 7 cm circle tilted by 30 deg at (60, 0, 50) cm
+    # -- design (a folder folded at first): a 15 cm circle leaves the patient's range: refused
+    # naming the joint; then the form's first values, a 7 cm circle tilted by 30 deg at
+    # (60, 0, 50) cm
+    page.get_by_text(words.DESIGN_FOLDER, exact=True).click()
+    page.get_by_label(words.SIZE_LABEL, exact=True).fill("15")
+    page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
+    refusal = page.locator("p", has_text="Not done: preview the exercise.")
+    expect(refusal).to_be_visible(timeout=BUILD_TIMEOUT_MS)
+    expect(refusal).to_contain_text(re.compile(r"point \d+ of 256 .* needs joint 4 .* above its "
+                                               r"allowed upper limit -45.0 deg"))
+    page.get_by_label(words.SIZE_LABEL, exact=True).fill("7")
     page.get_by_label(words.NAME_LABEL, exact=True).fill("Circle 7 cm")
     page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
     expect(page.get_by_text("Preview of", exact=False)).to_be_visible(timeout=BUILD_TIMEOUT_MS)
@@ -170,8 +188,20 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     wait_for(lambda: (s := service.state())["motion"] == "circle_7_cm" and not s["held"], 20.0,
              "the exercise playing")
     expect(page.get_by_text("Playing circle 7 cm", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-    time.sleep(4.0)
+    time.sleep(3.0)
     page.screenshot(path=str(ARTIFACTS / "console-therapy-session.png"))
+    # then as sets: one set of one repetition, no rest
+    page.get_by_text(words.SETS_FOLDER, exact=True).click()
+    page.get_by_label(words.SETS_COUNT_LABEL, exact=True).fill("1")
+    page.get_by_label(words.SETS_REPETITIONS_LABEL, exact=True).fill("1")
+    page.get_by_label(words.SETS_REST_LABEL, exact=True).fill("0")
+    page.get_by_role("button", name=words.SETS_LABEL, exact=True).click()
+    expect(page.get_by_text("1 set of 1 repetitions", exact=False)).to_be_visible(
+        timeout=PAGE_TIMEOUT_MS)
+    program = wait_for(lambda: (p := service.get("/api/program"))["state"] == "running" and p,
+                       10.0, "the sets running")
+    assert program["entries"][0]["motion"] == "circle_7_cm"
+    time.sleep(2.0)
     page.get_by_role("button", name=words.END_SESSION_LABEL, exact=True).click()
     link = page.get_by_role("link", name=words.REPORT_LINK, exact=True)
     expect(link).to_be_visible(timeout=PAGE_TIMEOUT_MS)
@@ -199,11 +229,17 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert report.locator("img").first.evaluate("img => img.naturalWidth") > 100
     expect(report.get_by_text("circle_7_cm", exact=False).first).to_be_visible()
     report.screenshot(path=str(ARTIFACTS / "console-therapy-report.png"), full_page=True)
+    csv_href = report.get_by_role("link", name="Download the recording (CSV)").get_attribute("href")
+    assert csv_href == f"/icpg/report/session/{session['id']}/recording.csv"
     report.close()
     # the same address without the login cookie: 401; an unknown id: 404
     assert httpx.get(url, timeout=10.0).status_code == 401
     cookie = service.login_cookie("script")
     assert httpx.get(url, headers={"Cookie": cookie}, timeout=30.0).status_code == 200
+    recording = httpx.get(service.console_url.rstrip("/") + csv_href, headers={"Cookie": cookie},
+                          timeout=30.0)
+    assert recording.status_code == 200 and recording.headers["content-type"].startswith("text/csv")
+    assert recording.text.splitlines()[0].split(",")[:1] == ["t"] and len(recording.text.splitlines()) > 100
     missing = f"{service.console_url.rstrip('/')}/icpg/report/session/999999"
     assert httpx.get(missing, headers={"Cookie": cookie}, timeout=10.0).status_code == 404
     assert httpx.get(f"{service.console_url.rstrip('/')}/icpg/report/session/x1",

@@ -44,12 +44,13 @@ from web.controls import ControlLock, Tab, format_period, parse_period
 from web.scene import PreviewPath
 from web.state_view import as_mapping
 from web.therapy_form import (ExerciseForm, FormError, clean_code, clean_notes, limits_from_form,
-                              limits_text, parse_exercise_form, robot_range_text)
+                              limits_text, parse_exercise_form, parse_number, robot_range_text)
 
 log = logging.getLogger(__name__)
 
-#: GUI order of the folders (between the tab's control line and its library controls).
-ORDER_PATIENT, ORDER_SESSION, ORDER_DESIGN = 3.2, 3.3, 3.4
+#: GUI order of the folders: after the tab's library controls and program (web.controls, 4 and
+#: 4.5), before the shared feed (web.panels, 5).
+ORDER_PATIENT, ORDER_SESSION, ORDER_DESIGN = 4.6, 4.7, 4.8
 #: The hub re-reads the records this often (s), and at once after an action.
 READ_INTERVAL_S = 2.0
 #: The panels' running time and lock state are refreshed this often (s).
@@ -227,9 +228,24 @@ class TherapyPanel:
                                                hint=words.START_SESSION_HINT, disabled=True)
             self.end_button = gui.add_button(words.END_SESSION_LABEL, hint=words.END_SESSION_HINT,
                                              visible=False)
-            self.links = gui.add_html("", visible=False)
+            self.saved = gui.add_dropdown(words.SAVED_LABEL, (words.NONE_SAVED,), disabled=True,
+                                          hint=words.SAVED_HINT)
+            self.play_period = gui.add_text(words.PLAY_PERIOD_LABEL, "", disabled=True,
+                                            hint=words.PLAY_PERIOD_HINT)
+            self.play_button = gui.add_button(words.PLAY_LABEL, color="green", hint=words.PLAY_HINT,
+                                              disabled=True)
+            self.sets_folder = None
+            if callable(getattr(ctx.service, "run_sets", None)):
+                with gui.add_folder(words.SETS_FOLDER, expand_by_default=False) as self.sets_folder:
+                    self.sets_count = gui.add_text(words.SETS_COUNT_LABEL, "3")
+                    self.sets_repetitions = gui.add_text(words.SETS_REPETITIONS_LABEL, "10")
+                    self.sets_rest = gui.add_text(words.SETS_REST_LABEL, "20",
+                                                  hint=words.SETS_REST_HINT)
+                    self.sets_button = gui.add_button(words.SETS_LABEL, color="green",
+                                                      hint=words.SETS_HINT, disabled=True)
             self.session_message = gui.add_markdown("", visible=False)
-        with gui.add_folder(words.DESIGN_FOLDER, order=ORDER_DESIGN):
+            self.links = gui.add_html("", visible=False)
+        with gui.add_folder(words.DESIGN_FOLDER, order=ORDER_DESIGN, expand_by_default=False):
             f = DEFAULT_FORM
             self.shape = gui.add_dropdown(words.SHAPE_LABEL, words.SHAPES, initial_value=f.shape)
             self.size = gui.add_text(words.SIZE_LABEL, f.size_cm, hint=words.SIZE_HINT)
@@ -248,11 +264,6 @@ class TherapyPanel:
             self.save_button = gui.add_button(words.SAVE_EXERCISE_LABEL,
                                               hint=words.SAVE_EXERCISE_HINT, disabled=True)
             self.design_message = gui.add_markdown("", visible=False)
-            gui.add_divider()
-            self.saved = gui.add_dropdown(words.SAVED_LABEL, ("(none saved yet)",), disabled=True)
-            self.play_period = gui.add_text(words.PLAY_PERIOD_LABEL, "", disabled=True)
-            self.play_button = gui.add_button(words.PLAY_LABEL, color="green", hint=words.PLAY_HINT,
-                                              disabled=True)
 
         self.patient.on_update(self._on_patient)
         self.new_button.on_click(lambda e: self._open_patient_form(e, new=True))
@@ -265,6 +276,8 @@ class TherapyPanel:
         self.save_button.on_click(lambda e: self._on_build(e, preview=False))
         self.saved.on_update(self._on_saved)
         self.play_button.on_click(self._on_play)
+        if self.sets_folder is not None:
+            self.sets_button.on_click(self._on_sets)
 
     # ---------------------------------------------------------------- helpers
     def _mine(self, event: viser.GuiEvent | None) -> bool:
@@ -582,7 +595,7 @@ class TherapyPanel:
             return
         name = self.saved.value
         action = f"play {words.display_name(name)}"
-        handle = self.design_message
+        handle = self.session_message
         if not self._has_control(handle, action, "command"):
             return
         view = self._view
@@ -603,6 +616,45 @@ class TherapyPanel:
             if self._call(handle, action, c.resume) is None:
                 return
         self._say(handle, f"Playing **{_escape(words.display_name(name))}** at {period:g} s.")
+
+    def _on_sets(self, event: viser.GuiEvent) -> None:
+        """Play the saved exercise picked as sets: N sets of R repetitions, a rest between."""
+        if not self._mine(event):
+            return
+        from server.records import ExerciseSet
+
+        name = self.saved.value
+        action = f"play {words.display_name(name)} as sets"
+        handle = self.session_message
+        if not self._has_control(handle, action, "program"):
+            return
+        view = self._view
+        session = view.session if view is not None else None
+        if session is None:
+            self._refuse(handle, action, "program", 409, "sets are played in a session: start "
+                         "the session first", {"motion": name})
+            return
+        try:
+            period = parse_number(self.play_period.value, words.PLAY_PERIOD_LABEL, "s")
+            count = _whole(self.sets_count.value, words.SETS_COUNT_LABEL, 1, 100)
+            repetitions = _whole(self.sets_repetitions.value, words.SETS_REPETITIONS_LABEL, 1, 10000)
+            rest = parse_number(self.sets_rest.value, words.SETS_REST_LABEL, "s")
+            if not 0 <= rest <= 3600:
+                raise FormError(words.SETS_REST_LABEL, f"must be 0 to 3600 s, got {rest:g}")
+            sets = [ExerciseSet(exercise=name, period=period, repetitions=repetitions)] * count
+        except FormError as exc:
+            self._refuse(handle, action, "program", 422, exc.message, {"field": exc.field})
+            return
+        except ValueError as exc:  # the set's own checks (pydantic)
+            self._refuse(handle, action, "program", 422, " ".join(str(exc).split())[:300],
+                         {"motion": name})
+            return
+        result = self._call(handle, action, self._ctx.service.run_sets, int(session["id"]), sets,
+                            rest_s=rest)
+        if result is not None:
+            self._say(handle, f"Playing **{_escape(words.display_name(name))}**: {count} set"
+                              f"{'s' if count != 1 else ''} of {repetitions} repetitions at "
+                              f"{period:g} s, {rest:g} s rest between.")
 
     # ---------------------------------------------------------------- records -> page
     def sync(self, view: TherapyView) -> None:
@@ -652,7 +704,7 @@ class TherapyPanel:
         _set(self.preview_button, "disabled", not (ready and patient is not None) or building)
         _set(self.save_button, "disabled", not (ready and holds and patient is not None) or building)
         exercises = [e["name"] for e in (patient or {}).get("exercises", [])]
-        options = tuple(exercises) or ("(none saved yet)",)
+        options = tuple(exercises) or (words.NONE_SAVED,)
         if tuple(self.saved.options) != options:
             self.saved.options = options
             force = True
@@ -665,6 +717,9 @@ class TherapyPanel:
         _set(self.saved, "disabled", not exercises)
         _set(self.play_period, "disabled", not (exercises and holds))
         _set(self.play_button, "disabled", not (exercises and holds))
+        if self.sets_folder is not None:
+            _set(self.sets_button, "disabled",
+                 not (exercises and holds and view.session is not None))
         self._show_shape_fields()
 
     def _sync_session(self, view: TherapyView) -> None:
@@ -736,6 +791,14 @@ def _message_page(status: int, title: str, text: str, refresh: bool = False) -> 
 
 
 # ==================================================================== words
+def _whole(text: str, field: str, low: int, high: int) -> int:
+    """A whole number typed into `field`, from `low` to `high`; FormError otherwise."""
+    value = parse_number(text, field)
+    if value != int(value) or not low <= value <= high:
+        raise FormError(field, f"must be a whole number from {low} to {high}, got {str(text).strip()!r}")
+    return int(value)
+
+
 def _patient_display(patient: dict) -> str:
     return str(patient["code"])
 

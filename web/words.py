@@ -187,9 +187,20 @@ PREVIEW_HINT = ("Works the exercise out for this patient and draws it, dashed pu
 SAVE_EXERCISE_LABEL = "Save the exercise"
 SAVE_EXERCISE_HINT = "Saves the exercise to the patient; it can then be played, now and later."
 SAVED_LABEL = "Saved exercise"
+SAVED_HINT = "The exercises saved to the patient (Design an exercise saves new ones)."
+NONE_SAVED = "(none saved yet)"
 PLAY_PERIOD_LABEL = "Play at (s per repetition)"
+PLAY_PERIOD_HINT = "Seconds for one repetition; above the fastest safe period for this patient."
 PLAY_LABEL = "Play"
 PLAY_HINT = "The arm moves to the exercise and plays it (also after the start of a session)."
+SETS_FOLDER = "Sets"
+SETS_COUNT_LABEL = "Number of sets"
+SETS_REPETITIONS_LABEL = "Repetitions per set"
+SETS_REST_LABEL = "Rest between sets (s)"
+SETS_REST_HINT = "The arm holds still where it is for this long between two sets."
+SETS_LABEL = "Play as sets"
+SETS_HINT = ("Plays the saved exercise picked above, at the period above, as sets of repetitions "
+             "with a rest between them; needs a running session. Stop pauses, Resume goes on.")
 
 
 def degrees_text(value: float) -> str:
