@@ -18,7 +18,7 @@ from server.routes.deps import client_id, kind_of_path, require_token
 from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, ConnectionLimits,
                              HeaderGuard, HostGuard, OriginGuard, RefusalRecorder, SafeJSONResponse,
                              capped_protocol, connection_cap, install_flood_filters,
-                             safe_jsonable, safe_text, served_hosts)
+                             safe_jsonable, safe_text, served_hosts, stalling_websocket_protocol)
 from server.therapy.service import install as install_therapy
 from server.ws import FrameEncoder
 from server.ws import router as ws_router
@@ -166,7 +166,8 @@ def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any
     Bounded: at most ICPG_MAX_CONNECTIONS connections (lowered to what the open-file limit
     leaves; see `server.security.capped_protocol`), idle HTTP connections closed after
     ICPG_KEEP_ALIVE_TIMEOUT_S, request target and headers at most MAX_HEADER_BYTES (h11 for an
-    incomplete head, `server.security.HeaderGuard` for a complete one), at most as many request tasks as connections; repeated log lines about
+    incomplete head, `server.security.HeaderGuard` for a complete one), at most as many request tasks as connections; a websocket peer that
+    takes no data for ICPG_STREAM_STALL_TIMEOUT_S aborted; repeated log lines about
     floods are rate-limited (`server.security.install_flood_filters`).
     """
     import uvicorn
@@ -180,7 +181,11 @@ def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any
     sock = bind_socket(settings.host, settings.port, settings.send_buffer_bytes)
     install_flood_filters()
     config = uvicorn.Config(create_app(controller), log_level=log_level, lifespan="on",
-                            http=capped_protocol(limits), ws_ping_interval=20.0,
+                            http=capped_protocol(limits),
+                            # a peer that takes no data is aborted after ICPG_STREAM_STALL_TIMEOUT_S
+                            # (uvicorn's graceful close never ends for one; it held its slot)
+                            ws=stalling_websocket_protocol(settings.stream_stall_timeout_s),
+                            ws_ping_interval=20.0,
                             ws_ping_timeout=20.0, timeout_graceful_shutdown=3,
                             timeout_keep_alive=settings.keep_alive_timeout_s,
                             limit_concurrency=cap + 1, h11_max_incomplete_event_size=MAX_HEADER_BYTES,

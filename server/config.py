@@ -127,6 +127,11 @@ class Settings(BaseSettings):
                     "stale frames can queue for a slow stream client")
     max_stream_clients: int = Field(
         256, ge=1, description="most websocket stream clients at once (more are refused, code 1013)")
+    stream_stall_timeout_s: float = Field(
+        20.0, gt=0, le=3600,
+        description="a websocket client that takes none of the data waiting for it for this "
+                    "long (it stopped reading, or never reads the answer to its close) is "
+                    "disconnected and no longer counted, s")
     max_body_bytes: int = Field(
         2**20, ge=1024, le=64 * 2**20,
         description="largest request body, bytes (more is refused with 413 before it is read whole)")

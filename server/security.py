@@ -22,6 +22,10 @@ Refusals of state-changing calls are recorded in the history (`RefusalRecorder`)
 connections (the oldest idle one is closed to make room; when none is idle, the new one gets 503)
 and close a connection that has no request in flight for `idle_timeout_s` (uvicorn alone never
 times out a connection that sends nothing, or half a request line).
+`stalling_websocket_protocol` makes uvicorn's websocket protocol abort a connection whose peer
+takes none of the data waiting for it for `ICPG_STREAM_STALL_TIMEOUT_S` (a stream client that
+stopped reading, or never reads the answer to its close, held its slot and its connection for
+good).
 
 `RateLimitFilter` keeps floods out of the log: a message (template) repeated within
 `interval_s` is dropped and counted, and the next one that passes says how many were dropped.
@@ -649,6 +653,68 @@ def capped_protocol(limits: ConnectionLimits) -> type:
             super().connection_lost(exc)
 
     return CappedH11Protocol
+
+
+def stalling_websocket_protocol(stall_timeout_s: float) -> type:
+    """uvicorn's websocket protocol (websockets, sans-I/O: what `ws="auto"` picks) that aborts
+    a connection whose peer takes none of the data waiting for it for `stall_timeout_s` s
+    (pass as `uvicorn.Config(ws=...)`).
+
+    Why: uvicorn only ever closes a websocket gracefully (`transport.close()`), which waits until
+    the write buffer is flushed. A peer that stopped reading but keeps its socket (a stuck
+    process, a host gone without a FIN or RST) never lets it flush, so the connection was held
+    for good: its stream slot too, since the app is told of a disconnect only when the connection
+    is lost, and even after uvicorn's own keepalive gave up on the peer (no pong: it sends 1011
+    and closes, gracefully). So is a peer that sends a close frame and never reads the answer.
+    Stalled means: data waits (writing paused above the high-water mark, or a close pending
+    behind unsent data) and none of it was taken since the last check; a slow reader that takes
+    some keeps its stream. The abort loses the connection at once: the app's blocked send raises
+    and its receive gets `websocket.disconnect`.
+    """
+    from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+
+    every = min(1.0, stall_timeout_s / 4)
+
+    class StallingWebSocketProtocol(WebSocketsSansIOProtocol):
+        """WebSocketsSansIOProtocol with a stall watchdog (see `stalling_websocket_protocol`)."""
+
+        def connection_made(self, transport: asyncio.BaseTransport) -> None:
+            super().connection_made(transport)
+            self._stalled_since: float | None = None
+            self._last_buffered = 0
+            self._watchdog: asyncio.TimerHandle | None = self.loop.call_later(every, self._watch)
+
+        def _watch(self) -> None:
+            self._watchdog = None
+            if self.disconnected:
+                return
+            buffered = self.transport.get_write_buffer_size()
+            waiting = buffered > 0 and (not self.writable.is_set() or self.transport.is_closing())
+            now = self.loop.time()
+            if not waiting or buffered < self._last_buffered:      # nothing waits, or progress
+                self._stalled_since = None
+            elif self._stalled_since is None:
+                self._stalled_since = now
+            elif now - self._stalled_since >= stall_timeout_s:
+                peer = "%s:%d" % self.client if self.client else "?"
+                log.info("websocket %s took no data for %.0f s (%d bytes waiting): aborted "
+                         "(ICPG_STREAM_STALL_TIMEOUT_S)", peer, now - self._stalled_since, buffered)
+                self.transport.abort()
+                return
+            self._last_buffered = buffered
+            self._watchdog = self.loop.call_later(every, self._watch)
+
+        def resume_writing(self) -> None:
+            self._stalled_since = None             # the peer took data (and more may come now)
+            super().resume_writing()
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            if self._watchdog is not None:
+                self._watchdog.cancel()
+                self._watchdog = None
+            super().connection_lost(exc)
+
+    return StallingWebSocketProtocol
 
 
 def connection_cap(max_connections: int, reserve: int = 64) -> int:

@@ -4,7 +4,10 @@ Each client gets its own sender task on the event loop, paced on absolute deadli
 it asked for (1 Hz to the loop rate). At each deadline the task sends the newest loop frame, if
 it has not sent that one already. A client that reads slowly (or not at all) only blocks its
 own task inside `send` (the transport's write buffer is bounded); when it drains, it gets the
-newest frame, not a backlog, and the gap shows in `seq`. The loop (in the runtime process)
+newest frame, not a backlog, and the gap shows in `seq`. A client that takes nothing at all for
+ICPG_STREAM_STALL_TIMEOUT_S s (it stopped reading, or sent a close and never reads the answer)
+is disconnected and no longer counted (`server.security.stalling_websocket_protocol`): without
+that, one that kept its socket open held its slot for good. The loop (in the runtime process)
 never waits for a client: frames come from shared memory.
 
 Every frame carries `status` ("ok", "held", "fault", "stale"). When the runtime process dies,
