@@ -583,12 +583,7 @@ class TherapyService:
         session is not the one running; a failed limits reset leaves it running)."""
         request = {"session": session_id}
         with self._lock:
-            s = self._session(session_id)
-            active = self._active
-            if active is None or active.session_id != session_id:
-                raise self._refuse("session", client, CommandError(
-                    409, f"session {session_id} is not running (state {s.state})",
-                    {"state": s.state}), request)
+            active = self._running(session_id, "session", client, request)
             self.controller.reset_limits(client=client)
             self._active = None
             active.recorder.stop()
@@ -608,14 +603,20 @@ class TherapyService:
         (`Controller.start_sets`; 409 when the session is not the one running)."""
         request = {"session": session_id}
         with self._lock:
-            s = self._session(session_id)
-            active = self._active
-            if active is None or active.session_id != session_id:
-                raise self._refuse("program", client, CommandError(
-                    409, f"session {session_id} is not running (state {s.state}): start a "
-                         "session first", {"state": s.state}), request)
+            self._running(session_id, "program", client, request)
         result = self.controller.start_sets(list(sets), rest_s=rest_s, client=client)
         return result | {"session": session_id}
+
+    def _running(self, session_id: int, kind: str, client: str, request: dict) -> _Active:
+        """The running session `session_id` (lock held): 404 when there is none with that id,
+        409 (recorded as a refusal of `kind`) when it is not the one running."""
+        s = self._session(session_id)
+        active = self._active
+        if active is None or active.session_id != session_id:
+            raise self._refuse(kind, client, CommandError(
+                409, f"session {session_id} is not running (state {s.state})",
+                {"state": s.state}), request)
+        return active
 
     # ---------------------------------------------------------------- reports
     def _queue_report(self, session_id: int) -> None:
