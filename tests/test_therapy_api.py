@@ -365,7 +365,7 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         png_ok(fig.content)
     assert 'href="recording.csv"' in page.text
     # what happened: the commands and the program's steps, and no fault
-    assert "What happened" in page.text and "program_step" in page.text and "refused" in page.text
+    assert "What happened" in page.text and "program step" in page.text and "refused" in page.text
     assert re.search(r'<div class="v">0</div><div class="k">faults</div>', page.text)
     inline = api.get(f"/api/sessions/{sid}/report", params={"inline": "true"}).text
     assert inline.count('src="data:image/png;base64,') == len(sources)
