@@ -634,7 +634,7 @@ def _events_section(events: Sequence[SessionEvent], t0: float) -> str:
         dt = max(0.0, e.ts - t0)
         result = "fault" if e.is_fault else ("done" if e.accepted else "refused")
         cls = ' class="warn"' if e.is_fault or not e.accepted else ""
-        rows.append(f"<tr{cls}><td>{int(dt // 60)}:{dt % 60:04.1f}</td><td>{html.escape(e.kind.replace("_", " "))}</td>"
+        rows.append(f"<tr{cls}><td>{int(dt // 60)}:{dt % 60:04.1f}</td><td>{html.escape(e.kind.replace('_', ' '))}</td>"
                     f"<td>{html.escape(e.message)}</td><td>{html.escape(_who_words(e.client))}</td>"
                     f"<td>{result}</td></tr>")
     more = (f'<p class="note">... and {len(events) - MAX_EVENT_ROWS} more (see the history, '
