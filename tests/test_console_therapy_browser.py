@@ -182,13 +182,13 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     expect(page.get_by_text(re.compile(r"^Session \d+ running$"))).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     session = next(s for s in service.get("/api/sessions") if s["state"] == "running")
     assert session["patient"] == patient["id"]
-    expect(page.get_by_label(words.SAVED_LABEL, exact=True)).to_have_value("circle_7_cm")
+    expect(page.get_by_label(words.SAVED_LABEL, exact=True)).to_have_value("circle 7 cm")
     expect(page.get_by_label(words.PLAY_PERIOD_LABEL, exact=True)).to_have_value("8")
     page.get_by_role("button", name=words.PLAY_LABEL, exact=True).click()
     wait_for(lambda: (s := service.state())["motion"] == "circle_7_cm" and not s["held"], 20.0,
              "the exercise playing")
     expect(page.get_by_text("Playing circle 7 cm", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-    time.sleep(3.0)
+    time.sleep(1.5)
     page.screenshot(path=str(ARTIFACTS / "console-therapy-session.png"))
     # then as sets: one set of one repetition, no rest
     page.get_by_text(words.SETS_FOLDER, exact=True).click()
@@ -201,7 +201,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     program = wait_for(lambda: (p := service.get("/api/program"))["state"] == "running" and p,
                        10.0, "the sets running")
     assert program["entries"][0]["motion"] == "circle_7_cm"
-    time.sleep(2.0)
+    time.sleep(1.0)
     page.get_by_role("button", name=words.END_SESSION_LABEL, exact=True).click()
     link = page.get_by_role("link", name=words.REPORT_LINK, exact=True)
     expect(link).to_be_visible(timeout=PAGE_TIMEOUT_MS)

@@ -59,6 +59,8 @@ SYNC_INTERVAL_S = 0.5
 DEFAULT_FORM = ExerciseForm(shape="circle", size_cm="7", centre_cm="60, 0, 50", plane="tilted",
                             tilt_deg="30", direction="side to side", period_s="8", name="")
 REPORT_LINK_PATTERN = "/icpg/report/{kind}/{id}"
+#: Largest recording the console serves itself (bytes); a longer one is the REST API's.
+MAX_CSV_BYTES = 64 * 1024 * 1024
 
 
 # ==================================================================== shared state
@@ -168,6 +170,9 @@ class TherapyHub:
         next_read = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
+            if not self.panels():  # no tab open: nothing to read for
+                self._poke.wait(SYNC_INTERVAL_S)
+                continue
             if self._poke.is_set() or now >= next_read:
                 self._poke.clear()
                 self.view = self.read()
@@ -211,6 +216,7 @@ class TherapyPanel:
         self.built: _Built | None = None
         self.ended: tuple[int, int] | None = None  # (session id, patient id) ended in this tab
         self._select_saved: str | None = None  # a saved exercise to pick once it is listed
+        self._saved_names: dict[str, str] = {}  # shown name -> motion name
         self.preview = PreviewPath(client.scene)
         gui = client.gui
 
@@ -573,6 +579,10 @@ class TherapyPanel:
             if self._view is not None:
                 self.sync(self._view)
 
+    def saved_name(self) -> str:
+        """The motion name of the saved exercise picked ("" when none is saved)."""
+        return self._saved_names.get(self.saved.value, "")
+
     def _on_saved(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
@@ -584,7 +594,7 @@ class TherapyPanel:
         if view is not None:
             patient = view.patient(self.patient_id)
         exercise = next((e for e in (patient or {}).get("exercises", [])
-                         if e["name"] == self.saved.value), None)
+                         if e["name"] == self.saved_name()), None)
         if exercise is not None and exercise.get("period"):
             text = format_period(float(exercise["period"]))
             if self.play_period.value != text:
@@ -593,10 +603,14 @@ class TherapyPanel:
     def _on_play(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        name = self.saved.value
+        name = self.saved_name()
         action = f"play {words.display_name(name)}"
         handle = self.session_message
         if not self._has_control(handle, action, "command"):
+            return
+        if not name:
+            self._refuse(handle, action, "command", 422, "save an exercise to the patient first",
+                         {"motion": None})
             return
         view = self._view
         if view is not None and name not in view.playable:
@@ -623,10 +637,14 @@ class TherapyPanel:
             return
         from server.records import ExerciseSet
 
-        name = self.saved.value
+        name = self.saved_name()
         action = f"play {words.display_name(name)} as sets"
         handle = self.session_message
         if not self._has_control(handle, action, "program"):
+            return
+        if not name:
+            self._refuse(handle, action, "program", 422, "save an exercise to the patient first",
+                         {"motion": None})
             return
         view = self._view
         session = view.session if view is not None else None
@@ -704,14 +722,16 @@ class TherapyPanel:
         _set(self.preview_button, "disabled", not (ready and patient is not None) or building)
         _set(self.save_button, "disabled", not (ready and holds and patient is not None) or building)
         exercises = [e["name"] for e in (patient or {}).get("exercises", [])]
-        options = tuple(exercises) or (words.NONE_SAVED,)
+        options = tuple(words.display_name(n) for n in exercises) or (words.NONE_SAVED,)
         if tuple(self.saved.options) != options:
             self.saved.options = options
             force = True
-        if self._select_saved in exercises and self.saved.value != self._select_saved:
-            self.saved.value = self._select_saved
+        self._saved_names = {words.display_name(n): n for n in exercises}
+        if self._select_saved in exercises:
+            if self.saved_name() != self._select_saved:
+                self.saved.value = words.display_name(self._select_saved)
+                force = True
             self._select_saved = None
-            force = True
         if force:
             self._fill_play_period()
         _set(self.saved, "disabled", not exercises)
@@ -772,6 +792,11 @@ def report_page(service: Any, kind: str, ident: int, command_error: type[Excepti
             return ReportPage(200, page.encode("utf-8"))
         if kind == "recording":
             path, size = service.recording_file(ident)
+            if size > MAX_CSV_BYTES:
+                return _message_page(409, "Recording too large", (
+                    f"The recording of session {ident} is {size / 1e6:.0f} MB, more than the "
+                    f"console serves ({MAX_CSV_BYTES / 1e6:.0f} MB): download it from the REST API, "
+                    f"GET /api/sessions/{ident}/recording.csv with the token."))
             with open(path, "rb") as handle:
                 body = handle.read(size)
             return ReportPage(200, body, "text/csv; charset=utf-8",
