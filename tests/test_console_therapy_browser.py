@@ -64,7 +64,7 @@ def page(service: ConsoleService) -> Iterator[playwright_sync.Page]:
     with playwright_sync.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
         try:
-            context = browser.new_context(viewport={"width": 1400, "height": 1000})
+            context = browser.new_context(viewport={"width": 1150, "height": 850})
             tab = context.new_page()
             tab.goto(service.console_url)
             tab.locator("#name").fill(NAME)
@@ -110,12 +110,18 @@ def console_events(service: ConsoleService, since: int) -> list[dict]:
 def test_patient_exercise_session_and_report_from_the_console(page: playwright_sync.Page,
                                                               service: ConsoleService) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
+    started = time.monotonic()
+
+    def stage(what: str) -> None:
+        print(f"{time.monotonic() - started:5.1f} s  {what}")
+
     since, _ = service.history()
     page.get_by_role("button", name=words.TAKE_CONTROL_LABEL, exact=True).click()
     expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     # the therapy records start with the API, a moment after the console
     expect(page.get_by_text("No patient yet", exact=False)).to_be_visible(timeout=30000)
 
+    stage("service ready")
     # -- a patient with a narrow range of motion, typed in degrees
     page.get_by_role("button", name=words.NEW_PATIENT_LABEL, exact=True).click()
     page.get_by_label(words.CODE_LABEL, exact=True).fill("P-014")
@@ -140,6 +146,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
              10.0, "the notes edited")
     assert service.get(f"/api/patients/{patient['id']}")["limits"] == patient["limits"]
 
+    stage("patient created and edited")
     # -- design (a folder folded at first): a 15 cm circle leaves the patient's range: refused
     # naming the joint; then the form's first values, a 7 cm circle tilted by 30 deg at
     # (60, 0, 50) cm
@@ -150,6 +157,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     expect(refusal).to_be_visible(timeout=BUILD_TIMEOUT_MS)
     expect(refusal).to_contain_text(re.compile(r"point \d+ of 256 .* needs joint 4 .* above its "
                                                r"allowed upper limit -45.0 deg"))
+    stage("refusal shown")
     page.get_by_label(words.SIZE_LABEL, exact=True).fill("7")
     page.get_by_label(words.NAME_LABEL, exact=True).fill("Circle 7 cm")
     page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
@@ -166,6 +174,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     (ARTIFACTS / "console-therapy-preview.png").write_bytes(shot)
     assert purple > 30, f"preview pixels (dashed purple) in the 3D view: {purple}"
 
+    stage("preview seen")
     page.get_by_role("button", name=words.SAVE_EXERCISE_LABEL, exact=True).click()
     expect(page.get_by_text("Saved circle_7_cm to the patient", exact=False)).to_be_visible(
         timeout=BUILD_TIMEOUT_MS)
@@ -177,6 +186,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
         timeout=PAGE_TIMEOUT_MS)
     page.get_by_label(words.MOTION_LABEL, exact=True).click()  # closed again (Escape stops the arm)
 
+    stage("saved")
     # -- session: start, play the saved exercise, end
     page.get_by_role("button", name=words.START_SESSION_LABEL, exact=True).click()
     expect(page.get_by_text(re.compile(r"^Session \d+ running$"))).to_be_visible(timeout=PAGE_TIMEOUT_MS)
@@ -190,6 +200,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     expect(page.get_by_text("Playing circle 7 cm", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     time.sleep(1.5)
     page.screenshot(path=str(ARTIFACTS / "console-therapy-session.png"))
+    stage("playing")
     # then as sets: one set of one repetition, no rest
     page.get_by_text(words.SETS_FOLDER, exact=True).click()
     page.get_by_label(words.SETS_COUNT_LABEL, exact=True).fill("1")
@@ -208,6 +219,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert link.get_attribute("target") == "_blank"
     url = f"{service.console_url.rstrip('/')}/icpg/report/session/{session['id']}"
 
+    stage("session ended")
     # -- the report opens in a new tab, with the login cookie; its figures are inline
     with page.context.expect_page() as opened:
         link.click()
@@ -232,6 +244,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     csv_href = report.get_by_role("link", name="Download the recording (CSV)").get_attribute("href")
     assert csv_href == f"/icpg/report/session/{session['id']}/recording.csv"
     report.close()
+    stage("report shown")
     # the same address without the login cookie: 401; an unknown id: 404
     assert httpx.get(url, timeout=10.0).status_code == 401
     cookie = service.login_cookie("script")
@@ -254,6 +267,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert progress.locator(f'a[href="/icpg/report/session/{session["id"]}"]').count() == 1
     progress.close()
 
+    stage("progress shown")
     # -- the history recorded every step as done by the console, with its client name
     events = console_events(service, since)
     kinds = {(e["kind"], e["accepted"]) for e in events}

@@ -465,7 +465,7 @@ class TherapyPanel:
                       f"the patient's range and waits: play an exercise to begin.{extra}")
             with self._lock:
                 self.ended = None
-                _set(self.links, "visible", False)
+                self._show_links()
 
     def _on_end(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
@@ -489,12 +489,17 @@ class TherapyPanel:
                 self._show_links()
 
     def _show_links(self) -> None:
-        if self.ended is None:
+        """The report of the session ended in this tab (when it is the patient picked) and the
+        progress page of the patient picked (which links every report of theirs)."""
+        parts = []
+        if self.ended is not None and self.ended[1] == self.patient_id:
+            parts.append(_link("session", self.ended[0], words.REPORT_LINK))
+        if self.patient_id is not None:
+            parts.append(_link("patient", self.patient_id, words.PROGRESS_LINK))
+        if not parts:
             _set(self.links, "visible", False)
             return
-        session_id, patient_id = self.ended
-        content = (f'<p style="margin:0.3em 0">{_link("session", session_id, words.REPORT_LINK)}'
-                   f' &nbsp;·&nbsp; {_link("patient", patient_id, words.PROGRESS_LINK)}</p>')
+        content = f'<p style="margin:0.3em 0">{" &nbsp;·&nbsp; ".join(parts)}</p>'
         if self.links.content != content:
             self.links.content = content
         _set(self.links, "visible", True)
