@@ -281,15 +281,33 @@ def test_report_paths_need_the_login_and_existing_ids(running: tuple) -> None:
         assert got.status_code == status, (path, got.status_code, got.text[:200])
 
 
-def test_reports_answer_while_the_service_starts(tmp_path: Path) -> None:
-    from web.therapy_panel import report_page
+def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None:
+    from server.controller import CommandError
+    from server.therapy.service import TherapyService
+    from web.controls import ControlLock
+    from web.therapy_panel import TherapyContext, TherapyHub, report_page
 
-    class NotStarted:
-        started = False
+    ctl, service, _ = running
+    not_yet = TherapyService(ctl)  # a real service before its start()
+    page = report_page(not_yet, "session", 1, CommandError)
+    assert page.status == 503 and b'http-equiv="refresh"' in page.body
+    assert report_page(None, "patient", 1, CommandError).status == 503
 
-    page = report_page(NotStarted(), "session", 1, Exception)
-    assert page.status == 503 and b"http-equiv=\"refresh\"" in page.body
-    assert report_page(None, "patient", 1, Exception).status == 503
+    def hub(svc: object) -> TherapyHub:
+        return TherapyHub(TherapyContext(service=svc, controller=ctl, lock=ControlLock(),
+                                         command_error=CommandError, joint_labels=LABELS,
+                                         robot_limits=ctl.robot_limits, on_command=lambda: None))
+
+    waiting = hub(not_yet).read()
+    assert not waiting.started and waiting.patients == () and waiting.waiting_s >= 0
+    wait_for(lambda: service.started, 10.0, "therapy service started")
+    created = service.create_patient("P-9", "notes", _PatientLimits.of(ctl.robot_limits),
+                                     client="test")
+    view = hub(service).read()
+    assert view.started and not view.error and view.session is None
+    assert view.patient(created["id"])["code"] == "P-9"
+    assert {"horizontal_circle", "vertical_circle"} <= view.playable
+    assert view.patient(created["id"] + 1000) is None
 
 
 class _PatientLimits:

@@ -55,6 +55,8 @@ ORDER_PATIENT, ORDER_SESSION, ORDER_DESIGN = 4.6, 4.7, 4.8
 READ_INTERVAL_S = 2.0
 #: The panels' running time and lock state are refreshed this often (s).
 SYNC_INTERVAL_S = 0.5
+#: After this long without the service started, the panel says it did not start (s).
+START_PATIENCE_S = 60.0
 #: The design form's first values: a 7 cm circle in a plane tilted by 30 deg, 8 s a lap.
 DEFAULT_FORM = ExerciseForm(shape="circle", size_cm="7", centre_cm="60, 0, 50", plane="tilted",
                             tilt_deg="30", direction="side to side", period_s="8", name="")
@@ -72,7 +74,8 @@ class TherapyView:
     `list_patients()` answers (each with "id", "code", "notes", "limits" in rad and rad/s,
     "session" and "exercises"). session: the running session (`get_session`), or None.
     playable: motion names the controller can play now. error: why the records could not be
-    read ("" when they were). read_at: unix time of the read.
+    read ("" when they were). read_at: unix time of the read. waiting_s: how long the hub has
+    waited for the service to start (0 once it has).
     """
 
     started: bool
@@ -81,6 +84,7 @@ class TherapyView:
     playable: frozenset[str] = frozenset()
     error: str = ""
     read_at: float = 0.0
+    waiting_s: float = 0.0
 
     def patient(self, patient_id: int | None) -> dict | None:
         return next((p for p in self.patients if p["id"] == patient_id), None)
@@ -116,6 +120,7 @@ class TherapyHub:
         self._poke = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._created = time.monotonic()
 
     def start(self) -> None:
         self._stop.clear()
@@ -150,7 +155,8 @@ class TherapyHub:
         """The records now (never raises: a failed read is a view with its error)."""
         service = self.ctx.service
         if not getattr(service, "started", False):
-            return TherapyView(started=False, read_at=time.time())
+            return TherapyView(started=False, read_at=time.time(),
+                               waiting_s=time.monotonic() - self._created)
         try:
             patients = tuple(service.list_patients())
             running = next((p["session"] for p in patients if p.get("session")), None)
@@ -689,7 +695,10 @@ class TherapyPanel:
 
     def _sync_patient(self, view: TherapyView, force: bool = False) -> None:
         holds = self._ctx.lock.holds(self.tab)
-        if not view.started:
+        if not view.started and view.waiting_s > START_PATIENCE_S:
+            status = ("**The patient records did not start** (the service's log says why); the "
+                      "rest of the console works.")
+        elif not view.started:
             status = "The patient records are starting…"
         elif view.error:
             status = f"**The patient records cannot be read now:** {_escape(view.error)}"
