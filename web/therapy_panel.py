@@ -194,15 +194,6 @@ class TherapyHub:
 
 
 # ==================================================================== one tab
-@dataclass
-class _Built:
-    """The last exercise built in this tab (preview or saved): the service's answer."""
-
-    name: str
-    answer: dict
-    saved: bool
-
-
 class TherapyPanel:
     """The therapy folders of one tab (see the module doc)."""
 
@@ -219,7 +210,7 @@ class TherapyPanel:
         self._shown_limits: tuple[list[str], str] | None = None
         self._modal: Any = None
         self._building = False
-        self.built: _Built | None = None
+        self.built: dict | None = None  # the service's answer for the last exercise built here
         self.ended: tuple[int, int] | None = None  # (session id, patient id) ended in this tab
         self._select_saved: str | None = None  # a saved exercise to pick once it is listed
         self._saved_names: dict[str, str] = {}  # shown name -> motion name
@@ -297,8 +288,8 @@ class TherapyPanel:
             event.client_id == self.tab.client_id
 
     @staticmethod
-    def _say(handle: Any, text: str, *, error: bool = False) -> None:
-        """Write a line into a folder's message ("" hides it); `error`: a refusal."""
+    def _say(handle: Any, text: str) -> None:
+        """Write a line into a folder's message ("" hides it)."""
         if handle.content != text:
             handle.content = text
         _set(handle, "visible", bool(text))
@@ -311,7 +302,7 @@ class TherapyPanel:
                                         message=message, request=request)
         except Exception:  # noqa: BLE001
             log.exception("could not record a console refusal")
-        self._say(handle, _not_done(action, message), error=True)
+        self._say(handle, _not_done(action, message))
         self._ctx.on_command()
 
     def _has_control(self, handle: Any, action: str, kind: str) -> bool:
@@ -329,11 +320,11 @@ class TherapyPanel:
         try:
             result = method(*args, client=self.tab.client, **kwargs)
         except self._ctx.command_error as exc:
-            self._say(handle, _not_done(action, getattr(exc, "message", str(exc))), error=True)
+            self._say(handle, _not_done(action, getattr(exc, "message", str(exc))))
             result = None
         except Exception as exc:  # noqa: BLE001 - a bug must still show on the page
             log.exception("console therapy action %r failed", action)
-            self._say(handle, _not_done(action, f"the service failed: {exc!r}"), error=True)
+            self._say(handle, _not_done(action, f"the service failed: {exc!r}"))
             result = None
         self._hub.poke()
         self._ctx.on_command()
@@ -343,7 +334,7 @@ class TherapyPanel:
         view = self._view
         if view is None or not view.started:
             self._say(handle, _not_done(action, "the patient records are still starting; try "
-                                                "again in a moment"), error=True)
+                                                "again in a moment"))
             return False
         return True
 
@@ -370,7 +361,7 @@ class TherapyPanel:
         view = self._view
         patient = None if new or view is None else view.patient(self.patient_id)
         if not new and patient is None:
-            self._say(self.patient_message, _not_done(action, "choose a patient first"), error=True)
+            self._say(self.patient_message, _not_done(action, "choose a patient first"))
             return
         if self._modal is not None:
             self._modal.close()
@@ -571,7 +562,7 @@ class TherapyPanel:
                 if patient_id != self.patient_id:  # another patient was picked meanwhile
                     self._say(self.design_message, "")
                     return
-                self.built = _Built(name=spec.name, answer=answer, saved=not preview)
+                self.built = answer
                 text = words.build_text(float(answer["t_min"]), float(answer["fit_error_mm"]),
                                         float(answer["period"]))
                 if preview:
