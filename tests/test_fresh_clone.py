@@ -1,21 +1,24 @@
 """Fresh clone and fresh install: the README's commands work from nothing in a new directory.
 
-`test_fresh_clone_make_test_then_make_serve` clones the repository (its committed HEAD) into a
-temp dir, then
-1. `make test PYTEST_ARGS=tests/test_packaging.py` there: .venv is created from nothing, the
-   project and its extras are installed, and pytest runs (one cheap module: the suite is not run
-   inside itself);
+Both tests work in one clone of the repository's committed HEAD (a module fixture), in this
+order:
+
+`test_pip_install_in_a_fresh_venv_shows_the_robot` is what a new user does: `python3 -m venv
+.venv` in the clone, `pip install .` (not editable, dependencies from the package index pip is
+configured for), then `icpg serve` from that venv in an empty folder, and headless Chromium
+shows the console with the robot drawn (screenshots in artifacts/fresh-venv-*.png).
+
+`test_fresh_clone_make_test_then_make_serve` then runs, in the same clone,
+1. `make test PYTEST_ARGS=tests/test_packaging.py`: the Makefile's own install step (`pip
+   install -e '.[test,bench]'`) on the venv the user's `pip install .` made -- or on a venv it
+   creates from nothing when the first test did not run -- then pytest (one cheap module: the
+   suite is not run inside itself). Sharing the venv saves a second install of every dependency
+   (about a minute); `make test` from nothing is what CI itself runs on its clean clone;
 2. `make serve ARGS='--port P --console-port Q ...'` there, until /api/health answers `ok` and
    the console page loads; then SIGTERM to its process group.
 
-`test_pip_install_in_a_fresh_venv_shows_the_robot` is what a new user does: `python3 -m venv`,
-`pip install .` (not editable, from a copy of the checkout's files -- tracked and untracked,
-not ignored -- with dependencies from the package index pip is configured for), then
-`icpg serve` from that venv in an empty folder, and headless Chromium shows the console with the
-robot drawn (screenshots in artifacts/fresh-venv-*.png).
-
-About 1-3 minutes each (the installs from the local package mirror / pip cache are most of it);
-marked `slow` (the second also `browser`). Under CI=true a missing git checkout or Chromium is a
+About 1-2 minutes each (the installs from the local package mirror / pip cache are most of it);
+marked `slow` (the first also `browser`). Under CI=true a missing git checkout or Chromium is a
 failure, elsewhere a skip.
 """
 
@@ -74,26 +77,16 @@ def _clone_head(dest: Path) -> Path:
     return dest
 
 
+@pytest.fixture(scope="module")
+def fresh_clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One clone of HEAD for both tests of the module (the venv made in it is shared)."""
+    return _clone_head(tmp_path_factory.mktemp("fresh") / "icpg")
+
+
 def _serving(health: dict) -> bool:
     """The loop runs and, where /api/health reports the console, the console runs too."""
     console = health.get("console")
     return bool(health.get("loop_alive")) and (not isinstance(console, dict) or bool(console.get("running")))
-
-
-def _copy_checkout(dest: Path) -> Path:
-    """The checkout's files as git sees them (tracked + untracked, not ignored) copied to DEST."""
-    listed = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z", "--cached", "--others",
-                             "--exclude-standard"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    if listed.returncode != 0:
-        message = f"{REPO} is not a git checkout: {listed.stderr.decode().strip()}"
-        if os.environ.get("CI") == "true":
-            pytest.fail(message)
-        pytest.skip(message)
-    for rel in sorted(set(filter(None, listed.stdout.decode().split("\0")))):
-        if (REPO / rel).is_file():   # not deleted in the work tree
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / rel, dest / rel)
-    return dest
 
 
 def _wait_for_health(url: str, process: subprocess.Popen, log_path: Path, timeout: float) -> dict:
@@ -141,64 +134,9 @@ def _stop_group(process: subprocess.Popen) -> None:
             process.wait(timeout=10)
 
 
-def test_fresh_clone_make_test_then_make_serve(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    clone = _clone_head(tmp_path / "icpg")
-    assert not (clone / ".venv").exists()
-    env = _clean_env()
-    timings: dict[str, float] = {}
-
-    start = time.monotonic()
-    proc = subprocess.run(["make", "test", "PYTEST_ARGS=-p no:cacheprovider tests/test_packaging.py"],
-                          cwd=clone, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True, timeout=1200)
-    timings["make test (venv from nothing + tests/test_packaging.py)"] = time.monotonic() - start
-    noise = "is neither a file nor a directory"   # this machine's pip mirror config
-    output = "\n".join(line for line in proc.stdout.splitlines() if noise not in line)
-    assert proc.returncode == 0, f"make test failed in the fresh clone:\n{output[-4000:]}"
-    assert (clone / ".venv" / ".installed").exists() and (clone / ".venv" / "bin" / "icpg").exists()
-    summary = [line for line in output.splitlines() if re.match(r"^=*\s*\d+ passed", line)]
-    assert summary and "failed" not in summary[-1] and "error" not in summary[-1], output[-2000:]
-
-    api_port, console_port = _free_port(), _free_port()
-    args = (f"ARGS=--port {api_port} --console-port {console_port} "
-            f"--history {tmp_path / 'history.sqlite3'}")
-    log_path = tmp_path / "serve.log"
-    start = time.monotonic()
-    with open(log_path, "w") as log:
-        server = subprocess.Popen(["make", "serve", args], cwd=clone, env=env, stdin=subprocess.DEVNULL,
-                                  stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        health, last = None, "no answer"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and server.poll() is None:
-            try:
-                status, body = _get(f"http://127.0.0.1:{api_port}/api/health")
-                if status == 200:
-                    health = json.loads(body)
-                    break
-            except (urllib.error.URLError, OSError) as exc:
-                last = repr(exc)
-            time.sleep(0.5)
-        timings["make serve until /api/health answers"] = time.monotonic() - start
-        assert health is not None, (f"make serve did not answer /api/health ({last}); "
-                                    f"log:\n{log_path.read_text()[-3000:]}")
-        assert health["status"] == "ok", health
-        status, page = _get(f"http://127.0.0.1:{console_port}/")
-        assert status == 200 and b"<html" in page.lower()
-    finally:
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGTERM)
-            try:
-                server.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(server.pid, signal.SIGKILL)
-                server.wait(timeout=10)
-    with capsys.disabled():
-        print("\n[fresh clone] " + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
-
-
 @pytest.mark.browser
-def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_pip_install_in_a_fresh_venv_shows_the_robot(fresh_clone: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture) -> None:
     from tests.console_support import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, pixel_std
 
     if not CHROMIUM.exists():
@@ -207,11 +145,15 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
         pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
     from playwright import sync_api as playwright_sync
 
-    source = _copy_checkout(tmp_path / "icpg")
+    source = fresh_clone
     env = _clean_env()
+    # numba's cache files would otherwise go into site-packages/cpg/__pycache__, which pip's
+    # uninstall leaves behind when the next test's `pip install -e` replaces this install: an
+    # empty cpg/ folder in site-packages then shadows the editable package
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
     python3 = shutil.which("python3", path=env["PATH"])
     assert python3, "no python3 on PATH"
-    venv = tmp_path / "venv"
+    venv = source / ".venv"             # where `make` looks for it: the next test reuses it
     timings: dict[str, float] = {}
     start = time.monotonic()
     subprocess.run([python3, "-m", "venv", str(venv)], check=True, env=env, timeout=120)
@@ -277,3 +219,62 @@ def test_pip_install_in_a_fresh_venv_shows_the_robot(tmp_path: Path, capsys: pyt
         assert robot > 0.02, f"no robot-sized grey body on the canvas ({robot:.2%} of it)"
     finally:
         _stop_group(server)
+
+
+def test_fresh_clone_make_test_then_make_serve(fresh_clone: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    clone = fresh_clone
+    assert not (clone / ".venv" / ".installed").exists()   # make's install step has not run
+    shared = (clone / ".venv" / "bin" / "python").exists()
+    env = _clean_env()
+    timings: dict[str, float] = {}
+
+    start = time.monotonic()
+    proc = subprocess.run(["make", "test", "PYTEST_ARGS=-p no:cacheprovider tests/test_packaging.py"],
+                          cwd=clone, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, timeout=1200)
+    timings["make test (" + ("on the venv of pip install ." if shared else "venv from nothing")
+            + " + tests/test_packaging.py)"] = time.monotonic() - start
+    noise = "is neither a file nor a directory"   # this machine's pip mirror config
+    output = "\n".join(line for line in proc.stdout.splitlines() if noise not in line)
+    assert proc.returncode == 0, f"make test failed in the fresh clone:\n{output[-4000:]}"
+    assert (clone / ".venv" / ".installed").exists() and (clone / ".venv" / "bin" / "icpg").exists()
+    summary = [line for line in output.splitlines() if re.match(r"^=*\s*\d+ passed", line)]
+    assert summary and "failed" not in summary[-1] and "error" not in summary[-1], output[-2000:]
+
+    api_port, console_port = _free_port(), _free_port()
+    args = (f"ARGS=--port {api_port} --console-port {console_port} "
+            f"--history {tmp_path / 'history.sqlite3'}")
+    log_path = tmp_path / "serve.log"
+    start = time.monotonic()
+    with open(log_path, "w") as log:
+        server = subprocess.Popen(["make", "serve", args], cwd=clone, env=env, stdin=subprocess.DEVNULL,
+                                  stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        health, last = None, "no answer"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and server.poll() is None:
+            try:
+                status, body = _get(f"http://127.0.0.1:{api_port}/api/health")
+                if status == 200:
+                    health = json.loads(body)
+                    break
+            except (urllib.error.URLError, OSError) as exc:
+                last = repr(exc)
+            time.sleep(0.5)
+        timings["make serve until /api/health answers"] = time.monotonic() - start
+        assert health is not None, (f"make serve did not answer /api/health ({last}); "
+                                    f"log:\n{log_path.read_text()[-3000:]}")
+        assert health["status"] == "ok", health
+        status, page = _get(f"http://127.0.0.1:{console_port}/")
+        assert status == 200 and b"<html" in page.lower()
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGTERM)
+            try:
+                server.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(server.pid, signal.SIGKILL)
+                server.wait(timeout=10)
+    with capsys.disabled():
+        print("\n[fresh clone] " + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
