@@ -111,10 +111,27 @@ def _client_process(stream_url: str, console_url: str | None, clients: int, view
         stop.set()
         await asyncio.gather(*tasks)
         conn.send({"frames": frames, "view_bytes": view_bytes, "errors": errors})
-        for ws in streams + views:
-            await ws.close()
+        # all at once, each reading until its close is answered: a client that stopped reading
+        # cannot get the answer behind the frames queued for it (websockets pauses reading past
+        # max_queue) and waits its close_timeout (10 s); one after the other, 100 clients took
+        # over 15 minutes, and the service rightly counted those not closed yet
+        await asyncio.gather(*(_close_reading(ws) for ws in streams + views))
 
     asyncio.run(main())
+
+
+async def _close_reading(ws) -> None:
+    """Close `ws`, reading (and dropping) what arrives until the closing handshake ends."""
+    async def drain() -> None:
+        try:
+            async for _ in ws:
+                pass
+        except Exception:  # noqa: BLE001 - closed with an error: closed all the same
+            pass
+
+    reader = asyncio.create_task(drain())
+    await ws.close()
+    await reader
 
 
 def _cpu(proc: psutil.Process | None) -> float:

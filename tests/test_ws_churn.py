@@ -32,7 +32,7 @@ from tests.server_support import REPO, ServerThread
 #: most stream clients the test server admits (ICPG_MAX_STREAM_CLIENTS)
 CAP = 20
 #: the test server's ICPG_STREAM_STALL_TIMEOUT_S, s
-STALL_S = 1.5
+STALL_S = 2.0
 #: how long the server may take to let go of a wave that left, s
 LET_GO_S = STALL_S + 6.0
 
