@@ -25,7 +25,7 @@ from playwright import sync_api as playwright_sync
 from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
                                    count_colour, wait_for)
 from web import words
-from web.scene import PREVIEW_RGB
+from web.scene import CURRENT_PATH_RGB, PREVIEW_RGB
 
 pytestmark = [
     pytest.mark.browser,
@@ -173,6 +173,35 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
         purple = count_colour(crop(shot, box), PREVIEW_RGB, tolerance=30.0)
     (ARTIFACTS / "console-therapy-preview.png").write_bytes(shot)
     assert purple > 30, f"preview pixels (dashed purple) in the 3D view: {purple}"
+    # a second user watching: the patient is listed, nothing can be changed, and the preview
+    # is a draft of the tab that made it (not drawn in theirs)
+    watcher = page.context.browser.new_context(viewport={"width": 760, "height": 560}).new_page()
+    try:
+        watcher.goto(service.console_url)
+        watcher.locator("#name").fill("Wes")
+        watcher.locator("#token").fill(TOKEN)
+        watcher.get_by_role("button", name="Sign in").click()
+        expect(watcher.get_by_label(words.PATIENT_LABEL, exact=True)).to_have_value(
+            words.NO_PATIENT, timeout=30000)
+        watcher.get_by_label(words.PATIENT_LABEL, exact=True).click()
+        watcher.get_by_role("option", name="P-014", exact=True).click()
+        expect(watcher.get_by_text("left arm, week 4", exact=False)).to_be_visible(
+            timeout=PAGE_TIMEOUT_MS)
+        for button in (words.NEW_PATIENT_LABEL, words.EDIT_PATIENT_LABEL, words.START_SESSION_LABEL):
+            expect(watcher.get_by_role("button", name=button, exact=True)).to_be_disabled()
+        # their scene is drawn (the current path's green), without the purple preview
+        green, shot_b = 0, b""
+        deadline = time.monotonic() + 15.0
+        while green <= 30 and time.monotonic() < deadline:
+            shot_b = watcher.screenshot()
+            green = count_colour(crop(shot_b, scene_box(watcher)), CURRENT_PATH_RGB)
+        (ARTIFACTS / "console-therapy-watcher.png").write_bytes(shot_b)
+        theirs = count_colour(crop(shot_b, scene_box(watcher)), PREVIEW_RGB, tolerance=30.0)
+        assert green > 30 and theirs < 5, (f"watcher's scene: {green} green path pixels, "
+                                           f"{theirs} purple preview pixels (none expected)")
+    finally:
+        watcher.context.close()
+    stage("watcher checked")
 
     stage("preview seen")
     page.get_by_role("button", name=words.SAVE_EXERCISE_LABEL, exact=True).click()
