@@ -665,7 +665,7 @@ def stalling_websocket_protocol(stall_timeout_s: float) -> type:
     process, a host gone without a FIN or RST) never lets it flush, so the connection was held
     for good: its stream slot too, since the app is told of a disconnect only when the connection
     is lost, and even after uvicorn's own keepalive gave up on the peer (no pong: it sends 1011
-    and closes, gracefully). So is a peer that sends a close frame and never reads the answer.
+    and closes, gracefully). So was a peer that sends a close frame and never reads the answer.
     Stalled means: data waits (writing paused above the high-water mark, or a close pending
     behind unsent data) and none of it was taken since the last check; a slow reader that takes
     some keeps its stream. The abort loses the connection at once: the app's blocked send raises
