@@ -7,8 +7,9 @@
 
 The console calls only `server.controller.Controller` methods (`command`, `set_mode`, `hold`,
 `resume`, `start_program`, `cancel_program`, `refuse`, `program_status`, `state`, `latest`,
-`add_listener`, `remove_listener`, `robot`, `library`), so a command from the page goes through
-the same validation as the same command over REST, and is recorded with
+`add_listener`, `remove_listener`, `motion_list`, `robot`, `robot_limits`, `library`,
+`motions`) and, with a therapy service, that service's own methods, so a command from the page
+goes through the same validation as the same command over REST, and is recorded with
 `client="console <name> from <ip:port>"`.
 
 The front door (`web.auth.ConsoleGate`): with a token, the page asks for it (and a name) before
@@ -40,8 +41,7 @@ import numpy as np
 import viser
 
 from web import words
-from web.auth import ConsoleGate, guard_viser
-from web.auth import ReportPage
+from web.auth import ConsoleGate, ReportPage, guard_viser
 from web.controls import (ControlLock, ControlsContext, MotionInfo, Tab, TabControls,
                           paper_rehabilitation_program)
 from web.feed import Feed, FeedItem
