@@ -6,7 +6,8 @@ a close while the server sends at 1 kHz, a client that stopped reading then clos
 closed without a close frame, a client process killed with SIGKILL, a close frame whose answer is
 never read, a client that stops reading and keeps its socket open), then checks that the server
 counts no stream client within a bounded time, holds no socket of the wave, and admits a fresh
-full wave of `CAP` clients (the one after them gets 1013).
+full wave of `CAP` clients (the one after them gets 1013). A client that reads, however slowly,
+is not dropped.
 """
 
 from __future__ import annotations
@@ -155,8 +156,7 @@ def test_clients_that_close_cleanly_are_let_go(server):
         clients = await _open(server, 100)
         ports = {_port(ws) for ws in clients}
         for ws in clients:                  # one at a time, each while the others stream
-            reader = asyncio.create_task(_close_while_reading([ws]))
-            await reader
+            await _close_while_reading([ws])
         return ports
 
     _wait_let_go(server, asyncio.run(wave()))
