@@ -616,12 +616,15 @@ class Controller:
 
     def _use_limits(self, limits: Any, limits_id: int) -> None:
         """Checks from now on use `limits`: T_min and feasibility are the patient's."""
+        # the motions' T_min first, swapped in whole, then the id: a reader that sees the new
+        # limits_id never sees an old T_min
+        motions = {name: dataclasses.replace(info, t_min=float(info.motion.t_min(limits))
+                                             if info.kind == "periodic" else 0.0)
+                   for name, info in self.motions.items()}
+        self.motions = self.validator.motions = motions
         self.limits = limits
-        self.limits_id = limits_id
         self.validator.limits = limits
-        for name, info in list(self.motions.items()):
-            t_min = float(info.motion.t_min(limits)) if info.kind == "periodic" else 0.0
-            self.motions[name] = dataclasses.replace(info, t_min=t_min)
+        self.limits_id = limits_id
         if self._supervisor is not None:
             self._supervisor.limits = (limits_id, tuple(limits.lower.tolist()),
                                        tuple(limits.upper.tolist()),
