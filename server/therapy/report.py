@@ -392,6 +392,14 @@ def _figure(width: float, height: float):
     return fig
 
 
+def _fig_title(ex: ExerciseMetrics, what: str) -> str:
+    """A figure's title: the exercise's short name (its description is the section's heading),
+    then `what`, wrapped to the figure's width."""
+    import textwrap
+
+    return textwrap.fill(f"{ex.name.split(': ', 1)[0]}: {what}", 95)
+
+
 def _save(fig, path: str) -> str:
     fig.savefig(path, dpi=DPI, facecolor="white")
     return path
@@ -420,7 +428,7 @@ def plot_joints(ex: ExerciseMetrics, limits, path: str, *, robot_limits=None) ->
                 va="center", fontsize=10, color=_RED if outside[j] else "black")
     ax.set_yticks(y, labels)
     ax.set_xlabel("joint angle (deg)")
-    ax.set_title(f"{ex.name}: joints used (share of the patient's range at the right)", fontsize=11)
+    ax.set_title(_fig_title(ex, "joints used (share of the patient's range at the right)"), fontsize=11)
     ax.axvline(0, color="#999999", lw=0.6)
     lim_lo = min(float(np.min(lo)), float(np.min(np.degrees(robot_limits.lower))) if robot_limits is not None else 0.0)
     ax.set_xlim(lim_lo * 1.05 - 2, span_hi * 1.18 + (40 if outside.any() else 12))
@@ -483,8 +491,8 @@ def plot_path(ex: ExerciseMetrics, points: np.ndarray, desired: np.ndarray | Non
         ax.set_ylabel("off the path (mm)", fontsize=9)
         ax.set_xlabel("time in the exercise (s)", fontsize=9)
         ax.grid(True, color="#eeeeee")
-    fig.suptitle(f"{ex.name}: hand path, on average {ex.path_error_mean_mm:.1f} mm and at most "
-                 f"{ex.path_error_max_mm:.1f} mm from the target", fontsize=11)
+    fig.suptitle(_fig_title(ex, f"hand path, on average {ex.path_error_mean_mm:.1f} mm and at most "
+                                f"{ex.path_error_max_mm:.1f} mm from the target"), fontsize=11)
     fig.subplots_adjust(left=0.06, right=0.98, top=0.9, bottom=0.09 if with_error else 0.12, wspace=0.32,
                         hspace=0.35)
     return _save(fig, path)
@@ -512,7 +520,7 @@ def plot_speed(ex: ExerciseMetrics, t: np.ndarray, speed: np.ndarray, cycle_coun
     ax.set_xlabel("time in the exercise (s); dotted lines: repetitions completed")
     ax.set_ylabel("speed (cm/s)")
     smooth = "" if ex.sparc is None else f", smoothness {ex.sparc:.2f}"
-    ax.set_title(f"{ex.name}: hand speed, {ex.repetitions} repetitions{smooth}", fontsize=11)
+    ax.set_title(_fig_title(ex, f"hand speed, {ex.repetitions} repetitions{smooth}"), fontsize=11)
     ax.grid(True, color="#eeeeee")
     ax.legend(loc="upper right", fontsize=8, ncol=2)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.88, bottom=0.17)
