@@ -458,16 +458,16 @@ class TabControls:
                     self.mode.value = mode
             self._show_draft()
             for handle in (self.motion, self.mode):
-                _set(handle, "disabled", not holds)
+                set_if_changed(handle, "disabled", not holds)
             for handle in (self.period, self.apply_button, self.period_slider,
                            self.apply_slider_button):
-                _set(handle, "disabled", not (holds and periodic))
-            _set(self.resume_button, "disabled", not (holds and view.held))
-            _set(self.take_button, "visible", not holds)
+                set_if_changed(handle, "disabled", not (holds and periodic))
+            set_if_changed(self.resume_button, "disabled", not (holds and view.held))
+            set_if_changed(self.take_button, "visible", not holds)
             if holds:
                 lock = "**You have control.** The other tabs watch."
             elif holder is not None:
-                lock = f"**{_escape(holder.name)}** has control; you are watching."
+                lock = f"**{words.escape_markdown(holder.name)}** has control; you are watching."
             else:
                 lock = "Nobody has control; you are watching."
             if self.lock_text.content != lock:
@@ -477,11 +477,11 @@ class TabControls:
     def _sync_program(self, view: StateView, holds: bool) -> None:
         program = view.program
         active = bool(program.get("active"))
-        _set(self.program_button, "visible", not active)
-        _set(self.cancel_button, "visible", active)
-        _set(self.program_button, "disabled", not holds)
-        _set(self.cancel_button, "disabled", not holds)
-        _set(self.program_progress, "visible", active)
+        set_if_changed(self.program_button, "visible", not active)
+        set_if_changed(self.cancel_button, "visible", active)
+        set_if_changed(self.program_button, "disabled", not holds)
+        set_if_changed(self.cancel_button, "disabled", not holds)
+        set_if_changed(self.program_progress, "visible", active)
         if active:
             fraction = round(100.0 * float(program.get("fraction", 0.0)), 1)
             if self.program_progress.value != fraction:
@@ -489,24 +489,19 @@ class TabControls:
         text = str(program.get("text", ""))
         if self.program_text.content != text:
             self.program_text.content = text
-        _set(self.program_text, "visible", bool(text))
+        set_if_changed(self.program_text, "visible", bool(text))
 
     def close(self) -> None:
         """Forget a modal still open (the tab went away)."""
         self._modal = None
 
 
-def _set(handle: Any, prop: str, value: Any) -> None:
+def set_if_changed(handle: Any, prop: str, value: Any) -> None:
     """Write a handle property only when it changes (each write is a message to the tab)."""
     if getattr(handle, prop) != value:
         setattr(handle, prop, value)
 
 
-def _escape(text: str) -> str:
-    out = text
-    for ch in "\\*_`[]<>#|":
-        out = out.replace(ch, "\\" + ch)
-    return out
 
 
 def _jsonable(request: dict[str, Any]) -> dict[str, Any]:

@@ -47,15 +47,9 @@ class FeedItem:
     def markdown(self) -> str:
         mark = "&#x2716;" if not self.accepted else "&#x2714;"
         code = f" <small>({self.status_code})</small>" if self.status_code else ""
-        return f"{mark} `{words.clock(self.ts)}` **{_escape(self.who)}**: {_escape(self.what)}{code}"
+        return f"{mark} `{words.clock(self.ts)}` **{words.escape_markdown(self.who)}**: {words.escape_markdown(self.what)}{code}"
 
 
-def _escape(text: str) -> str:
-    """Markdown-safe text (names and messages come from users)."""
-    out = text.replace("\\", "\\\\")
-    for ch in "*_`[]<>#|":
-        out = out.replace(ch, "\\" + ch)
-    return out
 
 
 def _period(value: Any) -> str:

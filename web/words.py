@@ -223,3 +223,11 @@ def build_text(t_min: float, fit_error_mm: float, period: float) -> str:
             f"(designed at {period:g} s). The arm follows the drawn shape within "
             f"{fit_error_mm:.2f} mm.<br/><small>T<sub>min</sub> = {t_min:.2f} s, fit error "
             f"{fit_error_mm:.3f} mm</small>")
+
+
+def escape_markdown(text: str) -> str:
+    """Markdown-safe text for a GUI markdown element (names and messages come from users)."""
+    out = str(text).replace("\\", "\\\\")
+    for ch in "*_`[]<>#|":
+        out = out.replace(ch, "\\" + ch)
+    return out
