@@ -40,7 +40,7 @@ import viser
 
 from web import words
 from web.auth import ReportPage
-from web.controls import ControlLock, Tab, format_period, parse_period
+from web.controls import ControlLock, Tab, format_period, parse_period, set_if_changed
 from web.scene import PreviewPath
 from web.state_view import as_mapping
 from web.therapy_form import (ExerciseForm, FormError, clean_code, clean_notes, limits_from_form,
@@ -63,6 +63,8 @@ DEFAULT_FORM = ExerciseForm(shape="circle", size_cm="7", centre_cm="60, 0, 50", 
 REPORT_LINK_PATTERN = "/icpg/report/{kind}/{id}"
 #: Largest recording the console serves itself (bytes); a longer one is the REST API's.
 MAX_CSV_BYTES = 64 * 1024 * 1024
+#: Play and Sets wait at most this long (s) for the arm to be inside new limits (a session's start)
+LIMITS_WAIT_S = 30.0
 
 
 # ==================================================================== shared state
@@ -292,7 +294,7 @@ class TherapyPanel:
         """Write a line into a folder's message ("" hides it)."""
         if handle.content != text:
             handle.content = text
-        _set(handle, "visible", bool(text))
+        set_if_changed(handle, "visible", bool(text))
 
     def _refuse(self, handle: Any, action: str, kind: str, status: int, message: str,
                 request: dict[str, Any]) -> None:
@@ -418,7 +420,7 @@ class TherapyPanel:
                 if self._modal is modal:
                     self._modal = None
                 self.patient_id = int(result["id"])
-                self._say(self.patient_message, f"Saved: patient **{_escape(result['code'])}**.")
+                self._say(self.patient_message, f"Saved: patient **{words.escape_markdown(result['code'])}**.")
                 # show it now, before the hub's next read
                 patients = [p for p in (self._view.patients if self._view else ())
                             if p["id"] != result["id"]] + [result]
@@ -456,7 +458,7 @@ class TherapyPanel:
         if result is not None:
             skipped = result.get("exercises_skipped") or []
             extra = ("" if not skipped else " Not loaded: " + "; ".join(
-                f"{_escape(s['name'])} ({_escape(s['reason'])})" for s in skipped) + ".")
+                f"{words.escape_markdown(s['name'])} ({words.escape_markdown(s['reason'])})" for s in skipped) + ".")
             self._say(self.session_message,
                       f"Session {result['id']} started. The arm moves to a still posture inside "
                       f"the patient's range and waits: play an exercise to begin.{extra}")
@@ -494,12 +496,12 @@ class TherapyPanel:
         if self.patient_id is not None:
             parts.append(_link("patient", self.patient_id, words.PROGRESS_LINK))
         if not parts:
-            _set(self.links, "visible", False)
+            set_if_changed(self.links, "visible", False)
             return
         content = f'<p style="margin:0.3em 0">{" &nbsp;·&nbsp; ".join(parts)}</p>'
         if self.links.content != content:
             self.links.content = content
-        _set(self.links, "visible", True)
+        set_if_changed(self.links, "visible", True)
 
     # ---------------------------------------------------------------- exercises
     def _on_shape(self, event: viser.GuiEvent) -> None:
@@ -510,9 +512,9 @@ class TherapyPanel:
 
     def _show_shape_fields(self) -> None:
         line = self.shape.value == "line"
-        _set(self.plane, "visible", not line)
-        _set(self.tilt, "visible", not line and self.plane.value == "tilted")
-        _set(self.direction, "visible", line)
+        set_if_changed(self.plane, "visible", not line)
+        set_if_changed(self.tilt, "visible", not line and self.plane.value == "tilted")
+        set_if_changed(self.direction, "visible", line)
 
     def form(self) -> ExerciseForm:
         """The design form as typed in this tab."""
@@ -544,9 +546,9 @@ class TherapyPanel:
                 self._say(handle, "Still working out the last one…")
                 return
             self._building = True
-            _set(self.preview_button, "disabled", True)
-            _set(self.save_button, "disabled", True)
-        self._say(handle, f"Working out **{_escape(spec.name)}** for this patient…")
+            set_if_changed(self.preview_button, "disabled", True)
+            set_if_changed(self.save_button, "disabled", True)
+        self._say(handle, f"Working out **{words.escape_markdown(spec.name)}** for this patient…")
         patient_id = self.patient_id
         threading.Thread(target=self._build, args=(action, patient_id, spec, preview),
                          name=f"icpg-console-build-{self.tab.client_id}", daemon=True).start()
@@ -568,12 +570,12 @@ class TherapyPanel:
                 if preview:
                     self.preview.show(answer["path"], label=f"preview: {spec.name}")
                     self._say(self.design_message,
-                              f"Preview of **{_escape(spec.name)}** (dashed purple in the 3D view, "
+                              f"Preview of **{words.escape_markdown(spec.name)}** (dashed purple in the 3D view, "
                               f"not saved). {text}")
                 else:
                     self.preview.hide()
                     self._say(self.design_message,
-                              f"Saved **{_escape(spec.name)}** to the patient. {text}")
+                              f"Saved **{words.escape_markdown(spec.name)}** to the patient. {text}")
                     self._select_saved = spec.name
         finally:
             with self._lock:
@@ -626,12 +628,32 @@ class TherapyPanel:
                          {"motion": name, "period": self.play_period.value})
             return
         c = self._ctx.controller
+        if not self._inside_limits(handle, action, "command", {"motion": name}):
+            return
         if self._call(handle, action, c.command, motion=name, period=period) is None:
             return
         if as_mapping(c.state()).get("held"):  # after a session starts the arm waits: go on
             if self._call(handle, action, c.resume) is None:
                 return
-        self._say(handle, f"Playing **{_escape(words.display_name(name))}** at {period:g} s.")
+        self._say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}** at {period:g} s.")
+
+    def _inside_limits(self, handle: Any, action: str, kind: str, request: dict) -> bool:
+        """Wait (in viser's callback thread, at most LIMITS_WAIT_S) while the arm moves inside
+        new limits, as it does for a few seconds after a session starts: the service refuses
+        motion until it is there. False (the refusal shown and recorded) if it is not by then."""
+        state = as_mapping(self._ctx.controller.state())
+        if not state.get("limits_pending"):
+            return True
+        self._say(handle, "The arm is moving into the patient's range first; it plays as soon as "
+                          "it is there (a few seconds).")
+        deadline = time.monotonic() + LIMITS_WAIT_S
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            if not as_mapping(self._ctx.controller.state()).get("limits_pending"):
+                return True
+        self._refuse(handle, action, kind, 409, f"the arm was not inside the patient's range "
+                     f"after {LIMITS_WAIT_S:g} s; press Stop, then try again", request)
+        return False
 
     def _on_sets(self, event: viser.GuiEvent) -> None:
         """Play the saved exercise picked as sets: N sets of R repetitions, a rest between."""
@@ -669,10 +691,12 @@ class TherapyPanel:
             self._refuse(handle, action, "program", 422, " ".join(str(exc).split())[:300],
                          {"motion": name})
             return
+        if not self._inside_limits(handle, action, "program", {"motion": name}):
+            return
         result = self._call(handle, action, self._ctx.service.run_sets, int(session["id"]), sets,
                             rest_s=rest)
         if result is not None:
-            self._say(handle, f"Playing **{_escape(words.display_name(name))}**: {count} set"
+            self._say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}**: {count} set"
                               f"{'s' if count != 1 else ''} of {repetitions} repetitions at "
                               f"{period:g} s, {rest:g} s rest between.")
 
@@ -692,7 +716,7 @@ class TherapyPanel:
         elif not view.started:
             status = "The patient records are starting…"
         elif view.error:
-            status = f"**The patient records cannot be read now:** {_escape(view.error)}"
+            status = f"**The patient records cannot be read now:** {words.escape_markdown(view.error)}"
         elif not view.patients:
             status = "No patient yet: press **New patient**."
         else:
@@ -713,19 +737,19 @@ class TherapyPanel:
             self.patient.value = shown
         patient = view.patient(self.patient_id)
         if patient is None:
-            _set(self.patient_text, "visible", False)
+            set_if_changed(self.patient_text, "visible", False)
         else:
             text = _patient_text(patient, self._ctx.joint_labels)
             if self.patient_text.content != text:
                 self.patient_text.content = text
-            _set(self.patient_text, "visible", True)
+            set_if_changed(self.patient_text, "visible", True)
         ready = view.started and not view.error
-        _set(self.patient, "disabled", not ready)
-        _set(self.new_button, "disabled", not (ready and holds))
-        _set(self.edit_button, "disabled", not (ready and holds and patient is not None))
+        set_if_changed(self.patient, "disabled", not ready)
+        set_if_changed(self.new_button, "disabled", not (ready and holds))
+        set_if_changed(self.edit_button, "disabled", not (ready and holds and patient is not None))
         building = self._building
-        _set(self.preview_button, "disabled", not (ready and patient is not None) or building)
-        _set(self.save_button, "disabled", not (ready and holds and patient is not None) or building)
+        set_if_changed(self.preview_button, "disabled", not (ready and patient is not None) or building)
+        set_if_changed(self.save_button, "disabled", not (ready and holds and patient is not None) or building)
         exercises = [e["name"] for e in (patient or {}).get("exercises", [])]
         options = tuple(words.display_name(n) for n in exercises) or (words.NONE_SAVED,)
         if tuple(self.saved.options) != options:
@@ -739,11 +763,11 @@ class TherapyPanel:
             self._select_saved = None
         if force:
             self._fill_play_period()
-        _set(self.saved, "disabled", not exercises)
-        _set(self.play_period, "disabled", not (exercises and holds))
-        _set(self.play_button, "disabled", not (exercises and holds))
+        set_if_changed(self.saved, "disabled", not exercises)
+        set_if_changed(self.play_period, "disabled", not (exercises and holds))
+        set_if_changed(self.play_button, "disabled", not (exercises and holds))
         if self.sets_folder is not None:
-            _set(self.sets_button, "disabled",
+            set_if_changed(self.sets_button, "disabled",
                  not (exercises and holds and view.session is not None))
         self._show_shape_fields()
 
@@ -752,7 +776,7 @@ class TherapyPanel:
         session = view.session
         if session is not None:
             patient = view.patient(int(session["patient"]))
-            code = _escape(patient["code"]) if patient else str(session["patient"])
+            code = words.escape_markdown(patient["code"]) if patient else str(session["patient"])
             elapsed = words.elapsed_text(time.time() - float(session["started"]))
             text = (f"**Session {session['id']} running** for patient **{code}**: {elapsed} "
                     f"(min:s) so far.")
@@ -762,11 +786,11 @@ class TherapyPanel:
             text = "No session is running."
         if self.session_text.content != text:
             self.session_text.content = text
-        _set(self.start_button, "visible", session is None)
-        _set(self.end_button, "visible", session is not None)
-        _set(self.start_button, "disabled",
+        set_if_changed(self.start_button, "visible", session is None)
+        set_if_changed(self.end_button, "visible", session is not None)
+        set_if_changed(self.start_button, "disabled",
              not (view.started and holds and self.patient_id is not None))
-        _set(self.end_button, "disabled", not holds)
+        set_if_changed(self.end_button, "disabled", not holds)
         self._show_links()
 
     def close(self) -> None:
@@ -837,7 +861,7 @@ def _patient_text(patient: dict, labels: list[str]) -> str:
     """The patient picked, in short: notes, range per joint (deg), top speed, exercises."""
     ranges, speed = limits_text(patient["limits"])
     rows = ", ".join(f"{label} {text}" for label, text in zip(labels, ranges))
-    notes = f"{_escape(patient['notes'])}<br/>" if patient.get("notes") else ""
+    notes = f"{words.escape_markdown(patient['notes'])}<br/>" if patient.get("notes") else ""
     count = len(patient.get("exercises") or [])
     running = f"<br/>Session {patient['session']} running." if patient.get("session") else ""
     return (f"{notes}<small>Range (deg): {rows}; top speed {speed} deg/s. {count} saved "
@@ -851,20 +875,7 @@ def _link(kind: str, ident: int, text: str) -> str:
 
 
 def _not_done(action: str, message: str) -> str:
-    return f"**Not done: {action}.** {_escape(message)}"
-
-
-def _escape(text: str) -> str:
-    out = str(text)
-    for ch in "\\*_`[]<>#|":
-        out = out.replace(ch, "\\" + ch)
-    return out
-
-
-def _set(handle: Any, prop: str, value: Any) -> None:
-    """Write a handle property only when it changes (each write is a message to the tab)."""
-    if getattr(handle, prop) != value:
-        setattr(handle, prop, value)
+    return f"**Not done: {action}.** {words.escape_markdown(message)}"
 
 
 __all__ = ["TherapyContext", "TherapyHub", "TherapyPanel", "TherapyView", "report_page"]
