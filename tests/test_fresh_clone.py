@@ -269,12 +269,6 @@ def test_fresh_clone_make_test_then_make_serve(fresh_clone: Path, tmp_path: Path
         status, page = _get(f"http://127.0.0.1:{console_port}/")
         assert status == 200 and b"<html" in page.lower()
     finally:
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGTERM)
-            try:
-                server.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(server.pid, signal.SIGKILL)
-                server.wait(timeout=10)
+        _stop_group(server)
     with capsys.disabled():
         print("\n[fresh clone] " + "; ".join(f"{k}: {v:.1f} s" for k, v in timings.items()))
