@@ -308,6 +308,14 @@ def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None
     assert view.patient(created["id"])["code"] == "P-9"
     assert {"horizontal_circle", "vertical_circle"} <= view.playable
     assert view.patient(created["id"] + 1000) is None
+    # the latest ended session of a picked patient: every tab's report link, not only the
+    # tab that ended it
+    assert hub(service).read(picked={created["id"]}).last_session == {}
+    first = service.start_session(created["id"], client="test")["id"]
+    assert hub(service).read(picked={created["id"]}).last_session == {}      # still running
+    service.end_session(first, client="test")
+    assert hub(service).read(picked={created["id"]}).last_session == {created["id"]: first}
+    assert hub(service).read(picked=set()).last_session == {}
 
 
 class _PatientLimits:

@@ -32,8 +32,8 @@ import math
 import re
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import viser
@@ -77,7 +77,9 @@ class TherapyView:
     "session" and "exercises"). session: the running session (`get_session`), or None.
     playable: motion names the controller can play now. error: why the records could not be
     read ("" when they were). read_at: unix time of the read. waiting_s: how long the hub has
-    waited for the service to start (0 once it has).
+    waited for the service to start (0 once it has). last_session: for the patients picked in
+    some tab, the id of their latest session that is not running (its report, or the page
+    saying it is being made), by patient id.
     """
 
     started: bool
@@ -87,6 +89,7 @@ class TherapyView:
     error: str = ""
     read_at: float = 0.0
     waiting_s: float = 0.0
+    last_session: Mapping[int, int] = field(default_factory=dict)
 
     def patient(self, patient_id: int | None) -> dict | None:
         return next((p for p in self.patients if p["id"] == patient_id), None)
@@ -153,9 +156,12 @@ class TherapyHub:
         """Re-read the records now (after an action)."""
         self._poke.set()
 
-    def read(self) -> TherapyView:
-        """The records now (never raises: a failed read is a view with its error)."""
+    def read(self, picked: set[int] | None = None) -> TherapyView:
+        """The records now (never raises: a failed read is a view with its error); the latest
+        ended session of the patients `picked` (default: those picked in the open tabs)."""
         service = self.ctx.service
+        if picked is None:
+            picked = {p.patient_id for p in self.panels() if p.patient_id is not None}
         if not getattr(service, "started", False):
             return TherapyView(started=False, read_at=time.time(),
                                waiting_s=time.monotonic() - self._created)
@@ -164,6 +170,11 @@ class TherapyHub:
             running = next((p["session"] for p in patients if p.get("session")), None)
             session = service.get_session(running) if running is not None else None
             playable = frozenset(m.name for m in self.ctx.controller.motion_list())
+            last_session = {}
+            for pid in sorted(picked):
+                ended = [x for x in service.list_sessions(pid) if x["state"] != "running"]
+                if ended:
+                    last_session[pid] = int(ended[-1]["id"])
         except self.ctx.command_error as exc:
             return TherapyView(started=True, error=getattr(exc, "message", str(exc)),
                                read_at=time.time())
@@ -172,7 +183,7 @@ class TherapyHub:
             return TherapyView(started=True, error=f"the records could not be read ({exc!r})",
                                read_at=time.time())
         return TherapyView(started=True, patients=patients, session=session, playable=playable,
-                           read_at=time.time())
+                           read_at=time.time(), last_session=last_session)
 
     def _run(self) -> None:
         next_read = 0.0
@@ -488,11 +499,17 @@ class TherapyPanel:
                 self._show_links()
 
     def _show_links(self) -> None:
-        """The report of the session ended in this tab (when it is the patient picked) and the
-        progress page of the patient picked (which links every report of theirs)."""
+        """The report of the picked patient's latest session (the one ended in this tab, or
+        in any tab or over REST as the hub last read) and their progress page (which links
+        every report of theirs)."""
         parts = []
+        latest = None
         if self.ended is not None and self.ended[1] == self.patient_id:
-            parts.append(_link("session", self.ended[0], words.REPORT_LINK))
+            latest = self.ended[0]
+        elif self._view is not None and self.patient_id is not None:
+            latest = self._view.last_session.get(self.patient_id)
+        if latest is not None:
+            parts.append(_link("session", latest, words.REPORT_LINK))
         if self.patient_id is not None:
             parts.append(_link("patient", self.patient_id, words.PROGRESS_LINK))
         if not parts:
