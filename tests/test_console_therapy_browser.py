@@ -241,7 +241,11 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     program = wait_for(lambda: (p := service.get("/api/program"))["state"] == "running" and p,
                        10.0, "the sets running")
     assert program["entries"][0]["motion"] == "circle_7_cm"
-    time.sleep(1.0)
+    # Play while the sets run asks first, as the library controls do; No keeps the sets
+    page.get_by_role("button", name=words.PLAY_LABEL, exact=True).click()
+    page.get_by_role("button", name=words.KEEP_LABEL, exact=True).click()
+    expect(page.get_by_role("button", name=words.KEEP_LABEL, exact=True)).to_have_count(0)
+    assert service.get("/api/program")["state"] == "running"
     page.get_by_role("button", name=words.END_SESSION_LABEL, exact=True).click()
     link = page.get_by_role("link", name=words.REPORT_LINK, exact=True)
     expect(link).to_be_visible(timeout=PAGE_TIMEOUT_MS)

@@ -284,31 +284,19 @@ class TabControls:
         """A modal: "<action> ends the program. End it?" Yes runs `go`, No keeps everything."""
         if self._modal is not None:
             self._modal.close()
-        modal = self._client.gui.add_modal("End the program?")
-        self._modal = modal
-        with modal:
-            self._client.gui.add_markdown(
-                f"**{action[0].upper() + action[1:]}** ends the rehabilitation program that is "
-                "running now. Stop (or Resume) would keep it.")
-            yes = self._client.gui.add_button(words.CONFIRM_LABEL, color="red")
-            no = self._client.gui.add_button(words.KEEP_LABEL)
 
-        def answer(event: viser.GuiEvent, run: bool) -> None:
-            if not self._mine(event):
-                return
-            modal.close()
+        def keep() -> None:
+            with self._lock:
+                self.period_draft = None
+                self._force = True
+            self._ctx.on_command()
+
+        def closed(modal: Any) -> None:
             if self._modal is modal:
                 self._modal = None
-            if run:
-                go()
-            else:
-                with self._lock:
-                    self.period_draft = None
-                    self._force = True
-                self._ctx.on_command()
 
-        yes.on_click(lambda e: answer(e, True))
-        no.on_click(lambda e: answer(e, False))
+        self._modal = ask_to_end_program(self._client, action, go=go, keep=keep, mine=self._mine,
+                                         closed=closed)
 
     def _on_take(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
@@ -494,6 +482,35 @@ class TabControls:
     def close(self) -> None:
         """Forget a modal still open (the tab went away)."""
         self._modal = None
+
+
+def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[[], Any],
+                       keep: Callable[[], Any], mine: Callable[[viser.GuiEvent], bool],
+                       closed: Callable[[Any], Any]) -> Any:
+    """Open the tab's modal "<action> ends the rehabilitation program ... End it?" and return
+    it: Yes calls `go()`, No calls `keep()`; either closes it and calls `closed(modal)`. Only
+    events for which `mine(event)` holds (this tab's user) answer it."""
+    modal = client.gui.add_modal("End the program?")
+    with modal:
+        client.gui.add_markdown(
+            f"**{action[0].upper() + action[1:]}** ends the program that is running now (the "
+            "rehabilitation program, or the session's sets). Stop (or Resume) would keep it.")
+        yes = client.gui.add_button(words.CONFIRM_LABEL, color="red")
+        no = client.gui.add_button(words.KEEP_LABEL)
+
+    def answer(event: viser.GuiEvent, run: bool) -> None:
+        if not mine(event):
+            return
+        modal.close()
+        closed(modal)
+        if run:
+            go()
+        else:
+            keep()
+
+    yes.on_click(lambda e: answer(e, True))
+    no.on_click(lambda e: answer(e, False))
+    return modal
 
 
 def set_if_changed(handle: Any, prop: str, value: Any) -> None:

@@ -40,7 +40,8 @@ import viser
 
 from web import words
 from web.auth import ReportPage
-from web.controls import ControlLock, Tab, format_period, parse_period, set_if_changed
+from web.controls import (ControlLock, Tab, ask_to_end_program, format_period, parse_period,
+                          set_if_changed)
 from web.scene import PreviewPath
 from web.state_view import as_mapping
 from web.therapy_form import (ExerciseForm, FormError, clean_code, clean_notes, limits_from_form,
@@ -644,6 +645,9 @@ class TherapyPanel:
                          f"seconds, e.g. 8; {self.play_period.value.strip()!r} is not",
                          {"motion": name, "period": self.play_period.value})
             return
+        self._unless_program(action, lambda: self._play(handle, action, name, period))
+
+    def _play(self, handle: Any, action: str, name: str, period: float) -> None:
         c = self._ctx.controller
         if not self._inside_limits(handle, action, "command", {"motion": name}):
             return
@@ -653,6 +657,24 @@ class TherapyPanel:
             if self._call(handle, action, c.resume) is None:
                 return
         self._say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}** at {period:g} s.")
+
+    def _unless_program(self, action: str, go: Callable[[], Any]) -> None:
+        """Run `go` now, or, while a program runs (the rehabilitation program or a session's
+        sets), once the user says Yes to ending it (as the library controls ask)."""
+        status = as_mapping(self._ctx.controller.program_status())
+        if status.get("state") not in ("running", "paused"):
+            go()
+            return
+        with self._lock:
+            if self._modal is not None:
+                self._modal.close()
+
+            def closed(modal: Any) -> None:
+                if self._modal is modal:
+                    self._modal = None
+
+            self._modal = ask_to_end_program(self._client, action, go=go, keep=self._ctx.on_command,
+                                             mine=self._mine, closed=closed)
 
     def _inside_limits(self, handle: Any, action: str, kind: str, request: dict) -> bool:
         """Wait (in viser's callback thread, at most LIMITS_WAIT_S) while the arm moves inside
@@ -708,14 +730,17 @@ class TherapyPanel:
             self._refuse(handle, action, "program", 422, " ".join(str(exc).split())[:300],
                          {"motion": name})
             return
-        if not self._inside_limits(handle, action, "program", {"motion": name}):
-            return
-        result = self._call(handle, action, self._ctx.service.run_sets, int(session["id"]), sets,
-                            rest_s=rest)
-        if result is not None:
-            self._say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}**: {count} set"
-                              f"{'s' if count != 1 else ''} of {repetitions} repetitions at "
-                              f"{period:g} s, {rest:g} s rest between.")
+        def go() -> None:
+            if not self._inside_limits(handle, action, "program", {"motion": name}):
+                return
+            result = self._call(handle, action, self._ctx.service.run_sets, int(session["id"]),
+                                sets, rest_s=rest)
+            if result is not None:
+                self._say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}**: "
+                                  f"{count} set{'s' if count != 1 else ''} of {repetitions} "
+                                  f"repetitions at {period:g} s, {rest:g} s rest between.")
+
+        self._unless_program(action, go)
 
     # ---------------------------------------------------------------- records -> page
     def sync(self, view: TherapyView) -> None:
