@@ -77,21 +77,24 @@ def test_a_bad_rate_is_refused_with_close_code_1008(server, rate):
     assert "rate" in err.value.rcvd.reason
 
 
-def test_a_motion_change_is_in_the_stream_within_50_ms(server, periodic, http):
+def test_a_motion_change_is_in_the_stream_from_the_acknowledged_frame(server, periodic, http):
+    """The 200 names the first frame that shows the change (`seq`, `t`), and is sent only once
+    that frame is published: every frame from it on shows the new motion, none before it does.
+    (The wall-clock time from the request to the stream is measured by bench/bench_load.py's
+    ack phase, not asserted here.)"""
     a, b = periodic[0]["name"], periodic[1]["name"]
     http.post("/api/command", json={"motion": a})
     with connect(f"{server.ws_url}/ws/reference?rate=1000") as ws:
         assert json.loads(ws.recv(timeout=2.0))["motion"] == a
-        sent = time.monotonic()
         reply = http.post("/api/command", json={"motion": b}).json()
-        while True:
+        before, after = [], []
+        while len(after) < 50:
             frame = json.loads(ws.recv(timeout=2.0))
-            if frame["motion"] == b:
-                seen = time.monotonic()
-                break
-    # in loop time the switch is in the very next frames; on the wall clock within 50 ms
-    assert frame["t"] - reply["t"] <= 0.05
-    assert seen - sent < 0.05, f"motion change took {1e3 * (seen - sent):.1f} ms to reach the stream"
+            (after if frame["seq"] >= reply["seq"] else before).append(frame)
+    assert reply["accepted"] and reply["new"]["motion"] == b
+    assert all(f["motion"] == a for f in before), [(f["seq"], f["motion"]) for f in before[-5:]]
+    assert all(f["motion"] == b for f in after), [(f["seq"], f["motion"]) for f in after[:5]]
+    assert after[0]["t"] >= reply["t"] - 1e-9
 
 
 def test_position_and_velocity_are_continuous_across_a_switch(server, periodic, robot):
