@@ -10,6 +10,7 @@ import io
 import json
 import math
 import re
+import threading
 import time
 
 import httpx
@@ -257,27 +258,8 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     assert "wide_circle" not in [m["name"] for m in api.get("/api/motions").json()]
     assert state(api)["motion"] == before["motion"] and state(api)["limits_id"] == before["limits_id"]
 
-    # inside: played, every frame of the stream inside the patient's limits
-    motions = {m["name"]: m for m in api.get("/api/motions").json()}
-    period = max(8.0, 1.2 * motions["forward_line"]["t_min"])
-    assert motions["forward_line"]["t_min"] > 3.4 * 1.9          # T_min is the patient's (20 deg/s)
-    # the arm holds inside the new limits after the session starts: choose, then resume
-    assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
-    assert api.post("/api/resume").status_code == 200
-    frames = 0
-    deadline = time.monotonic() + 30.0
-    with connect(f"{server.ws_url}/ws/reference?rate=1000",
-                 additional_headers=AUTH) as ws:
-        while time.monotonic() < deadline:
-            f = json.loads(ws.recv(timeout=5.0))
-            q, dq = np.array(f["q"]), np.array(f["dq"])
-            assert np.all(q > lower) and np.all(q < upper), f
-            assert np.all(np.abs(dq) <= vmax * (1 + 1e-9)), f
-            frames += 1
-    assert frames > 30 * 50
-    print(f"narrow limits: {frames} stream frames over 30 s, all inside the patient's limits")
-
-    # a second exercise designed live inside the range: a vertical reach
+    # a second exercise designed live inside the range: a vertical reach, to be played as a
+    # program of sets; every set is checked first (422 naming the set)
     r = api.post("/api/exercises", json={"patient": pid, "name": "reach_up", "shape": "line",
                                          "length": 0.08, "centre": CENTRE, "direction": [0, 0, 1],
                                          "period": 8, "samples": 128})
@@ -285,8 +267,6 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     built = r.json()
     assert built["name"] == "reach_up" and 0 < built["t_min"] < 8 and built["fit_error_mm"] < 0.06
     assert len(built["path"]) == 128
-    # played as a program of sets: every set checked first (422 naming the set), then 2
-    # repetitions and a rest
     for bad, words in (({"sets": [{"exercise": "nope", "repetitions": 2}]}, "reach_up"),
                        ({"sets": [{"exercise": "reach_up", "repetitions": 0}]}, "repetitions"),
                        ({"sets": [{"exercise": "reach_up", "repetitions": 2, "minutes": 1}]},
@@ -301,8 +281,42 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     assert api.get("/api/program").json()["state"] != "running"
     assert api.post("/api/sessions/999999/sets", json={
         "sets": [{"exercise": "reach_up", "repetitions": 2}]}).status_code == 404
-    r = api.post(f"/api/sessions/{sid}/sets", json={
-        "sets": [{"exercise": "reach_up", "period": 8, "repetitions": 2}], "rest_s": 1})
+
+    # inside: played, every frame of a 30 s stream inside the patient's limits: 12 s of the
+    # forward line, then (sent from another thread while the stream is read) the sets: 2
+    # repetitions of the reach and a rest
+    motions = {m["name"]: m for m in api.get("/api/motions").json()}
+    period = max(8.0, 1.2 * motions["forward_line"]["t_min"])
+    assert motions["forward_line"]["t_min"] > 3.4 * 1.9          # T_min is the patient's (20 deg/s)
+    # the arm holds inside the new limits after the session starts: choose, then resume
+    assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
+    assert api.post("/api/resume").status_code == 200
+    answers: list = []
+
+    def play_sets() -> None:
+        time.sleep(12.0)
+        with httpx.Client(base_url=server.base_url, headers=AUTH, timeout=30.0) as other:
+            answers.append(other.post(f"/api/sessions/{sid}/sets", json={
+                "sets": [{"exercise": "reach_up", "period": 8, "repetitions": 2}], "rest_s": 1}))
+
+    sender = threading.Thread(target=play_sets, daemon=True)
+    frames, seen = 0, set()
+    deadline = time.monotonic() + 30.0
+    with connect(f"{server.ws_url}/ws/reference?rate=1000",
+                 additional_headers=AUTH) as ws:
+        sender.start()
+        while time.monotonic() < deadline:
+            f = json.loads(ws.recv(timeout=5.0))
+            q, dq = np.array(f["q"]), np.array(f["dq"])
+            assert np.all(q > lower) and np.all(q < upper), f
+            assert np.all(np.abs(dq) <= vmax * (1 + 1e-9)), f
+            frames += 1
+            seen.add(f["motion"])
+    sender.join(30.0)
+    assert frames > 30 * 50 and {"forward_line", "reach_up"} <= seen, (frames, seen)
+    print(f"narrow limits: {frames} stream frames over 30 s ({', '.join(sorted(seen))}), all "
+          "inside the patient's limits")
+    [r] = answers
     assert r.status_code == 200, r.text
     assert [e["motion"] for e in r.json()["program"]["entries"]] == ["reach_up", "rest"]
     deadline = time.monotonic() + 60.0
