@@ -99,7 +99,9 @@ def test_stream_reconnects_after_a_server_restart(tmp_path):
 
     reader = threading.Thread(target=consume, daemon=True)
     reader.start()
-    time.sleep(0.5)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and len(frames) <= 10:   # streaming (a loaded machine
+        time.sleep(0.05)                                        # connects later)
     first.stop()
     count_before = len(frames)
     assert count_before > 10
