@@ -688,11 +688,10 @@ class Controller:
                         exc.args = (exc.message,)
                         raise
                     if k and rest_s > 0:
-                        self._add_entry(commands, records, REST_MOTION, None, None, planned,
-                                        trigger)
+                        self._add_entry(commands, records, None, None, planned, trigger)
                         trigger = {"after_s": rest_s}
                         planned += rest_s
-                    self._add_entry(commands, records, info, info.id, period, planned, trigger)
+                    self._add_entry(commands, records, info, period, planned, trigger)
                     if one.repetitions is not None:
                         trigger = {"after_cycles": float(one.repetitions)}
                         planned += one.repetitions * period
@@ -702,7 +701,7 @@ class Controller:
                 if planned > MAX_PROGRAM_SECONDS:
                     raise CommandError(422, f"the sets last {planned / 3600:.1f} h; at most "
                                             f"{MAX_PROGRAM_SECONDS / 3600:g} h", {"key": "sets"})
-                self._add_entry(commands, records, REST_MOTION, None, None, planned, trigger)
+                self._add_entry(commands, records, None, None, planned, trigger)
             except CommandError as exc:
                 self._refused("program", client, request, exc)
                 raise
@@ -711,14 +710,14 @@ class Controller:
 
     @staticmethod
     def _add_entry(commands: list[ProgramEntry], records: list[ProgramEntryResolved],
-                   info: LibraryMotion | str, motion_id: int | None, period: float | None,
-                   planned: float, trigger: dict[str, float]) -> None:
-        """One set or rest: the runtime's entry (motion HOLD_ID for a rest) and its record."""
-        rest = info == REST_MOTION
-        commands.append(ProgramEntry(t=planned, motion=HOLD_ID if rest else int(motion_id),
+                   info: LibraryMotion | None, period: float | None, planned: float,
+                   trigger: dict[str, float]) -> None:
+        """One set (`info`'s motion) or, with info None, a rest: the runtime's entry (motion
+        HOLD_ID for a rest) and its record."""
+        commands.append(ProgramEntry(t=planned, motion=HOLD_ID if info is None else info.id,
                                      period=period, **trigger))
-        records.append(ProgramEntryResolved(t=planned, motion=REST_MOTION if rest else info.name,
-                                            period=period, **trigger))
+        records.append(ProgramEntryResolved(t=planned, motion=REST_MOTION if info is None
+                                            else info.name, period=period, **trigger))
 
     def _start(self, commands: tuple[ProgramEntry, ...], records: list[ProgramEntryResolved], *,
                kind: str, request: dict[str, Any], client: str) -> dict[str, Any]:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -371,14 +372,17 @@ class Console:
         motions = self._motion_infos(listed)
         self._path_m = {m.name: m.path_m for m in motions}
         self._context.motions = motions
+        self._each_tab("motions update", lambda controls: controls.set_motions(motions))
+
+    def _each_tab(self, what: str, apply: Callable[[TabControls], Any]) -> None:
+        """`apply` to every open tab's controls; a tab closing meanwhile does not stop the others."""
         with self._tabs_lock:
             tabs = list(self.tabs.values())
         for controls in tabs:
             try:
-                controls.set_motions(motions)
-            except Exception:  # noqa: BLE001 - a tab closing mid-update must not stop the others
-                log.debug("console: motions of tab %d not updated", controls.tab.client_id,
-                          exc_info=True)
+                apply(controls)
+            except Exception:  # noqa: BLE001
+                log.debug("console: %s of tab %d failed", what, controls.tab.client_id, exc_info=True)
 
     def _report_page(self, kind: str, ident: int) -> ReportPage:
         """The gate's report callback (runs in a worker thread of viser's event loop)."""
@@ -403,13 +407,7 @@ class Console:
         view = StateView.from_state(controller.state(), controller.program_status())
         assert self.panels is not None and self.scene is not None
         self._view = view
-        with self._tabs_lock:
-            tabs = list(self.tabs.values())
-        for controls in tabs:
-            try:
-                controls.sync(view)
-            except Exception:  # noqa: BLE001 - a tab closing mid-sync must not stop the others
-                log.debug("console: sync of tab %d failed", controls.tab.client_id, exc_info=True)
+        self._each_tab("sync", lambda controls: controls.sync(view))
         self.panels.show_status(view, self._path_m.get(view.motion, 0.0), self.measured_rate_hz)
         self.panels.show_feed(self.feed.markdown())
         now = time.monotonic()
