@@ -156,7 +156,7 @@ class TabControls:
         self._last: StateView | None = None
         self._force = True
         self.period_draft: str | None = None  # text typed or slid, not sent yet
-        self._modal: Any = None
+        self._modal = ModalSlot()
         self.error_text = ""
         gui = client.gui
 
@@ -282,8 +282,6 @@ class TabControls:
 
     def _ask_end_program(self, action: str, go: Callable[[], Any]) -> None:
         """A modal: "<action> ends the program. End it?" Yes runs `go`, No keeps everything."""
-        if self._modal is not None:
-            self._modal.close()
 
         def keep() -> None:
             with self._lock:
@@ -291,12 +289,8 @@ class TabControls:
                 self._force = True
             self._ctx.on_command()
 
-        def closed(modal: Any) -> None:
-            if self._modal is modal:
-                self._modal = None
-
-        self._modal = ask_to_end_program(self._client, action, go=go, keep=keep, mine=self._mine,
-                                         closed=closed)
+        ask_to_end_program(self._client, action, go=go, keep=keep, mine=self._mine,
+                           slot=self._modal)
 
     def _on_take(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
@@ -481,16 +475,36 @@ class TabControls:
 
     def close(self) -> None:
         """Forget a modal still open (the tab went away)."""
-        self._modal = None
+        self._modal.modal = None
+
+
+class ModalSlot:
+    """The one modal window a tab shows at a time: opening one closes the one before."""
+
+    def __init__(self) -> None:
+        self.modal: Any = None
+
+    def open(self, make: Callable[[], Any]) -> Any:
+        """Close the modal shown (if any), then make, remember and return a new one."""
+        if self.modal is not None:
+            self.modal.close()
+        self.modal = make()
+        return self.modal
+
+    def close(self, modal: Any) -> None:
+        """Close `modal`; forget it if it is the one shown."""
+        modal.close()
+        if self.modal is modal:
+            self.modal = None
 
 
 def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[[], Any],
                        keep: Callable[[], Any], mine: Callable[[viser.GuiEvent], bool],
-                       closed: Callable[[Any], Any]) -> Any:
-    """Open the tab's modal "<action> ends the rehabilitation program ... End it?" and return
-    it: Yes calls `go()`, No calls `keep()`; either closes it and calls `closed(modal)`. Only
-    events for which `mine(event)` holds (this tab's user) answer it."""
-    modal = client.gui.add_modal("End the program?")
+                       slot: ModalSlot) -> Any:
+    """Open, in `slot`, the tab's modal "<action> ends the program ... End it?" and return it:
+    Yes closes it and calls `go()`, No closes it and calls `keep()`. Only events for which
+    `mine(event)` holds (this tab's user) answer it."""
+    modal = slot.open(lambda: client.gui.add_modal("End the program?"))
     with modal:
         client.gui.add_markdown(
             f"**{action[0].upper() + action[1:]}** ends the program that is running now (the "
@@ -501,8 +515,7 @@ def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[
     def answer(event: viser.GuiEvent, run: bool) -> None:
         if not mine(event):
             return
-        modal.close()
-        closed(modal)
+        slot.close(modal)
         if run:
             go()
         else:

@@ -26,6 +26,7 @@ until the service has started (it starts with the API, after the console) each p
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import logging
 import math
@@ -40,8 +41,8 @@ import viser
 
 from web import words
 from web.auth import ReportPage
-from web.controls import (ControlLock, Tab, ask_to_end_program, format_period, parse_period,
-                          set_if_changed)
+from web.controls import (ControlLock, ModalSlot, Tab, ask_to_end_program, format_period,
+                          parse_period, set_if_changed)
 from web.scene import PreviewPath
 from web.state_view import as_mapping
 from web.therapy_form import (ExerciseForm, FormError, clean_code, clean_notes, limits_from_form,
@@ -222,7 +223,7 @@ class TherapyPanel:
         self.patient_id: int | None = None
         self._by_display: dict[str, int] = {}
         self._shown_limits: tuple[list[str], str] | None = None
-        self._modal: Any = None
+        self._modal = ModalSlot()
         self._building = False
         self.built: dict | None = None  # the service's answer for the last exercise built here
         self.ended: tuple[int, int] | None = None  # (session id, patient id) ended in this tab
@@ -377,8 +378,6 @@ class TherapyPanel:
         if not new and patient is None:
             self._say(self.patient_message, _not_done(action, "choose a patient first"))
             return
-        if self._modal is not None:
-            self._modal.close()
         gui = self._client.gui
         lim = self._ctx.robot_limits
         if patient is None:
@@ -387,8 +386,8 @@ class TherapyPanel:
         else:
             ranges, speed = limits_text(patient["limits"])
         shown = (list(ranges), speed)
-        modal = gui.add_modal("New patient" if new else f"Edit patient {patient['code']}")
-        self._modal = modal
+        modal = self._modal.open(
+            lambda: gui.add_modal("New patient" if new else f"Edit patient {patient['code']}"))
         with modal:
             code = gui.add_text(words.CODE_LABEL, "" if new else patient["code"], hint=words.CODE_HINT)
             notes = gui.add_text(words.NOTES_LABEL, "" if new else patient["notes"],
@@ -427,28 +426,21 @@ class TherapyPanel:
                                     limits=limits)
             if result is None:
                 return
-            modal.close()
             with self._lock:
-                if self._modal is modal:
-                    self._modal = None
+                self._modal.close(modal)
                 self.patient_id = int(result["id"])
                 self._say(self.patient_message, f"Saved: patient **{words.escape_markdown(result['code'])}**.")
                 # show it now, before the hub's next read
                 patients = [p for p in (self._view.patients if self._view else ())
                             if p["id"] != result["id"]] + [result]
                 if self._view is not None:
-                    self._view = TherapyView(started=True, patients=tuple(patients),
-                                             session=self._view.session,
-                                             playable=self._view.playable,
-                                             read_at=self._view.read_at)
+                    self._view = dataclasses.replace(self._view, patients=tuple(patients))
                     self._sync_patient(self._view, force=True)
 
         def on_cancel(e: viser.GuiEvent) -> None:
             if not self._mine(e):
                 return
-            modal.close()
-            if self._modal is modal:
-                self._modal = None
+            self._modal.close(modal)
 
         save.on_click(on_save)
         cancel.on_click(on_cancel)
@@ -666,15 +658,8 @@ class TherapyPanel:
             go()
             return
         with self._lock:
-            if self._modal is not None:
-                self._modal.close()
-
-            def closed(modal: Any) -> None:
-                if self._modal is modal:
-                    self._modal = None
-
-            self._modal = ask_to_end_program(self._client, action, go=go, keep=self._ctx.on_command,
-                                             mine=self._mine, closed=closed)
+            ask_to_end_program(self._client, action, go=go, keep=self._ctx.on_command,
+                               mine=self._mine, slot=self._modal)
 
     def _inside_limits(self, handle: Any, action: str, kind: str, request: dict) -> bool:
         """Wait (in viser's callback thread, at most LIMITS_WAIT_S) while the arm moves inside
@@ -837,7 +822,7 @@ class TherapyPanel:
 
     def close(self) -> None:
         """Forget a window still open (the tab went away)."""
-        self._modal = None
+        self._modal.modal = None
 
 
 # ==================================================================== reports
