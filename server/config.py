@@ -36,10 +36,12 @@ class Settings(BaseSettings):
                     "larger one closes that tab's connection)")
     robot: str = Field("iiwa", description="robot profile name (motions.robots)")
     library: str | None = Field(None, description="motion library name; default: the robot's name")
-    motion: str | None = Field(
-        None, description="motion at start; default: the library's first periodic motion")
+    start_moving: str | None = Field(
+        None, description="play this motion at once at start (for demos and CI); default: none, "
+                          "the arm stays still until an operator plays something")
     period: float | None = Field(
-        None, gt=0, description="period at start in s; default: the motion's nominal period")
+        None, gt=0, description="period of --start-moving in s; default: the motion's nominal "
+                                "period")
     gamma: float | None = Field(
         None, ge=0, description="phase gain at start (0 = AS, >0 = AOS); default: the robot's gains")
     max_gamma: float = Field(100.0, gt=0, description="largest gamma a client may set")

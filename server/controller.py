@@ -39,13 +39,17 @@ from server.config import Settings
 from server.frame import Frame
 from server.records import (CommandResult, ExerciseSet, LoopTiming, MotionInfo, ProgramEntryResolved,
                             ProgramStatus, ProgramSummary, Setpoint, State)
-from server.runtime.commands import (AddMotion, CancelProgram, Command, Hold, InitialState,
-                                     MotionData, ProgramEntry, Resume, RuntimeEvent, SetGamma,
-                                     SetLimits, StartProgram, SwitchMotion)
+from server.runtime.commands import (AddMotion, CancelProgram, Command, InitialState,
+                                     MotionData, ProgramEntry, ProgramProgress, Resume,
+                                     RuntimeEvent, SetGamma, SetLimits, StartProgram,
+                                     SwitchMotion)
 from server.runtime.commands import Setpoint as RuntimeSetpoint
 from server.runtime.reader import HOLD_MOTION, FrameReader, SharedRecording, Snapshot, with_status
 from server.runtime.shared import HOLD_ID
 from server.runtime.supervisor import RuntimeSupervisor, RuntimeUnavailable
+from server.station import Event as StationEvent
+from server.station import Refusal, next_state
+from server.station import State as StationState
 from server.storage import Event, History, StorageError
 from server.validation import (MAX_PROGRAM_SECONDS, CommandError, LibraryMotion, ResolvedEntry,
                                Validator)
@@ -59,6 +63,11 @@ MAX_SETS = 100
 MAX_REST_S = 3600.0
 #: the name a program's rest (the arm holds the posture reached) has in the program's entries
 REST_MOTION = "rest"
+#: the slowest speed limit and the narrowest range a joint may be given (rad/s, rad): below
+#: them the settling into new bounds takes unboundedly long (0.01 rad/s is 0.57 deg/s; 0.02
+#: rad is 1.1 deg); `tests/test_station_limits.py` times the settling at these values
+MIN_SPEED_LIMIT = 0.01
+MIN_RANGE = 0.02
 
 
 class Controller:
@@ -96,17 +105,20 @@ class Controller:
         self._added: list[MotionData] = []
         self.validator = Validator(self.motions, self.limits, max_period=settings.max_period,
                                    max_gamma=settings.max_gamma)
-        start_name = settings.motion or next(
-            (m.name for m in self.motions.values() if m.kind == "periodic"), self._names[0])
-        info = self.validator.lookup(start_name)
-        start_period = self.validator.resolve_period(info, settings.period)
         gamma = self.validator.gamma(settings.gamma if settings.gamma is not None
                                      else self.robot.gains.gamma)
-        self._initial = InitialState(position=None, velocity=None,
-                                     setpoint=RuntimeSetpoint(info.id, start_period, gamma))
+        # still at power-up: the arm holds the rest posture until an operator plays something
+        # (`--start-moving MOTION` plays one at once, for demos)
+        start_setpoint = RuntimeSetpoint(HOLD_ID, None, gamma, held=True)
+        start_name, start_period = HOLD_MOTION, None
+        if settings.start_moving is not None:
+            info = self.validator.lookup(settings.start_moving)
+            start_name, start_period = info.name, self.validator.resolve_period(info, settings.period)
+            start_setpoint = RuntimeSetpoint(info.id, start_period, gamma)
+        self._initial = InitialState(position=None, velocity=None, setpoint=start_setpoint)
         q0 = np.asarray(self.robot.rest_posture, dtype=np.float64)
         self._initial_frame = Frame(
-            seq=0, t=0.0, phase=0.0, motion=info.name, period=start_period, q=q0.copy(),
+            seq=0, t=0.0, phase=0.0, motion=start_name, period=start_period, q=q0.copy(),
             dq=np.zeros_like(q0), ddq=np.zeros_like(q0),
             ee=np.asarray(self.robot.forward_kinematics(q0), dtype=np.float64), mq=q0.copy(),
             mdq=np.zeros_like(q0), status="stale")
@@ -117,7 +129,15 @@ class Controller:
         self.recording: SharedRecording | None = None
         self._command_lock = threading.RLock()
         self._program_entries: list[ProgramEntryResolved] = []
+        self._program_commands: tuple[ProgramEntry, ...] = ()
         self._program_client: str | None = None
+        #: the patient on the station (their session runs): their exercises play only then
+        self.patient: int | None = None
+        #: every bound set by id (0: the robot's), to follow the runtime's after a fault
+        self._limits_by_id: dict[int, Any] = {0: self.limits}
+        #: stops applied that the history could not take (health counts them)
+        self.stops_unrecorded = 0
+        self._stop_record_failing = False
         self._last_fault: dict[str, Any] | None = None
         self._last_fault_mono = -math.inf
         self._console: dict[str, Any] = {"requested": False, "running": False, "reason": None,
@@ -301,22 +321,36 @@ class Controller:
         """False while the runtime process is dead (streams close with a dead-source code)."""
         return self._supervisor is not None and self._supervisor.alive
 
-    def _setpoint(self) -> Setpoint:
+    def station(self) -> StationState:
+        """The station's state (`server.station`): what the runtime published, or `fault`
+        while it is down."""
+        supervisor = self._supervisor
+        if supervisor is not None and supervisor.generation >= 0 and not supervisor.alive:
+            return StationState.FAULT
         snapshot = self._snapshot()
         if snapshot is None:
+            return StationState.STILL if self._initial.setpoint.held else StationState.MOVING
+        return snapshot.station
+
+    def _setpoint(self) -> Setpoint:
+        snapshot = self._snapshot()
+        station = self.station().value
+        if snapshot is None:
             initial = self._initial.setpoint
-            return Setpoint(motion=self._names[initial.motion], period=initial.period,
-                            gamma=initial.gamma, held=initial.held)
+            return Setpoint(motion=HOLD_MOTION if initial.held else self._names[initial.motion],
+                            period=initial.period, gamma=initial.gamma, held=initial.held,
+                            station=station)
         frame = snapshot.frame
         return Setpoint(motion=frame.motion, period=frame.period, gamma=snapshot.gamma,
-                        held=snapshot.held)
+                        held=snapshot.held, station=station)
 
-    def _runtime_setpoint(self, setpoint: RuntimeSetpoint | None) -> Setpoint | None:
+    def _runtime_setpoint(self, setpoint: RuntimeSetpoint | None,
+                          station: str | None = None) -> Setpoint | None:
         if setpoint is None:
             return None
         return Setpoint(motion=HOLD_MOTION if setpoint.held or setpoint.motion == HOLD_ID
                         else self._names[setpoint.motion], period=setpoint.period,
-                        gamma=setpoint.gamma, held=setpoint.held)
+                        gamma=setpoint.gamma, held=setpoint.held, station=station)
 
     def motion_list(self) -> list[MotionInfo]:
         return [MotionInfo(name=m.name, kind=m.kind, nominal_period=m.nominal_period,
@@ -358,6 +392,7 @@ class Controller:
             time=frame.t, seq=frame.seq, phase=frame.phase, motion=frame.motion,
             period=frame.period, gamma=setpoint.gamma,
             mode="AS" if setpoint.gamma == 0 else "AOS", held=setpoint.held,
+            station=setpoint.station or self.station().value,
             resume_motion=snapshot.resume_motion if snapshot else None,
             resume_period=snapshot.resume_period if snapshot else None,
             status=frame.status, q=frame.q.tolist(), dq=frame.dq.tolist(),
@@ -400,7 +435,11 @@ class Controller:
         if console["requested"] and not console["running"]:
             reasons.append(f"console not running: {console['reason'] or 'unknown reason'}")
         frame = self.latest()
+        if self._stop_record_failing:
+            reasons.append(f"{self.stops_unrecorded} stop(s) applied but not recorded since "
+                           "the service started: the history could not take them")
         return {"status": "degraded" if reasons else "ok", "reasons": reasons,
+                "station": self.station().value, "stops_unrecorded": self.stops_unrecorded,
                 "loop_alive": runtime_alive and not (self._reader and self._reader.stale()),
                 "runtime": {"alive": runtime_alive,
                             "pid": supervisor.pid if supervisor else None,
@@ -421,9 +460,22 @@ class Controller:
             raise CommandError(503, str(exc), {"history": "unreadable"}) from None
 
     # ================================================================ the command path
+    def _check_station(self, event: StationEvent, kind: str, client: str,
+                       request: dict[str, Any]) -> None:
+        """Refuse (recorded, nothing written first) what the station's table forbids now."""
+        state = self.station()
+        outcome = next_state(state, event)
+        if isinstance(outcome, Refusal):
+            exc = CommandError(outcome.status, outcome.reason, {"station": state.value})
+            self._refused(kind, client, request, exc)
+            raise exc
+
     def _execute(self, kind: str, client: str, request: dict[str, Any],
-                 make: Callable[[int], Command]) -> CommandResult:
-        """Record durably, send to the runtime, wait for its acknowledgement (lock held)."""
+                 make: Callable[[int], Command], event: StationEvent) -> CommandResult:
+        """Check the station's table, record durably, send to the runtime, wait for its
+        acknowledgement (lock held). The runtime checks the table again when it applies the
+        command, so a stop that comes in between wins."""
+        self._check_station(event, kind, client, request)
         supervisor = self._supervisor
         if supervisor is None or not supervisor.alive:
             reason = supervisor.down_reason() if supervisor else "the runtime has not started"
@@ -445,8 +497,8 @@ class Controller:
             error = CommandError(503, f"not applied: {exc}", {"runtime": "down"})
             self._refused_after_record(row, kind, client, request, error)
             raise error from None
-        new = self._runtime_setpoint(ack.new) or previous
-        before = self._runtime_setpoint(ack.previous) or previous
+        new = self._runtime_setpoint(ack.new, self.station().value) or previous
+        before = self._runtime_setpoint(ack.previous, previous.station) or previous
         if not ack.accepted:
             error = CommandError(ack.status_code, ack.message, {})
             self._refused_after_record(row, kind, client, request, error)
@@ -481,12 +533,14 @@ class Controller:
                     raise CommandError(
                         422, f"current motion {info.name!r} is a posture; a period needs a "
                              f"periodic motion", {"key": "period", "motion": info.name})
+                self._check_owner(info)
                 target = self.validator.resolve_period(info, period)
             except CommandError as exc:
                 self._refused("command", client, request, exc)
                 raise
             return self._execute("command", client, request,
-                                 lambda i: SwitchMotion(id=i, motion=info.id, period=target))
+                                 lambda i: SwitchMotion(id=i, motion=info.id, period=target),
+                                 StationEvent.PLAY)
 
     def set_mode(self, gamma: float, *, client: str) -> CommandResult:
         """Set the phase gain online: 0 = AS (trajectory tracking), > 0 = AOS (limit cycle)."""
@@ -497,18 +551,76 @@ class Controller:
             except CommandError as exc:
                 self._refused("mode", client, request, exc)
                 raise
-            return self._execute("mode", client, request, lambda i: SetGamma(id=i, gamma=value))
+            return self._execute("mode", client, request, lambda i: SetGamma(id=i, gamma=value),
+                                 StationEvent.TUNE)
 
     def hold(self, *, client: str) -> CommandResult:
-        """Smoothly hold the current posture; pauses a running program (Resume continues it)."""
-        with self._command_lock:
-            return self._execute("hold", client, {}, lambda i: Hold(id=i))
+        """Stop: hold the current posture; pauses a running program (Resume continues it).
+
+        Applied first, whatever else fails: no command lock, no history write before it, no
+        pipe or queue (the shared-memory stop channel, `RuntimeSupervisor.stop_now`), so the
+        loop holds at its next tick. Recorded afterwards when the history can take it; when it
+        cannot, the answer says `recorded: false`, health counts it, and the log says so once
+        per outage. Refused (503) only when the runtime is down: then nothing moves, and its
+        restart comes up still."""
+        supervisor = self._supervisor
+        previous = self._setpoint()
+        try:
+            if supervisor is None:
+                raise RuntimeUnavailable("the runtime has not started")
+            seq = supervisor.stop_now()
+        except RuntimeUnavailable as exc:
+            error = CommandError(503, f"the loop could not take the stop: {exc}; nothing moves "
+                                      "while the runtime is down, and its restart comes up "
+                                      "still", {"runtime": "down"})
+            self._refused("hold", client, {}, error)
+            raise error from None
+        snapshot = self._snapshot()
+        new = self._setpoint()
+        t = snapshot.frame.t - (snapshot.frame.seq - seq) * self.dt if snapshot else 0.0
+        was = previous.station
+        message = ("stopped: holding the posture" if was in ("moving", "settling")
+                   else f"already {was}: holding the posture")
+        if was == "moving" and self.program_status().state == "paused":
+            message += "; program paused"
+        b, a = previous.model_dump(), new.model_dump()
+        changed = [k for k in b if b[k] != a[k]]
+        event = Event(kind="hold", accepted=True, client=client, message=message, request={},
+                      changed=changed, previous=b, new=a)
+        recorded = self._record_stop(event, seq, t)
+        self._notify(event)
+        return CommandResult(accepted=True, kind="hold", message=message, changed=changed,
+                             previous=previous, new=new, t=t, seq=seq, recorded=recorded)
+
+    def _record_stop(self, event: Event, seq: int, t: float) -> bool:
+        """Record an applied stop; False (counted, logged once per outage) when the history
+        cannot take it."""
+        try:
+            if self.history is None:
+                raise StorageError("the history is not open yet")
+            row = self.history.record(event)
+        except StorageError as exc:
+            self.stops_unrecorded += 1
+            if not self._stop_record_failing:
+                log.error("history: a stop was applied but not recorded (%s); later ones are "
+                          "counted in /api/health until the history can be written", exc)
+            self._stop_record_failing = True
+            return False
+        self._stop_record_failing = False
+        self.history.mark_applied(row, seq, t)
+        return True
 
     def resume(self, *, client: str) -> CommandResult:
-        """Return from a hold to the motion and period held from, and continue a paused
-        program (409 when not holding)."""
+        """Return from a stop to the motion and period held from, and continue a paused
+        program (also after a restart: what the crash interrupted); 409 when nothing is to
+        resume."""
         with self._command_lock:
             snapshot = self._snapshot()
+            self._check_station(StationEvent.RESUME, "resume", client, {})
+            if snapshot is not None and snapshot.station == StationState.STOPPED \
+                    and snapshot.limits_pending:
+                return self._execute("resume", client, {}, lambda i: Resume(id=i),
+                                     StationEvent.RESUME)
             if snapshot is None or not snapshot.held:
                 exc = CommandError(409, "not holding: nothing to resume", {"held": False})
                 self._refused("resume", client, {}, exc)
@@ -518,10 +630,12 @@ class Controller:
                                         "hold; send a command", {"held": True})
                 self._refused("resume", client, {}, exc)
                 raise exc
-            return self._execute("resume", client, {}, lambda i: Resume(id=i))
+            return self._execute("resume", client, {}, lambda i: Resume(id=i),
+                                 StationEvent.RESUME)
 
     # ---------------------------------------------------------------- motions and bounds
-    def add_motion(self, motion: Any, *, description: str, client: str) -> MotionInfo:
+    def add_motion(self, motion: Any, *, description: str, client: str,
+                   owner: int | None = None) -> MotionInfo:
         """Add a periodic `cpg.FourierMotion` (an exercise designed while the service runs) to
         the motions every client can play; 409 when the name is taken, 422 when it does not fit
         the bounds in force (naming the joint, the time and the value)."""
@@ -537,14 +651,15 @@ class Controller:
                 info = LibraryMotion(id=len(self._names), name=motion.name, kind="periodic",
                                      nominal_period=float(motion.period),
                                      t_min=float(motion.t_min(self.limits)),
-                                     description=description, motion=motion)
+                                     description=description, motion=motion, owner=owner)
                 self.validator.resolve_period(info, None)
             except CommandError as exc:
                 self._refused("add_motion", client, request, exc)
                 raise
             data = MotionData.of(motion)
             self._execute("add_motion", client, request,
-                          lambda i: AddMotion(id=i, motion_id=info.id, motion=data))
+                          lambda i: AddMotion(id=i, motion_id=info.id, motion=data),
+                          StationEvent.TUNE)
             self.motions[info.name] = info
             self._names.append(info.name)
             self._added.append(data)
@@ -567,11 +682,12 @@ class Controller:
             except CommandError as exc:
                 self._refused("limits", client, request, exc)
                 raise
-            limits_id = self.limits_id + 1
+            limits_id = max(self._limits_by_id) + 1
             result = self._execute("limits", client, request, lambda i: SetLimits(
                 id=i, limits_id=limits_id, lower=tuple(limits.lower.tolist()),
                 upper=tuple(limits.upper.tolist()),
-                max_velocity=tuple(limits.max_velocity.tolist())))
+                max_velocity=tuple(limits.max_velocity.tolist())), StationEvent.LIMITS)
+            self._limits_by_id[limits_id] = limits
             self._use_limits(limits, limits_id)
             return result
 
@@ -580,6 +696,15 @@ class Controller:
         lim = self.robot_limits
         return self.set_limits(lim.lower.tolist(), lim.upper.tolist(), lim.max_velocity.tolist(),
                                client=client)
+
+    def _check_owner(self, info: LibraryMotion) -> None:
+        """A patient's exercise plays only while that patient is on the station (their session
+        runs), so their limits and T_min bind it."""
+        if info.owner is not None and info.owner != self.patient:
+            raise CommandError(409, f"exercise {info.name!r} was designed for patient "
+                                    f"{info.owner}; it plays only in their session, inside their "
+                                    "limits: start a session for them first",
+                               {"key": "motion", "owner": info.owner})
 
     def _check_limits(self, lower: Any, upper: Any, max_velocity: Any) -> Any:
         import cpg
@@ -608,10 +733,15 @@ class Controller:
             if not lo < hi:
                 raise CommandError(422, f"limits of {joint}: lower {lo:g} must be below upper "
                                         f"{hi:g} rad", {"key": "limits.lower", "joint": joint})
-            if not 0 < v <= robot.max_velocity[j]:
-                raise CommandError(422, f"max_velocity of {joint} must be in (0, "
-                                        f"{robot.max_velocity[j]:g}] rad/s (the robot's), got "
-                                        f"{v:g}", {"key": "limits.max_velocity", "joint": joint})
+            if not MIN_SPEED_LIMIT <= v <= robot.max_velocity[j]:
+                raise CommandError(422, f"max_velocity of {joint} must be in "
+                                        f"[{MIN_SPEED_LIMIT:g}, {robot.max_velocity[j]:g}] rad/s "
+                                        f"(the robot's at most), got {v:g}",
+                                   {"key": "limits.max_velocity", "joint": joint})
+            if hi - lo < MIN_RANGE:
+                raise CommandError(422, f"limits of {joint} ({lo:g}, {hi:g}) rad: the range must "
+                                        f"be at least {MIN_RANGE:g} rad wide",
+                                   {"key": "limits", "joint": joint})
         return cpg.JointLimits(arrays["lower"], arrays["upper"], arrays["max_velocity"])
 
     def _use_limits(self, limits: Any, limits_id: int) -> None:
@@ -640,9 +770,11 @@ class Controller:
             snapshot = self._snapshot()
             current = self._setpoint().motion
             if snapshot is not None and snapshot.held:
-                current = snapshot.resume_motion or self._names[self._initial.setpoint.motion]
+                current = snapshot.resume_motion or current
             try:
                 resolved = self.validator.program(entries, current)
+                for entry in resolved:
+                    self._check_owner(entry.motion)
             except CommandError as exc:
                 self._refused("program", client, request, exc)
                 raise
@@ -678,6 +810,7 @@ class Controller:
                     where = f"sets[{k}]"
                     try:
                         info = self.validator.lookup(one.exercise)
+                        self._check_owner(info)
                         if info.kind != "periodic":
                             raise CommandError(422, f"{info.name!r} is a posture; a set needs "
                                                     "an exercise that repeats", {"key": "exercise"})
@@ -723,8 +856,10 @@ class Controller:
                kind: str, request: dict[str, Any], client: str) -> dict[str, Any]:
         """Send a validated program (command lock held) and remember its entries."""
         result = self._execute(kind, client, request,
-                               lambda i: StartProgram(id=i, entries=commands))
+                               lambda i: StartProgram(id=i, entries=commands),
+                               StationEvent.PROGRAM)
         self._program_entries = records
+        self._program_commands = commands
         self._program_client = client
         return {"accepted": True, "message": result.message,
                 "program": self.program_status().model_dump()}
@@ -739,7 +874,8 @@ class Controller:
                 self._refused("program_cancel", client, {}, exc)
                 raise exc
             result = self._execute("program_cancel", client, {"reason": "cancelled by client"},
-                                   lambda i: CancelProgram(id=i, reason="cancelled by client"))
+                                   lambda i: CancelProgram(id=i, reason="cancelled by client"),
+                                   StationEvent.CANCEL)
             return {"accepted": True, "message": result.message,
                     "program": self.program_status().model_dump()}
 
@@ -766,9 +902,19 @@ class Controller:
                               length=len(status.entries))
 
     # ================================================================ from the runtime
+    def _follow_runtime_limits(self) -> None:
+        """After a fault the runtime drops bounds it was settling into: check with its own."""
+        snapshot = self._snapshot()
+        if snapshot is not None and snapshot.limits_id != self.limits_id \
+                and not snapshot.limits_pending and snapshot.limits_id in self._limits_by_id:
+            log.warning("limits %d were dropped by a fault; limits %d stay in force",
+                        self.limits_id, snapshot.limits_id)
+            self._use_limits(self._limits_by_id[snapshot.limits_id], snapshot.limits_id)
+
     def _on_runtime_event(self, event: RuntimeEvent) -> None:
         """Supervisor's reader thread: record what the runtime did by itself."""
         if event.kind == "fault":
+            self._follow_runtime_limits()
             self._last_fault_mono = time.monotonic()
             self._last_fault = {"message": event.message, "t": event.t, "wall": time.time(),
                                 "count": int(event.request.get("count", 0))}
@@ -805,17 +951,39 @@ class Controller:
             # manager stopping the whole group): the service is going down, do not restart
             return None
         if snapshot is None:
-            return self._initial
+            initial = self._initial.setpoint
+            return dataclasses.replace(self._initial, setpoint=RuntimeSetpoint(
+                HOLD_ID, None, initial.gamma, held=True))
+        return self._recovery(snapshot)
+
+    def _recovery(self, snapshot: Snapshot) -> InitialState:
+        """Where a new runtime starts after `snapshot`, the last frame of the one that died:
+        `still` at that posture, with what Resume continues (the motion, the program paused
+        with its progress), and seq and CPG time carrying on."""
         frame = snapshot.frame
         gamma = snapshot.gamma
+        rest = RuntimeSetpoint(HOLD_ID, None, gamma)
         if snapshot.held:
-            resume = (RuntimeSetpoint(self.motions[snapshot.resume_motion].id,
-                                      snapshot.resume_period, gamma)
-                      if snapshot.resume_motion in self.motions else None)
+            name, period = snapshot.resume_motion, snapshot.resume_period
         else:
-            resume = (RuntimeSetpoint(self.motions[frame.motion].id, frame.period, gamma)
-                      if frame.motion in self.motions else None)
-        self._program_entries = []
+            name, period = frame.motion, frame.period
+        if name == HOLD_MOTION:                       # a program's rest
+            resume = rest
+        else:
+            resume = (RuntimeSetpoint(self.motions[name].id, period, gamma)
+                      if name in self.motions else None)
+        program = None
+        if snapshot.program_state in ("running", "paused") and self._program_commands:
+            program = ProgramProgress(entries=self._program_commands,
+                                      next_index=snapshot.program_index,
+                                      elapsed=snapshot.program_elapsed,
+                                      mark_elapsed=snapshot.program_mark,
+                                      cycles=snapshot.program_cycles)
+        else:
+            self._program_entries = []
+        if snapshot.station == StationState.STILL and not snapshot.recovered:
+            resume = None                             # it was still: nothing to continue
         return InitialState(position=tuple(frame.q.tolist()), velocity=tuple(frame.dq.tolist()),
                             setpoint=RuntimeSetpoint(HOLD_ID, None, gamma, held=True),
-                            resume=resume, recovered=True)
+                            resume=resume, recovered=True, program=program,
+                            seq=frame.seq + 1, t=frame.t, phase=frame.phase)

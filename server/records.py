@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, Field, model_validator
 
 ProgramState = Literal["none", "running", "paused", "finished", "cancelled"]
+StationState = Literal["still", "moving", "stopped", "settling", "fault"]
 
 
 class Setpoint(BaseModel):
@@ -21,6 +22,9 @@ class Setpoint(BaseModel):
     period: float | None = Field(description="s; None for a posture")
     gamma: float
     held: bool
+    station: StationState | None = Field(
+        default=None, description="the station's state (docs/safety.md): still, moving, "
+                                  "stopped, settling or fault")
 
 
 class CommandResult(BaseModel):
@@ -34,6 +38,8 @@ class CommandResult(BaseModel):
     new: Setpoint
     t: float = Field(description="CPG time at which the change was applied, s")
     seq: int = Field(description="loop sequence number at which the change was applied")
+    recorded: bool = Field(default=True, description="whether the history holds the command; "
+                                                     "a stop is applied even when it cannot")
 
 
 class MotionInfo(BaseModel):
@@ -135,6 +141,7 @@ class State(BaseModel):
     gamma: float
     mode: Literal["AS", "AOS"]
     held: bool
+    station: StationState = Field(description="the station's state (docs/safety.md)")
     resume_motion: str | None
     resume_period: float | None
     status: Literal["ok", "held", "fault", "stale", "dead"]

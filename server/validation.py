@@ -46,6 +46,8 @@ class LibraryMotion:
     t_min: float
     description: str
     motion: Any               # cpg.FourierMotion | cpg.ConstantMotion
+    #: the patient an exercise was designed for (None: a library motion, anyone's)
+    owner: int | None = None
 
 
 @dataclass(frozen=True)

@@ -81,11 +81,14 @@ def test_resume_when_not_holding_and_cancel_without_a_program_are_refused(rt):
     rt.tick()
     refused = acks(rt)
     assert [(a.accepted, a.status_code) for a in refused] == [(False, 409), (False, 409)]
-    assert "not holding" in refused[0].message
+    assert "not stopped" in refused[0].message
 
 
 def test_a_fault_holds_the_last_valid_output_and_is_flagged_and_reported(rt):
+    """A loop fault keeps the last valid output on that tick, and the station holds it from
+    then on (`still`, as after any fault): nothing plays on by itself."""
     rt.tick(1, 50)
+    assert rt.reader.latest().station == "moving"
     osc = rt.runtime.osc
     real_step = osc.step
     osc.step = lambda: (_ for _ in ()).throw(RuntimeError("injected fault"))
@@ -102,8 +105,10 @@ def test_a_fault_holds_the_last_valid_output_and_is_flagged_and_reported(rt):
     osc.step = real_step
     rt.tick(1, 5)
     snap = rt.reader.latest()
-    assert not snap.flags & FLAG_FAULT and snap.frame.status == "ok"
+    assert not snap.flags & FLAG_FAULT and snap.frame.status == "held"
+    assert snap.station == "still" and snap.held and snap.resume_motion is None
     assert np.isfinite(snap.frame.q).all()
+    assert np.abs(snap.frame.q - q_before).max() < 1e-3      # it holds where the fault caught it
 
 
 def test_the_lyapunov_value_falls_below_the_threshold_and_time_counts_steps(rt):
@@ -310,6 +315,8 @@ def test_a_program_of_sets_counts_repetitions_by_phase_rests_and_a_stop_does_not
     assert np.abs(snap.frame.q - rest_q).max() < 0.05          # it starts from the rest posture
     rt.tick(1, 1010)
     snap = rt.reader.latest()
-    assert snap.program_state == "finished" and snap.frame.motion == "hold" and not snap.held
+    # the sets end resting: the station is still (held), so the next Play plays at once
+    assert snap.program_state == "finished" and snap.frame.motion == "hold" and snap.held
+    assert snap.station == "still"
     steps = [m for m in rt.messages() if isinstance(m, RuntimeEvent) and m.kind == "program_step"]
     assert [s.message.split(" ")[0] for s in steps] == [periodic(rt)[0], "rest", periodic(rt)[1], "rest"]

@@ -77,7 +77,7 @@ def test_flags_beat_environment_which_beats_defaults(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--rate", "fast"], "--rate"), (["--rate", "5"], "--rate"),
-    (["--motion", "no_such_motion"], "valid motions"), (["--period", "nan"], "--period")])
+    (["--start-moving", "no_such_motion"], "valid motions"), (["--period", "nan"], "--period")])
 def test_bad_settings_exit_2_with_one_clear_line(tmp_path, args, message):
     env = {**os.environ, "PYTHONPATH": str(REPO), "ICPG_HISTORY_PATH": str(tmp_path / "h.sqlite3")}
     proc = subprocess.run([sys.executable, "-m", "icpg.cli", "serve", "--no-console",

@@ -113,7 +113,7 @@ def test_switch_mode_hold_and_resume(ctl):
     assert state.held and state.resume_motion == name and state.resume_period == 8.0
     resumed = ctl.resume(client="test")
     assert resumed.new.model_dump() == {"motion": name, "period": 8.0, "gamma": 10.0,
-                                        "held": False}
+                                        "held": False, "station": "moving"}
     with pytest.raises(CommandError) as err:
         ctl.resume(client="test")
     assert err.value.status_code == 409

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from server.runtime.shared import HOLD_ID
 
-__all__ = ["HOLD_ID", "Ack", "AddMotion", "MotionData", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry",
+__all__ = ["HOLD_ID", "Ack", "AddMotion", "MotionData", "CancelProgram", "Command", "Hold", "InitialState", "ProgramEntry", "ProgramProgress",
            "Ready", "Resume", "RuntimeConfig", "RuntimeEvent", "SetGamma", "SetLimits",
            "Setpoint", "Shutdown", "StartProgram", "SwitchMotion"]
 
@@ -53,7 +53,9 @@ class SetGamma:
 
 @dataclass(frozen=True)
 class Hold:
-    """Smoothly hold the current output (a constant posture); pauses a running program."""
+    """Smoothly hold the current output (a constant posture); pauses a running program. The
+    service's stops take the shared-memory stop channel instead (`Header.STOP_REQUEST`), which
+    no queued command can delay; both end in the same `Runtime.stop`."""
 
     id: int
 
@@ -200,16 +202,36 @@ class Ready:
 
 
 @dataclass(frozen=True)
+class ProgramProgress:
+    """A program interrupted by a crash, to continue after Resume: its entries, the next one,
+    program time elapsed (s), program time the current entry was applied at (s), and the cycles
+    the current entry has played."""
+
+    entries: tuple[ProgramEntry, ...]
+    next_index: int
+    elapsed: float
+    mark_elapsed: float
+    cycles: float
+
+
+@dataclass(frozen=True)
 class InitialState:
-    """Where a runtime starts. A first start plays `motion` at `period`; after a crash the new
-    runtime holds `position` (rad), starting from `velocity` (rad/s), and never resumes by itself.
-    `resume` is what a later Resume plays (None: nothing)."""
+    """Where a runtime starts. It holds `position` (rad; None: the robot's rest posture), from
+    `velocity` (rad/s), `still` unless `setpoint` is not held (`icpg serve --start-moving`).
+    After a crash the new runtime holds where the last one was and never resumes by itself:
+    `resume` is what a later Resume plays (None: nothing), `program` the paused program it
+    continues; `seq`, `t` and `phase` carry on from the last frame, so sequence numbers and
+    CPG time never go back."""
 
     position: tuple[float, ...] | None
     velocity: tuple[float, ...] | None
     setpoint: Setpoint
     resume: Setpoint | None = None
     recovered: bool = False
+    program: ProgramProgress | None = None
+    seq: int = 0
+    t: float = 0.0
+    phase: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from server.runtime.commands import (Ack, AddMotion, CancelProgram, Command, Hol
 from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
                                    FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES,
                                    PSI_MODES, Header, SharedState)
+from server.station import STATES, Event, Refusal, State, next_state
 
 log = logging.getLogger("icpg.runtime")
 
@@ -62,6 +63,12 @@ LIMITS_MARGIN = 0.02
 REST_NAME = "rest"
 LIMITS_STILL = 0.05
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+#: the station event each command is (None: not a station event)
+_EVENTS: dict[type, Event | None] = {
+    SwitchMotion: Event.PLAY, StartProgram: Event.PROGRAM, Hold: Event.STOP,
+    Resume: Event.RESUME, SetLimits: Event.LIMITS, SetGamma: Event.TUNE, AddMotion: Event.TUNE,
+    CancelProgram: Event.CANCEL, Shutdown: None,
+}
 
 
 @dataclass
@@ -94,6 +101,8 @@ class _PendingLimits:
     command: SetLimits
     limits: Any                     # cpg.JointLimits
     posture: np.ndarray
+    #: a stop caught the arm moving into the new bounds: it holds where it was until Resume
+    paused: bool = False
 
 
 @dataclass(frozen=True)
@@ -151,8 +160,10 @@ class Runtime:
         else:
             motion = self.motions[setpoint.motion]
             cpg.prepare(motion, self.limits, setpoint.period)
+        # CPG time and phase carry on from the runtime before (0 at a first start)
         self.osc = cpg.BoundedOscillator(self.limits, gains, motion, period=setpoint.period,
-                                         dt=self.dt, position=q0, velocity=dq0)
+                                         dt=self.dt, position=q0, velocity=dq0,
+                                         phase=float(initial.phase), t=float(initial.t))
         # compile (or load from numba's cache) every kernel the loop may call, before the loop:
         # a throwaway copy takes the steps
         import copy
@@ -162,7 +173,16 @@ class Runtime:
         self.setpoint = setpoint
         self.resume_to: Setpoint | None = initial.resume
         self.program: _Program | None = None
+        if initial.program is not None:      # a program a crash interrupted: paused until Resume
+            p = initial.program
+            self.program = _Program(entries=p.entries, next_index=p.next_index,
+                                    elapsed=p.elapsed, state="paused",
+                                    mark_elapsed=p.mark_elapsed, cycles=p.cycles)
         self.recovered = initial.recovered
+        #: the station's state (`server.station`): still at power-up and after any restart
+        self.station = State.STILL if setpoint.held else State.MOVING
+        self._stop_seen = int(shared.header[Header.STOP_REQUEST])
+        shared.header[Header.STOP_APPLIED] = self._stop_seen   # a stop for a dead runtime: done
         self.applied = -1
         self._pending_limits: _PendingLimits | None = None
         self.sim = None
@@ -174,7 +194,7 @@ class Runtime:
         self.ddy = self.osc.ddy.copy()
         self.mq, self.mdq = q0.copy(), np.zeros_like(q0)
         self.lyapunov = float(self.osc.lyapunov)
-        self.seq = 0
+        self.seq = int(initial.seq)
         self.fault = False
         self._last_fault_report = -math.inf
         self._record_every = 1.0 / settings.record_rate
@@ -214,6 +234,14 @@ class Runtime:
                 self.outbox.put(deferred.pop(0))
 
     def _tick(self, steps: int) -> None:
+        header = self.shared.header
+        stop = int(header[Header.STOP_REQUEST])
+        if stop != self._stop_seen:          # a stop wins: before any queued command
+            self._stop_seen = stop
+            try:
+                self.stop()
+            except Exception as exc:  # noqa: BLE001
+                self._fault(f"stop raised {exc!r}")
         inbox = self.inbox
         while inbox:
             self._apply(inbox.popleft())
@@ -265,6 +293,9 @@ class Runtime:
             self.write_frame()
         except Exception as exc:  # noqa: BLE001
             self._fault(f"could not write the output frame: {exc!r}")
+        if stop != int(header[Header.STOP_APPLIED]):
+            header[Header.STOP_SEQ] = self.seq       # the first frame that shows the stop
+            header[Header.STOP_APPLIED] = stop
 
     def write_frame(self) -> None:
         """Publish the current output as frame `seq` (seqlock-guarded slot), and record it."""
@@ -303,6 +334,9 @@ class Runtime:
         row[L.PSI_MODE] = self._psi_codes.get(str(getattr(osc, "psi_mode", "unknown")), 2)
         row[L.APPLIED] = self.applied
         row[L.LIMITS] = self.limits_id
+        row[L.STATION] = STATES.index(self.station)
+        row[L.PROGRAM_MARK] = program.mark_elapsed if program is not None else 0.0
+        row[L.PROGRAM_CYCLES] = program.cycles if program is not None else 0.0
         row[L.q] = self.y
         row[L.dq] = self.dy
         row[L.ddq] = self.ddy
@@ -338,12 +372,13 @@ class Runtime:
     def _apply(self, ready: _Ready) -> None:
         command = ready.command
         previous = self.setpoint
+        event = _EVENTS[type(command)]
+        outcome = next_state(self.station, event) if event is not None else None
+        if isinstance(outcome, Refusal):      # the station's table forbids it: nothing changes
+            self._ack(command, False, outcome.reason, previous, outcome.status)
+            return
         try:
-            if self._pending_limits is not None and isinstance(
-                    command, (SwitchMotion, Resume, StartProgram)):
-                self._ack(command, False, "the arm is moving inside the new limits; they take "
-                                          "effect once it is there (a few seconds)", previous, 409)
-            elif isinstance(command, SetLimits):
+            if isinstance(command, SetLimits):
                 self._set_limits(command, ready.posture, previous)
             elif isinstance(command, AddMotion):
                 if command.motion_id != len(self.motions):
@@ -372,6 +407,7 @@ class Runtime:
                 self.program = _Program(entries=command.entries)
                 if previous.held:       # an explicit start ends a hold at the first entry
                     self.resume_to = None
+                self.station = State.MOVING
                 self._ack(command, True, f"program of {len(command.entries)} entries started",
                           previous)
                 self._run_program(0)
@@ -381,6 +417,9 @@ class Runtime:
                     self._ack(command, False, "no program is running", previous, 409)
                 else:
                     program.state = "cancelled"
+                    self._still_if_resting()
+                    if self.station == State.STILL:
+                        self.resume_to = None
                     self._ack(command, True, f"program cancelled ({command.reason}) after "
                                              f"{program.next_index} of {len(program.entries)} "
                                              "entries", previous)
@@ -401,6 +440,12 @@ class Runtime:
                         f"{len(program.entries)} entries", previous=self.setpoint,
                 new=self.setpoint, request={"reason": reason}))
 
+    def _still_if_resting(self) -> None:
+        """A program's rest with no program to go on is the station at rest: `still`."""
+        if self.setpoint.motion == HOLD_ID and not self.setpoint.held:
+            self.setpoint = replace(self.setpoint, held=True)
+            self.station = State.STILL
+
     def _rest(self) -> None:
         """Hold the posture reached (a program's rest between sets; smooth like a Stop)."""
         posture = self._cpg.ConstantMotion(self.y.copy(), name="rest")
@@ -417,8 +462,8 @@ class Runtime:
         what = name + (f" at {command.period:g} s" if command.period is not None else "")
         if command.cancel_program:
             self._cancel_program("manual command")
-        if previous.held:
-            # while held nothing moves: the command only changes what Resume will play
+        if self.station == State.STOPPED:
+            # while stopped nothing moves: the command only changes what Resume will play
             base = self.resume_to or previous
             self.resume_to = Setpoint(motion=command.motion, period=command.period,
                                       gamma=base.gamma)
@@ -430,28 +475,50 @@ class Runtime:
         self.setpoint = Setpoint(motion=command.motion, period=command.period,
                                  gamma=previous.gamma)
         self.resume_to = None
+        self.recovered = False
+        self.station = State.MOVING
         self._ack(command, True, what, previous)
 
     def _hold(self, command: Hold, posture: Any, previous: Setpoint) -> None:
-        if previous.held:
-            self._ack(command, True, "already holding", previous)
-            return
+        self._ack(command, True, self.stop(posture), previous)
+
+    def stop(self, posture: Any = None) -> str:
+        """Hold the current output (`posture`: that hold, prepared off the tick, or None to
+        build it here); pauses a running program, and the settling into new bounds. Returns
+        what it did. Every stop ends here: the stop channel's and a `Hold` command's."""
+        station = self.station
+        if station in (State.STILL, State.STOPPED):
+            return f"already {station.value}"
         if posture is None:
             posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
+            self._cpg.prepare(posture, self.limits, None)
         self.osc.set_motion(posture, None, phase_on_switch="keep",
                             blend=self.settings.switch_blend_s)
-        self.resume_to = previous
+        previous = self.setpoint
+        pending = self._pending_limits
+        if pending is not None:              # held where it is; Resume settles on
+            self._pending_limits = replace(pending, paused=True)
+            self.resume_to = None
+        else:
+            self.resume_to = previous
         self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=previous.gamma, held=True)
+        self.station = State.STOPPED
         program = self.program
         paused = program is not None and program.state == "running"
         if paused:
             program.state = "paused"
-        self._ack(command, True, f"holding the posture at t = {self.osc.t:.3f} s"
-                  + ("; program paused" if paused else ""), previous)
+        return (f"stopped: holding the posture at t = {self.osc.t:.3f} s"
+                + ("; program paused" if paused else "")
+                + ("; the new limits wait for Resume" if pending is not None else ""))
 
     def _resume(self, command: Resume, previous: Setpoint) -> None:
-        if not previous.held:
-            self._ack(command, False, "not holding: nothing to resume", previous, 409)
+        pending = self._pending_limits
+        if pending is not None and pending.paused:     # settle on into the new bounds
+            self.osc.set_motion(self._cpg.ConstantMotion(pending.posture, name="hold"), None,
+                                phase_on_switch="keep", blend=self.settings.switch_blend_s)
+            self._pending_limits = replace(pending, paused=False)
+            self.station = State.SETTLING
+            self._ack(command, True, "resumed moving inside the new limits", previous)
             return
         target = self.resume_to
         if target is None:
@@ -465,6 +532,7 @@ class Runtime:
         self.setpoint = Setpoint(motion=target.motion, period=target.period, gamma=previous.gamma)
         self.resume_to = None
         self.recovered = False
+        self.station = State.MOVING
         program = self.program
         resumed = program is not None and program.state == "paused"
         if resumed:
@@ -485,6 +553,7 @@ class Runtime:
                             blend=self.settings.switch_blend_s)
         self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=previous.gamma, held=True)
         self.resume_to = None
+        self.station = State.SETTLING
         self._pending_limits = _PendingLimits(command, limits, posture)
         inside = bool(np.all(np.abs(self.y - posture) < 0.5 * margin))
         self._ack(command, True, "new limits: holding inside them" if inside else
@@ -494,6 +563,8 @@ class Runtime:
     def _maybe_apply_limits(self) -> None:
         """Rebuild the oscillator on the pending bounds once the arm is inside them and still."""
         pending = self._pending_limits
+        if pending.paused:
+            return
         limits = pending.limits
         margin = LIMITS_MARGIN * (limits.upper - limits.lower)
         if not (np.all(np.abs(self.y - pending.posture) < 0.5 * margin)
@@ -511,6 +582,7 @@ class Runtime:
         self.limits = limits
         self.limits_id = pending.command.limits_id
         self._pending_limits = None
+        self.station = State.STILL
         self._emit(RuntimeEvent(
             kind="limits", accepted=True, seq=self._frame_seq, t=self._frame_t,
             message=f"limits {self.limits_id} in effect", previous=self.setpoint,
@@ -561,21 +633,42 @@ class Runtime:
                     message=f"entries[{index}]: {exc}", previous=previous, new=previous))
         if program.next_index >= len(entries):
             program.state = "finished"
+            self._still_if_resting()
             self._emit(RuntimeEvent(
                 kind="program_end", accepted=True, seq=self._frame_seq, t=self._frame_t,
                 message=f"program finished: {len(entries)} entries applied",
                 previous=self.setpoint, new=self.setpoint))
 
     def _fault(self, message: str) -> None:
+        """A loop fault: the tick keeps the last valid output; the station holds it (`still`,
+        as after any fault), and the fault is counted and reported."""
         self.fault = True
         header = self.shared.header
         header[Header.FAULTS] += 1
+        if self.station != State.STILL:
+            self._hold_after_fault()
         now = time.monotonic()
         if now - self._last_fault_report >= FAULT_REPORT_INTERVAL_S:
             self._last_fault_report = now
             self._emit(RuntimeEvent(kind="fault", accepted=False, seq=self._frame_seq,
                                     t=self._frame_t, message=message,
                                          request={"count": int(header[Header.FAULTS])}))
+
+    def _hold_after_fault(self) -> None:
+        """fault -> recovered: hold the last valid output, drop what was playing."""
+        try:
+            program = self.program
+            if program is not None and program.state in ("running", "paused"):
+                program.state = "cancelled"
+            self._pending_limits = None
+            posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
+            self.osc.set_motion(posture, None, phase_on_switch="keep", blend=0.0)
+        except Exception:  # noqa: BLE001 - the output stays the last valid one regardless
+            log.exception("runtime: the hold after a fault failed")
+        self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=self.setpoint.gamma,
+                                 held=True)
+        self.resume_to = None
+        self.station = State.STILL
 
     # ================================================================ off the tick
     def prepare(self, command: Command) -> _Ready:

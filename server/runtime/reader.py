@@ -17,6 +17,7 @@ import numpy as np
 
 from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
+from server.station import STATES, State
 from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
                                    FLAG_RECOVERED, HOLD_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
@@ -34,6 +35,8 @@ class Snapshot:
     what Resume plays (None: nothing). psi_mode: "exact" | "saturated" | "unknown".
     applied: id of the newest command applied. heartbeat_ns: monotonic time it was written.
     limits_id: the bounds in force (0: the robot's); `limits_pending`: moving inside new ones.
+    station: the station's state (`server.station.State`). program_mark: program time the
+    current entry was applied at, s; program_cycles: cycles it has played since.
     """
 
     frame: Frame
@@ -48,6 +51,9 @@ class Snapshot:
     applied: int
     heartbeat_ns: int
     limits_id: int = 0
+    station: State = State.STILL
+    program_mark: float = 0.0
+    program_cycles: float = 0.0
 
     @property
     def limits_pending(self) -> bool:
@@ -115,7 +121,9 @@ class FrameReader:
                 resume_period=None if math.isnan(resume_period) else resume_period,
                 psi_mode=PSI_MODES[int(row[L.PSI_MODE])], applied=int(row[L.APPLIED]),
                 heartbeat_ns=int(self.shared.header[Header.HEARTBEAT_NS]),
-                limits_id=int(row[L.LIMITS]))
+                limits_id=int(row[L.LIMITS]), station=STATES[int(row[L.STATION])],
+                program_mark=float(row[L.PROGRAM_MARK]),
+                program_cycles=float(row[L.PROGRAM_CYCLES]))
             self._cached = snapshot
             return snapshot
 

@@ -68,6 +68,13 @@ class Header:
     REC_ROWS = 14
     HEARTBEAT_NS = 15     # time.monotonic_ns() of the newest frame
     FAULTS = 16
+    # the stop channel: the API process writes STOP_REQUEST (a counter, +1 per stop); the loop
+    # reads it at every tick, before any queued command, holds the posture, publishes the frame,
+    # then writes STOP_SEQ (that frame's seq) and STOP_APPLIED (the request it applied). A stop
+    # so needs no pipe, no queue and no thread of the runtime but the loop's own.
+    STOP_REQUEST = 17
+    STOP_APPLIED = 18
+    STOP_SEQ = 19
     SIZE = 24             # room for a few more
 
 
@@ -78,12 +85,16 @@ class FrameLayout:
     posture), GAMMA, LYAPUNOV, FLAGS (FLAG_* bits), PROGRAM_STATE (index into PROGRAM_STATES),
     PROGRAM_INDEX (next entry), PROGRAM_ELAPSED (s of program time), RESUME_MOTION (id, or NaN),
     RESUME_PERIOD (s or NaN), PSI_MODE (index into PSI_MODES), APPLIED (id of the newest command
-    applied, -1 none), LIMITS (id of the bounds in force: 0 the robot's). Vectors: slices q, dq, ddq, ee, mq, mdq.
+    applied, -1 none), LIMITS (id of the bounds in force: 0 the robot's), STATION (index into
+    `server.station.STATES`), PROGRAM_MARK (program time the current entry was applied at, s),
+    PROGRAM_CYCLES (cycles the current entry has played). Vectors: slices q, dq, ddq, ee, mq,
+    mdq.
     """
 
     SCALARS = ("SEQ", "T", "PHASE", "MOTION", "PERIOD", "GAMMA", "LYAPUNOV", "FLAGS",
                "PROGRAM_STATE", "PROGRAM_INDEX", "PROGRAM_ELAPSED", "RESUME_MOTION",
-               "RESUME_PERIOD", "PSI_MODE", "APPLIED", "LIMITS")
+               "RESUME_PERIOD", "PSI_MODE", "APPLIED", "LIMITS", "STATION", "PROGRAM_MARK",
+               "PROGRAM_CYCLES")
 
     def __init__(self, n: int) -> None:
         self.n = int(n)

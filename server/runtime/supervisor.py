@@ -30,12 +30,14 @@ from typing import Any
 from server.runtime.commands import (Ack, Command, InitialState, Ready, RuntimeConfig,
                                      RuntimeEvent, Shutdown)
 from server.runtime.process import runtime_main
-from server.runtime.shared import Geometry, SharedState
+from server.runtime.shared import Geometry, Header, SharedState
 
 log = logging.getLogger("icpg.supervisor")
 
 #: How long a command may wait for its acknowledgement before it is refused with 503, s.
 ACK_TIMEOUT_S = 2.0
+#: How long a stop may wait for the loop to show it (many periods: the loop's next tick), s.
+STOP_TIMEOUT_S = 1.0
 
 
 class RuntimeUnavailable(Exception):
@@ -77,6 +79,7 @@ class RuntimeSupervisor:
         self._pending_lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._process: Any = None
         self._conn: Any = None
         self._ready = threading.Event()
@@ -176,6 +179,26 @@ class RuntimeSupervisor:
             self._process.kill()
 
     # ---------------------------------------------------------------- commands
+    def stop_now(self, timeout: float = STOP_TIMEOUT_S) -> int:
+        """Ask the loop to hold the posture through the shared-memory stop channel (no pipe, no
+        queue, no lock the command path holds) and wait until a published frame shows it;
+        returns that frame's seq. Raises RuntimeUnavailable when the runtime is down or does
+        not show it within `timeout` s."""
+        if not self._alive:
+            raise RuntimeUnavailable(self.down_reason())
+        header = self.shared.header
+        with self._stop_lock:                # the one writer of STOP_REQUEST in this process
+            request = int(header[Header.STOP_REQUEST]) + 1
+            header[Header.STOP_REQUEST] = request
+        deadline = time.monotonic() + timeout
+        while int(header[Header.STOP_APPLIED]) < request:
+            if not self._alive:
+                raise RuntimeUnavailable(self.down_reason())
+            if time.monotonic() > deadline:
+                raise RuntimeUnavailable(f"the loop did not show the stop within {timeout:g} s")
+            time.sleep(0.0002)
+        return int(header[Header.STOP_SEQ])
+
     def next_id(self) -> int:
         return next(self._ids)
 

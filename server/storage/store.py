@@ -12,8 +12,10 @@ returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and
 a background thread writes them, so a locked database never delays an acknowledgement; `page`
 waits up to 1 s for the marks queued before it.
 
-`status()` says whether the last write (or the background probe, once a second while not ok)
-succeeded, without touching the database itself, so `/api/health` never waits on it.
+`status()` is (writable, reason) from real writes: every `record` and a probe that writes and
+undoes a row (SQLite: and allocates room beside the file, since a full disk can still take
+writes into a reused WAL), at most once a second, in its own thread, so `/api/health` never
+waits on it; a change is logged once, not per write (`server.storage.probe`).
 
 Unauthenticated refusals (`record_refusal`) are counted, not stored one row each: per station,
 kind and status code, in windows of REFUSAL_WINDOW_S = 60 s, the first REFUSAL_SAMPLES = 5 of a
@@ -43,20 +45,20 @@ from sqlalchemy import Engine, create_engine, delete, event, func, insert, selec
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import SQLAlchemyError
 
-from server.storage import migrate
+from server.storage import migrate, probe
 from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event,
                                    clean_text, dump_json, load_json)
 from server.storage.lock import FileLock, LockedError
 from server.storage.models import EventRow, RefusalWindow
 
 log = logging.getLogger(__name__)
+#: how reasons name a database server by its SQLAlchemy dialect
+_SERVERS = {"postgresql": "PostgreSQL", "mysql": "MySQL", "mssql": "SQL Server"}
 
 REFUSAL_WINDOW_S = 60.0
 REFUSAL_SAMPLES = 5
 RETENTION_INTERVAL_S = 3600.0
 RETENTION_BATCH = 5000
-#: seconds between write probes while the store is not writable
-PROBE_INTERVAL_S = 1.0
 #: tries of a batch of best-effort marks (1 s apart) before it is given up with a warning
 MARK_ATTEMPTS = 3
 
@@ -126,9 +128,7 @@ class History:
         self.station = options.station
         self.sqlite_path = sqlite_path
         self._lock = lock
-        self._status_lock = threading.Lock()
-        self._ok = True
-        self._reason: str | None = None
+        self._health = probe.Health(self._probe, where=self.where)
         self._windows: dict[tuple[str, int], _Window] = {}
         self._ended: list[tuple[tuple[str, int], _Window]] = []
         # per (kind, status): the newest window start already stored (late refusals of it and
@@ -142,7 +142,7 @@ class History:
         self._marks_cond = threading.Condition()
         self._marks_queued = 0
         self._marks_done = 0
-        self._probe()
+        self._health.start()
         self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
         self._thread.start()
         self._marker = threading.Thread(target=self._write_marks, name="icpg-storage-marks",
@@ -237,9 +237,9 @@ class History:
                 row_id = conn.execute(insert(EventRow).values(**values)).inserted_primary_key[0]
         except Exception as exc:  # noqa: BLE001 - whatever failed, the row is not durable
             reason = self._describe(exc)
-            self._set_status(False, reason)
+            self._health.wrote(reason)
             raise StorageError(reason) from None
-        self._set_status(True, None)
+        self._health.wrote(None)
         return int(row_id)
 
     def mark_applied(self, row_id: int, seq: int, t: float, *, message: str | None = None,
@@ -405,9 +405,9 @@ class History:
         return self._engine
 
     def status(self) -> tuple[bool, str | None]:
-        """(writable, reason when not). Never touches the database."""
-        with self._status_lock:
-            return self._ok, self._reason
+        """(writable, reason when not), from the last record and the write probe (at most
+        PROBE_INTERVAL_S = 1 s old while polled). Never waits on the database."""
+        return self._health.status()
 
     # ================================================================ lifecycle
     def prune(self) -> int:
@@ -459,6 +459,7 @@ class History:
         self._marks.put(None)                 # write the queued marks, then stop
         self._marker.join(2 * self.options.timeout_s + 5.0)
         self._thread.join(10.0)
+        self._health.close(self.options.timeout_s + 5.0)
         self._flush_windows(only_ended=False)
         self._engine.dispose()
         if self._lock is not None:
@@ -483,6 +484,9 @@ class History:
         text = _short(exc)
         if "locked" in text or "busy" in text:
             text += f" (waited {self.options.timeout_s:g} s for another process's write lock)"
+        elif self.sqlite_path is None and probe.unreachable(exc):
+            name = self._engine.dialect.name
+            text = f"{_SERVERS.get(name, name)} unreachable: {text}"
         elif self.sqlite_path is not None and ("readonly" in text or "read-only" in text
                                                or "unable to open" in text):
             folder = self.sqlite_path.parent
@@ -492,42 +496,29 @@ class History:
                 text += f" (folder {folder} is not writable: SQLite keeps its -wal and -shm files there)"
         return f"cannot write the history to {self.where}: {text}"
 
-    def _set_status(self, ok: bool, reason: str | None) -> None:
-        with self._status_lock:
-            changed = ok != self._ok
-            self._ok, self._reason = ok, reason
-        if changed:
-            if ok:
-                log.warning("history writable again: %s", self.where)
-            else:
-                log.error("history not writable: %s", reason)
-                self._wake.set()
-
-    def _probe(self) -> None:
-        """A write that changes nothing (takes the write lock, then rolls back)."""
+    def _probe(self) -> str | None:
+        """The health probe: None when a real write succeeded, else why not (see
+        server.storage.probe)."""
         try:
-            with self._engine.connect() as conn:
-                conn.execute(update(EventRow).where(EventRow.id == -1).values(seq=None))
-                conn.rollback()
+            with self._engine.begin() as conn:
+                probe.write_probe_row(conn, self.station)
         except Exception as exc:  # noqa: BLE001 - any failure means not writable
-            self._set_status(False, self._describe(exc))
-            return
-        self._set_status(True, None)
+            return self._describe(exc)
+        full = probe.space_problem(self.sqlite_path) if self.sqlite_path is not None else None
+        return None if full is None else f"cannot write the history to {self.where}: {full}"
 
     def _maintain(self) -> None:
-        """Background: probe while not writable, store ended refusal windows, retention."""
+        """Background: store ended refusal windows, retention (the probe has its own thread)."""
         while not self._closed.is_set():
             try:
-                ok, _ = self.status()
-                if not ok:
-                    self._probe()
                 self._flush_windows(only_ended=True)
-                if time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S and self.status()[0]:
+                due = time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S
+                if due and self._health.ok():
                     self._last_prune = time.monotonic()
                     self.prune()
-            except Exception:  # noqa: BLE001 - the thread must keep probing
+            except Exception:  # noqa: BLE001 - the thread must keep running
                 log.exception("history: background maintenance failed; retrying")
-            self._wake.wait(PROBE_INTERVAL_S if not self.status()[0] else REFUSAL_WINDOW_S / 4)
+            self._wake.wait(REFUSAL_WINDOW_S / 4)
             self._wake.clear()
 
 
