@@ -129,7 +129,8 @@ def test_a_period_while_holding_changes_what_resume_plays_and_the_arm_stays_held
     state = ctl.state()
     assert state.held and state.motion == "hold" and state.resume_period == 9.0
     assert ctl.resume(client="test").new.model_dump() == {
-        "motion": name, "period": 9.0, "gamma": state.gamma, "held": False}
+        "motion": name, "period": 9.0, "gamma": state.gamma, "held": False,
+        "station": "moving"}
 
 
 def test_program_validation_names_the_entry(ctl):
