@@ -47,12 +47,13 @@ from server.runtime.commands import Setpoint as RuntimeSetpoint
 from server.runtime.reader import HOLD_MOTION, FrameReader, SharedRecording, Snapshot, with_status
 from server.runtime.shared import HOLD_ID
 from server.runtime.supervisor import RuntimeSupervisor, RuntimeUnavailable
+from server.therapy import recovery
 from server.station import Event as StationEvent
 from server.station import Refusal, next_state
 from server.station import State as StationState
 from server.storage import Event, History, StorageError
-from server.validation import (MAX_PROGRAM_SECONDS, CommandError, LibraryMotion, ResolvedEntry,
-                               Validator)
+from server.validation import (MAX_PROGRAM_SECONDS, MIN_RANGE, MIN_SPEED_LIMIT, CommandError,
+                               LibraryMotion, ResolvedEntry, Validator)
 
 __all__ = ["HOLD_MOTION", "CommandError", "Controller"]
 
@@ -63,11 +64,7 @@ MAX_SETS = 100
 MAX_REST_S = 3600.0
 #: the name a program's rest (the arm holds the posture reached) has in the program's entries
 REST_MOTION = "rest"
-#: the slowest speed limit and the narrowest range a joint may be given (rad/s, rad): below
-#: them the settling into new bounds takes unboundedly long (0.01 rad/s is 0.57 deg/s; 0.02
-#: rad is 1.1 deg); `tests/test_station_limits.py` times the settling at these values
-MIN_SPEED_LIMIT = 0.01
-MIN_RANGE = 0.02
+
 
 
 class Controller:
@@ -135,6 +132,10 @@ class Controller:
         self.patient: int | None = None
         #: every bound set by id (0: the robot's), to follow the runtime's after a fault
         self._limits_by_id: dict[int, Any] = {0: self.limits}
+        #: the therapy data folder (recordings, reports, recovery points)
+        self.data_dir = recovery.data_folder_for(settings)
+        #: the session a crash interrupted, continued at this start (None: none)
+        self.recovered: recovery.RecoveryPoint | None = None
         #: stops applied that the history could not take (health counts them)
         self.stops_unrecorded = 0
         self._stop_record_failing = False
@@ -163,6 +164,14 @@ class Controller:
         self._reader = FrameReader(supervisor.shared, self._names)
         self.recording = SharedRecording(supervisor.shared, list(self.robot.joint_names),
                                          self._names, self.settings.record_rate)
+        point = recovery.load(self.data_dir)
+        if point is not None:
+            try:
+                self._restore(point)
+            except (CommandError, ValueError, KeyError) as exc:
+                log.error("session %d could not be recovered (%s); starting still without it",
+                          point.session, getattr(exc, "message", exc))
+                self.recovered = None
         supervisor.launch(self._initial)
         if self.history is None:
             try:
@@ -901,6 +910,98 @@ class Controller:
                               elapsed=status.elapsed, next_t=status.next_t,
                               length=len(status.entries))
 
+    # ================================================================ recovery
+    def recovery_point(self, session_id: int) -> recovery.RecoveryPoint | None:
+        """What a restart needs to continue session `session_id` (None before the first frame
+        or when no patient is on the station)."""
+        snapshot = self._snapshot()
+        if snapshot is None or self.patient is None or not self.supervisor.alive:
+            return None
+        frame = snapshot.frame
+        names = list(self._names)
+        program = None
+        if snapshot.program_state in ("running", "paused") and self._program_commands:
+            program = recovery.SavedProgram(
+                entries=[recovery.SavedEntry(t=e.t, motion=REST_MOTION if e.motion == HOLD_ID
+                                             else names[e.motion], period=e.period,
+                                             after_cycles=e.after_cycles, after_s=e.after_s)
+                         for e in self._program_commands],
+                next_index=snapshot.program_index, elapsed=snapshot.program_elapsed,
+                mark_elapsed=snapshot.program_mark, cycles=snapshot.program_cycles,
+                client=self._program_client)
+        resume = self._recovery(snapshot).resume
+        lim = self.limits
+        return recovery.RecoveryPoint(
+            session=session_id, patient=self.patient, wall=time.time(), seq=frame.seq,
+            t=frame.t, phase=frame.phase, q=frame.q.tolist(), gamma=snapshot.gamma,
+            limits={"lower": lim.lower.tolist(), "upper": lim.upper.tolist(),
+                    "max_velocity": lim.max_velocity.tolist()},
+            motions=[recovery.SavedMotion(name=d.name, offset=list(d.offset),
+                                          cos=[list(r) for r in d.cos],
+                                          sin=[list(r) for r in d.sin], period=d.period,
+                                          description=self.motions[d.name].description,
+                                          owner=self.motions[d.name].owner)
+                     for d in self._added],
+            resume_motion=None if resume is None else (
+                REST_MOTION if resume.motion == HOLD_ID else names[resume.motion]),
+            resume_period=None if resume is None else resume.period, program=program)
+
+    def _restore(self, point: recovery.RecoveryPoint) -> None:
+        """Before the first runtime starts: continue `point`'s session (see
+        `server.therapy.recovery`): its motions, the patient's limits, and a runtime that starts
+        still at its posture with the program paused, seq and CPG time carrying on."""
+        for saved in point.motions:
+            data = MotionData(name=saved.name, offset=tuple(saved.offset),
+                              cos=tuple(map(tuple, saved.cos)), sin=tuple(map(tuple, saved.sin)),
+                              period=saved.period)
+            if saved.name in self.motions:
+                continue
+            motion = data.build()
+            self.motions[saved.name] = LibraryMotion(
+                id=len(self._names), name=saved.name, kind="periodic",
+                nominal_period=float(motion.period), t_min=0.0, description=saved.description,
+                motion=motion, owner=saved.owner)
+            self._names.append(saved.name)
+            self._added.append(data)
+        limits = self._check_limits(point.limits["lower"], point.limits["upper"],
+                                    point.limits["max_velocity"])
+        self._limits_by_id[1] = limits
+        self._use_limits(limits, 1)
+        self.patient = point.patient
+
+        def motion_id(name: str) -> int:
+            return HOLD_ID if name == REST_MOTION else self.motions[name].id
+
+        resume = None
+        if point.resume_motion is not None:
+            resume = RuntimeSetpoint(motion_id(point.resume_motion), point.resume_period,
+                                     point.gamma)
+        program = None
+        if point.program is not None:
+            p = point.program
+            self._program_commands = tuple(
+                ProgramEntry(t=e.t, motion=motion_id(e.motion), period=e.period,
+                             after_cycles=e.after_cycles, after_s=e.after_s) for e in p.entries)
+            self._program_entries = [ProgramEntryResolved(**e.model_dump()) for e in p.entries]
+            self._program_client = p.client
+            program = ProgramProgress(entries=self._program_commands, next_index=p.next_index,
+                                      elapsed=p.elapsed, mark_elapsed=p.mark_elapsed,
+                                      cycles=p.cycles)
+        # time went on while the service was down: so do seq and CPG time, never back
+        down_s = max(0.0, time.time() - point.wall)
+        self._initial = InitialState(
+            position=tuple(point.q), velocity=None,
+            setpoint=RuntimeSetpoint(HOLD_ID, None, point.gamma, held=True), resume=resume,
+            recovered=True, program=program,
+            seq=point.seq + 1 + int(down_s * self.settings.loop_rate),
+            t=point.t + down_s, phase=point.phase)
+        supervisor = self._supervisor
+        supervisor.motion_names = tuple(self._names)
+        supervisor.added_motions = tuple(self._added)
+        self.recovered = point
+        log.warning("continuing session %d of patient %d that a crash interrupted: the arm is "
+                    "still; Resume continues it", point.session, point.patient)
+
     # ================================================================ from the runtime
     def _follow_runtime_limits(self) -> None:
         """After a fault the runtime drops bounds it was settling into: check with its own."""
@@ -954,7 +1055,10 @@ class Controller:
             initial = self._initial.setpoint
             return dataclasses.replace(self._initial, setpoint=RuntimeSetpoint(
                 HOLD_ID, None, initial.gamma, held=True))
-        return self._recovery(snapshot)
+        initial = self._recovery(snapshot)
+        if initial.program is None:
+            self._program_entries = []
+        return initial
 
     def _recovery(self, snapshot: Snapshot) -> InitialState:
         """Where a new runtime starts after `snapshot`, the last frame of the one that died:
@@ -979,8 +1083,6 @@ class Controller:
                                       elapsed=snapshot.program_elapsed,
                                       mark_elapsed=snapshot.program_mark,
                                       cycles=snapshot.program_cycles)
-        else:
-            self._program_entries = []
         if snapshot.station == StationState.STILL and not snapshot.recovered:
             resume = None                             # it was still: nothing to continue
         return InitialState(position=tuple(frame.q.tolist()), velocity=tuple(frame.dq.tolist()),

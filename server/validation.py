@@ -16,6 +16,11 @@ import numpy as np
 #: Largest number of entries in one program, and the latest entry time (s).
 MAX_PROGRAM_ENTRIES = 1000
 MAX_PROGRAM_SECONDS = 24 * 3600.0
+#: the slowest speed limit and the narrowest range a joint may be given (rad/s, rad): below
+#: them settling into new bounds takes unboundedly long, and 5e-324 underflows (0.01 rad/s is
+#: 0.57 deg/s; 0.02 rad is 1.1 deg). tests/test_station.py times the settling at these values.
+MIN_SPEED_LIMIT = 0.01
+MIN_RANGE = 0.02
 
 
 class CommandError(Exception):

@@ -87,7 +87,7 @@ class ServerProcess:
     """`python -m icpg.cli serve ...` as a subprocess on a free port."""
 
     def __init__(self, *args: str, env: dict[str, str] | None = None, port: int | None = None,
-                 nice: int = 0) -> None:
+                 nice: int = 0, unset: tuple[str, ...] = ()) -> None:
         self.nice = nice          # added to the process's niceness (negative: more CPU share)
         self.port = port or free_port()
         self.base_url = f"http://127.0.0.1:{self.port}"
@@ -95,6 +95,8 @@ class ServerProcess:
         self.args = ["--port", str(self.port), "--no-console", *args]
         self.env = {**os.environ, **(env or {})}
         self.env["PYTHONPATH"] = str(REPO) + os.pathsep + self.env.get("PYTHONPATH", "")
+        for name in unset:              # e.g. ICPG_START_MOVING: the product's default, still
+            self.env.pop(name, None)
         self.process: subprocess.Popen | None = None
         self.output = ""
 

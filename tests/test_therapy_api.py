@@ -288,9 +288,9 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     motions = {m["name"]: m for m in api.get("/api/motions").json()}
     period = max(8.0, 1.2 * motions["forward_line"]["t_min"])
     assert motions["forward_line"]["t_min"] > 3.4 * 1.9          # T_min is the patient's (20 deg/s)
-    # the arm holds inside the new limits after the session starts: choose, then resume
+    # the arm is still inside the new limits after the session starts: Play plays at once
     assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
-    assert api.post("/api/resume").status_code == 200
+    assert state(api)["station"] == "moving"
     answers: list = []
 
     def play_sets() -> None:
@@ -324,7 +324,8 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         assert time.monotonic() < deadline, api.get("/api/program").json()
         time.sleep(0.2)
     s = state(api)
-    assert s["motion"] == "hold" and not s["held"]          # resting after the last set
+    # resting after the last set: the station is still (the next Play plays at once)
+    assert s["motion"] == "hold" and s["held"] and s["station"] == "still"
     saved = api.get(f"/api/patients/{pid}").json()
     assert [e["name"] for e in saved["exercises"]] == ["reach_up"]
     assert saved["last_exercise"]["shape"] == "line"
@@ -417,7 +418,7 @@ def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, r
     assert motions["tilted7"]["kind"] == "periodic" and motions["tilted7"]["nominal_period"] == 8
     wait_limits_applied(api, state(api)["limits_id"])
     assert api.post("/api/command", json={"motion": "tilted7"}).status_code == 200
-    assert api.post("/api/resume").status_code == 200
+    assert state(api)["station"] == "moving"        # still after the session start: it plays
 
     def distance(s: dict) -> float:
         """The end effector's distance to the designed circle, m."""
@@ -472,7 +473,7 @@ def test_after_a_restart_a_session_adds_the_patients_saved_exercises_again(serve
             sid = r.json()["id"]
             wait_limits_applied(http, state(http)["limits_id"])
             assert http.post("/api/command", json={"motion": "reach_up"}).status_code == 200
-            assert http.post("/api/resume").status_code == 200
+            assert state(http)["station"] == "moving"
             time.sleep(1.0)
             assert http.post(f"/api/sessions/{sid}/end").status_code == 200
             assert wait_report(http, sid)["state"] in ("reported", "failed")

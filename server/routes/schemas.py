@@ -95,6 +95,10 @@ class Health(BaseModel):
     console: ConsoleHealth
     loop_overrun_share: float = Field(description="share of the loop's periods over its timing "
                                                   "window that overran (0..1)")
+    station: Literal["still", "moving", "stopped", "settling", "fault"] = Field(
+        description="the station's state (docs/safety.md)")
+    stops_unrecorded: int = Field(description="stops applied since the service started that "
+                                              "the history could not take")
     faults: int
     last_fault: dict[str, Any] | None
     time: float

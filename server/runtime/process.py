@@ -42,7 +42,7 @@ from server.runtime.commands import (Ack, AddMotion, CancelProgram, Command, Hol
                                      Ready, Resume, RuntimeConfig, RuntimeEvent, SetGamma, SetLimits,
                                      Setpoint, Shutdown, StartProgram, SwitchMotion)
 from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
-                                   FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES,
+                                   FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES, REST_ID,
                                    PSI_MODES, Header, SharedState)
 from server.station import STATES, Event, Refusal, State, next_state
 
@@ -348,7 +348,8 @@ class Runtime:
             # rows on a fixed grid of CPG time, so late ticks do not stretch the spacing
             every = self._record_every
             self._next_record_t = (math.floor(t / every + 1e-6) + 1) * every
-            self._record(t, phase, row[L.MOTION], period, ee)
+            resting = setpoint.motion == HOLD_ID and not setpoint.held
+            self._record(t, phase, REST_ID if resting else row[L.MOTION], period, ee)
 
     def _record(self, t: float, phase: float, motion: float, period: float, ee: np.ndarray) -> None:
         R, shared = self.shared.rec_layout, self.shared

@@ -19,11 +19,13 @@ from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
 from server.station import STATES, State
 from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
-                                   FLAG_RECOVERED, HOLD_ID,
+                                   FLAG_RECOVERED, HOLD_ID, REST_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
 
 #: Frame.motion while a posture is held.
 HOLD_MOTION = "hold"
+#: a recording row's motion during a program's rest
+REST_MOTION = "rest"
 
 
 @dataclass(frozen=True)
@@ -200,7 +202,11 @@ class SharedRecording:
         return self.shared.recording_since(count)
 
     def motion_name(self, code: float) -> str:
-        return HOLD_MOTION if int(code) == HOLD_ID else self.motion_names[int(code)]
+        """A recording row's motion: a name, "hold" (still or stopped) or "rest" (a program's)."""
+        index = int(code)
+        if index == HOLD_ID:
+            return HOLD_MOTION
+        return REST_MOTION if index == REST_ID else self.motion_names[index]
 
     def format_rows(self, rows: np.ndarray) -> str:
         """CSV lines (no header) of `rows` (period empty for a posture)."""

@@ -44,6 +44,9 @@ FLAG_LIMITS_PENDING = 32 # moving inside new bounds before they take effect
 
 #: Frame.motion id of the hold posture (library motions are 0..m-1).
 HOLD_ID = -1
+#: the recording's motion id of a program's rest (the frame says HOLD_ID): a report then tells a
+#: rest between two sets from a stop inside one
+REST_ID = -2
 
 PROGRAM_STATES = ("none", "running", "paused", "finished", "cancelled")
 PSI_MODES = ("exact", "saturated", "unknown")

@@ -40,9 +40,10 @@ from typing import Any
 import numpy as np
 
 from server.storage import Event, StorageError
+from server.therapy.recovery import Checkpointer
 from server.storage.therapy import (Conflict, ExerciseRecord, PatientRecord, PatientStore,
                                     SessionRecord, SessionStore)
-from server.validation import CommandError
+from server.validation import MIN_RANGE, MIN_SPEED_LIMIT, CommandError
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +75,8 @@ class SessionRecorder:
     rows: samples written; lost: samples the ring overwrote before they were read (0 when the
     thread keeps up, which it does when poll_s is below the ring's length)."""
 
-    def __init__(self, recording: Any, path: Path, cursor: int, poll_s: float) -> None:
+    def __init__(self, recording: Any, path: Path, cursor: int, poll_s: float, *,
+                 append: bool = False) -> None:
         self.recording = recording
         self.path = path
         self.cursor = int(cursor)
@@ -83,8 +85,13 @@ class SessionRecorder:
         self.lost = 0
         self._stop = threading.Event()
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(path, "w", encoding="utf-8", newline="")
-        self._file.write(",".join(recording.header()) + "\n")
+        if append and path.exists():
+            # a session continued after a crash: its rows so far count, new ones follow
+            self.rows = count_rows(path)
+            self._file = open(path, "a", encoding="utf-8", newline="")
+        else:
+            self._file = open(path, "w", encoding="utf-8", newline="")
+            self._file.write(",".join(recording.header()) + "\n")
         self._file.flush()
         self._thread = threading.Thread(target=self._run, name=f"icpg-recorder-{path.parent.name}",
                                         daemon=True)
@@ -117,18 +124,28 @@ class SessionRecorder:
             self._file.close()
 
 
+def count_rows(path: Path) -> int:
+    """Data rows of a recording file (lines after the header; a torn last line is not one)."""
+    rows = 0
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            rows += chunk.count(b"\n")
+    return max(0, rows - 1)
+
+
 @dataclass
 class _Active:
     session_id: int
     patient_id: int
     recorder: SessionRecorder
+    checkpointer: Checkpointer
 
 
 # ==================================================================== checks
 def check_limits(limits: Any, robot_limits: Any, joint_names: list[str]) -> dict[str, list[float]]:
     """A patient's {"lower", "upper", "max_velocity"} (n numbers each, rad and rad/s) checked
-    against the robot's: lower < upper, inside the robot's range, 0 < max_velocity <= the
-    robot's. Raises CommandError 422 naming the field (`key`) and the joint."""
+    against the robot's: inside the robot's range and at least MIN_RANGE rad wide,
+    MIN_SPEED_LIMIT <= max_velocity <= the robot's (finite: pydantic refuses inf and NaN). Raises CommandError 422 naming the field (`key`) and the joint."""
     n = robot_limits.n
     out: dict[str, list[float]] = {}
     for key in ("lower", "upper", "max_velocity"):
@@ -155,10 +172,15 @@ def check_limits(limits: Any, robot_limits: Any, joint_names: list[str]) -> dict
             raise CommandError(422, f"limits of joint {j + 1} ({joint}): lower {lo:g} rad must "
                                     f"be below upper {hi:g} rad",
                                {"key": "limits.lower", "joint": joint, "joint_index": j})
-        if not 0 < v <= rv:
+        if not MIN_SPEED_LIMIT <= v <= rv:
             raise CommandError(422, f"limits.max_velocity of joint {j + 1} ({joint}) must be in "
-                                    f"(0, {rv:g}] rad/s (the robot's), got {v:g}",
+                                    f"[{MIN_SPEED_LIMIT:g}, {rv:g}] rad/s (the robot's at most), "
+                                    f"got {v:g}",
                                {"key": "limits.max_velocity", "joint": joint, "joint_index": j})
+        if hi - lo < MIN_RANGE:
+            raise CommandError(422, f"limits of joint {j + 1} ({joint}): the range ({lo:g}, "
+                                    f"{hi:g}) rad must be at least {MIN_RANGE:g} rad wide",
+                               {"key": "limits.upper", "joint": joint, "joint_index": j})
     return out
 
 
@@ -214,7 +236,7 @@ class TherapyService:
         self.patients = PatientStore(history)
         self.sessions = SessionStore(history)
         if self._data_dir is None:
-            self.data_dir = data_folder(history)
+            self.data_dir = self.controller.data_dir
         self._started = True
         self._reports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="icpg-report")
         threading.Thread(target=self._warm_worker, name="icpg-exercise-worker", daemon=True).start()
@@ -223,12 +245,38 @@ class TherapyService:
         except StorageError as exc:
             log.error("therapy: sessions not read at start: %s", exc)
             return
+        recovered = self.controller.recovered
         for session in left:
+            if recovered is not None and session.id == recovered.session \
+                    and session.state == RUNNING:
+                self._continue(session)
+                continue
             if session.state == RUNNING:
                 ended = self._file_time(session)
-                self.sessions.update(session.id, state=REPORTING, ended=ended,
+                rows = self._file_rows(session)
+                self.sessions.update(session.id, state=REPORTING, ended=ended, rows=rows,
                                      error="the service stopped during the session")
             self._queue_report(session.id)
+
+    def _continue(self, session: SessionRecord) -> None:
+        """Take up again the session a crash interrupted (the controller restored its limits,
+        exercises and program): record on into its file; Resume continues it."""
+        c = self.controller
+        poll = min(POLL_S, c.settings.record_seconds / 4)
+        recorder = SessionRecorder(c.recording, self.data_dir / session.recording,
+                                   0, poll, append=True)       # the new runtime's rows, all
+        checkpointer = Checkpointer(c.data_dir, session.id, c)
+        self._active = _Active(session.id, session.patient_id, recorder, checkpointer)
+        self._record("session", "server", f"session {session.id} of patient "
+                     f"{session.patient_id} continued after a restart ({recorder.rows} rows "
+                     "recorded before it); the arm is still until Resume",
+                     {"session": session.id})
+
+    def _file_rows(self, session: SessionRecord) -> int:
+        try:
+            return count_rows(self.data_dir / session.recording) if session.recording else 0
+        except OSError:
+            return session.rows
 
     def _warm_worker(self) -> None:
         from motions.exercises import start_worker
@@ -247,6 +295,7 @@ class TherapyService:
             active, self._active = self._active, None
         if active is not None:
             try:
+                active.checkpointer.stop(keep=True)     # the next start continues the session
                 active.recorder.stop()
                 self.sessions.update(active.session_id, rows=active.recorder.rows,
                                      lost=active.recorder.lost)
@@ -455,7 +504,7 @@ class TherapyService:
                   "harmonics": int(build.harmonics), "path": path}
         if preview:
             return answer
-        c.add_motion(build.motion, description=description, client=client)
+        c.add_motion(build.motion, description=description, client=client, owner=patient_id)
         try:
             self.patients.add_exercise(
                 patient_id, name=spec.name, description=description,
@@ -481,7 +530,8 @@ class TherapyService:
                 continue
             try:
                 entry = entry_from_record(e.record, source=f"saved exercise {e.name!r}")
-                self.controller.add_motion(entry.motion, description=e.description, client=client)
+                self.controller.add_motion(entry.motion, description=e.description,
+                                           client=client, owner=patient_id)
             except (CommandError, ValueError) as exc:
                 reason = exc.message if isinstance(exc, CommandError) else str(exc)
                 log.warning("therapy: saved exercise %r not added: %s", e.name, reason)
@@ -557,6 +607,7 @@ class TherapyService:
                 raise self._storage(exc) from None
             lim = patient.limits
             c.set_limits(lim["lower"], lim["upper"], lim["max_velocity"], client=client)
+            c.patient = patient_id              # on the station: their exercises may play
             cursor = c.recording.count()        # from the hold that brings the arm inside
             started = time.time()
             try:
@@ -567,13 +618,15 @@ class TherapyService:
                 poll = min(POLL_S, c.settings.record_seconds / 4)
                 recorder = SessionRecorder(c.recording, self.data_dir / relative, cursor, poll)
             except (StorageError, OSError) as exc:
+                c.patient = None
                 try:
                     c.reset_limits(client=client)
                 except CommandError:
                     log.exception("therapy: limits not reset after a failed session start")
                 raise CommandError(503, f"the session was not started: {_one_line(exc)}",
                                    {"storage": "unavailable"}) from None
-            self._active = _Active(session_id, patient_id, recorder)
+            checkpointer = Checkpointer(c.data_dir, session_id, c)
+            self._active = _Active(session_id, patient_id, recorder, checkpointer)
         self._record("session", client, f"session {session_id} of patient {patient_id} started",
                      request | {"session": session_id})
         return self.get_session(session_id) | {"exercises_skipped": skipped}
@@ -585,7 +638,9 @@ class TherapyService:
         with self._lock:
             active = self._running(session_id, "session", client, request)
             self.controller.reset_limits(client=client)
+            self.controller.patient = None
             self._active = None
+            active.checkpointer.stop()
             active.recorder.stop()
             try:
                 self.sessions.update(session_id, state=REPORTING, ended=time.time(),
@@ -641,23 +696,39 @@ class TherapyService:
         designed path when known."""
         from server.therapy.report import ExerciseSegment
 
-        segments = []
         motion = rec.motion
         periodic = np.isfinite(rec.period)
+        runs: list[tuple[int, int]] = []           # [k, j] of samples of one motion and period
         k, N = 0, len(rec)
         while k < N:
             j = k
             while j + 1 < N and motion[j + 1] == motion[k] and periodic[j + 1] == periodic[k] \
                     and (not periodic[k] or rec.period[j + 1] == rec.period[k]):
                 j += 1
+            runs.append((k, j))
+            k = j + 1
+        merged: list[tuple[int, int]] = []
+        for k, j in runs:
+            if not periodic[k]:
+                continue
+            if merged:
+                pk, pj = merged[-1]
+                # the same set, interrupted by a stop or a restart (only holds between, no
+                # rest of the program): one exercise, its repetitions counted across the stop
+                if motion[pk] == motion[k] and rec.period[pk] == rec.period[k] \
+                        and all(m == "hold" for m in motion[pj + 1:k]):
+                    merged[-1] = (pk, j)
+                    continue
+            merged.append((k, j))
+        segments = []
+        for k, j in merged:
             t0, t1 = float(rec.t[k]), float(rec.t[j])
-            if periodic[k] and j > k and t1 > t0:
-                name, path = self._describe_motion(str(motion[k]), float(np.median(rec.period[k:j + 1])))
+            if j > k and t1 > t0:
+                period = float(np.median(rec.period[k:j + 1][periodic[k:j + 1]]))
+                name, path = self._describe_motion(str(motion[k]), period)
                 duration = t1 - t0
-                period = float(np.median(rec.period[k:j + 1]))
                 segments.append(ExerciseSegment(name=name, t_start=t0, t_end=t1, desired_path=path,
                                                 settle_s=min(period, 0.5 * duration)))
-            k = j + 1
         return segments
 
     def _describe_motion(self, name: str, period: float) -> tuple[str, np.ndarray | None]:
