@@ -241,3 +241,14 @@ def test_limits_far_from_the_arm_at_the_slowest_accepted_speed_settle_in_bounded
         assert lower[0] < snap.frame.q[0] < upper[0]
     finally:
         rt.close()
+
+
+def test_docs_safety_draws_the_table_of_the_code():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(repo / "scripts" / "safety_doc.py"), "--check"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
