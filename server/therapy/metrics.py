@@ -95,18 +95,20 @@ def cycles(phase, period) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(inc)])
 
 
-def repetitions(phase, period) -> int:
+def repetitions(phase, period, interruptions: int = 0) -> int:
     """Whole repetitions completed: floor of the phase travelled / period (see `cycles`), a
     repetition that ends within one sample of the last sample counted as complete (a set of N
     repetitions ends at the loop period its N-th cycle completes, up to one recording interval
-    after the last sample of the set)."""
+    after the last sample of the set; `interruptions`: stops or restarts inside the set, each of
+    which may drop up to one more sample)."""
     c = cycles(phase, period)
     if c.size == 0:
         return 0
     steps = np.diff(c)
     steps = steps[steps > 0]
     last_step = float(np.median(steps)) if steps.size else 0.0
-    return int(math.floor(c[-1] + 1.01 * last_step + 1e-9))
+    # a stop or a restart inside the set may drop up to one more sample of movement each
+    return int(math.floor(c[-1] + (1.01 + interruptions) * last_step + 1e-9))
 
 
 def sparc_per_repetition(speed, fs: float, cycle_count, *, min_samples: int = 8) -> np.ndarray:

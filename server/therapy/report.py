@@ -136,6 +136,7 @@ class ExerciseSegment:
         desired_path: (M, 3) m, the designed end-effector path (e.g. `ExerciseBuild.path` or
             `MotionEntry.task_path()`); None: the reference end effector (ee columns) is the target.
         closed: the desired path is a closed loop (its last point joins the first).
+        interruptions: stops or restarts inside it (a stop does not split a set).
         settle_s: seconds after t_start left out of the path error and the smoothness (the arm
             joining the new motion); duration, repetitions, range and peak speed count them.
     """
@@ -146,6 +147,8 @@ class ExerciseSegment:
     desired_path: np.ndarray | None = None
     closed: bool = True
     settle_s: float = 0.0
+    #: stops or restarts inside the exercise (its samples then hold between its parts)
+    interruptions: int = 0
 
     def __post_init__(self):
         if not (math.isfinite(self.t_start) and math.isfinite(self.t_end) and self.t_end > self.t_start):
@@ -350,7 +353,8 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits, robot,
     return ExerciseMetrics(
         name=segment.name, motion=_most_common(win.motion), t_start=float(segment.t_start), t_end=float(segment.t_end),
         duration_s=float(win.t[-1] - win.t[0]), period_s=float(np.median(period)) if period.size else math.nan,
-        repetitions=M.repetitions(win.phase, win.period), cycles=float(c[-1]),
+        repetitions=M.repetitions(win.phase, win.period, segment.interruptions),
+        cycles=float(c[-1]),
         rom=M.range_of_motion(trace.q, limits.lower, limits.upper),
         path_error_mean_mm=err.mean_mm, path_error_max_mm=err.max_mm,
         peak_speed_cm_s=M.peak_speed_cm_s(trace.speed), mean_speed_cm_s=float(np.mean(trace.speed) * 100.0),

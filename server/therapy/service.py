@@ -707,28 +707,31 @@ class TherapyService:
                 j += 1
             runs.append((k, j))
             k = j + 1
-        merged: list[tuple[int, int]] = []
+        merged: list[tuple[int, int, int]] = []    # [k, j] and the interruptions inside
         for k, j in runs:
             if not periodic[k]:
                 continue
             if merged:
-                pk, pj = merged[-1]
+                pk, pj, pn = merged[-1]
                 # the same set, interrupted by a stop or a restart (only holds between, no
                 # rest of the program): one exercise, its repetitions counted across the stop
                 if motion[pk] == motion[k] and rec.period[pk] == rec.period[k] \
                         and all(m == "hold" for m in motion[pj + 1:k]):
-                    merged[-1] = (pk, j)
+                    merged[-1] = (pk, j, pn + 1)
                     continue
-            merged.append((k, j))
+            merged.append((k, j, 0))
         segments = []
-        for k, j in merged:
-            t0, t1 = float(rec.t[k]), float(rec.t[j])
+        for k, j, interruptions in merged:
+            # from the sample before the first of the set: the phase the CPG travels while it
+            # joins the motion counts, as the runtime counts a set's repetitions
+            t0, t1 = float(rec.t[max(k - 1, 0)]), float(rec.t[j])
             if j > k and t1 > t0:
                 period = float(np.median(rec.period[k:j + 1][periodic[k:j + 1]]))
                 name, path = self._describe_motion(str(motion[k]), period)
                 duration = t1 - t0
                 segments.append(ExerciseSegment(name=name, t_start=t0, t_end=t1, desired_path=path,
-                                                settle_s=min(period, 0.5 * duration)))
+                                                settle_s=min(period, 0.5 * duration),
+                                                interruptions=interruptions))
         return segments
 
     def _describe_motion(self, name: str, period: float) -> tuple[str, np.ndarray | None]:
