@@ -493,6 +493,7 @@ class Controller:
             self._refused(kind, client, request, exc)
             raise exc
         previous = self._setpoint()
+        epoch = supervisor.stop_epoch()           # a stop from now on beats this command
         event = Event(kind=kind, accepted=True, client=client, message=f"{kind} requested",
                       request=request, previous=previous.model_dump())
         try:
@@ -501,7 +502,10 @@ class Controller:
             raise CommandError(503, f"not applied: the history cannot be written ({exc}); "
                                     "nothing was changed", {"history": "unwritable"}) from None
         try:
-            ack = supervisor.submit(make(supervisor.next_id()))
+            command = make(supervisor.next_id())
+            if hasattr(command, "stop_epoch"):
+                command = dataclasses.replace(command, stop_epoch=epoch)
+            ack = supervisor.submit(command)
         except RuntimeUnavailable as exc:
             error = CommandError(503, f"not applied: {exc}", {"runtime": "down"})
             self._refused_after_record(row, kind, client, request, error)

@@ -252,3 +252,31 @@ def test_docs_safety_draws_the_table_of_the_code():
     done = subprocess.run([sys.executable, str(repo / "scripts" / "safety_doc.py"), "--check"],
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+def test_a_command_sent_before_a_stop_cannot_start_the_arm_after_it():
+    """A program (or a Resume, a Play from still, new limits) validated before a stop but
+    reaching the loop after it is refused: the stop wins. Harmless ones still apply."""
+    from server.runtime.shared import Header
+
+    rt = in_state(State.MOVING)
+    try:
+        a, b = periodic_ids()
+        header = rt.shared.header
+        epoch = int(header[Header.STOP_REQUEST])
+        rt.send(StartProgram(id=rt.next_id(), entries=(ProgramEntry(0.0, b, 9.0),),
+                             stop_epoch=epoch))
+        rt.send(SwitchMotion(id=rt.next_id(), motion=b, period=9.5, stop_epoch=epoch))
+        header[Header.STOP_REQUEST] += 1        # the stop comes in while they wait
+        rt.tick()
+        program, play = [m for m in rt.messages() if isinstance(m, Ack)]
+        assert not program.accepted and program.status_code == 409
+        assert "the stop wins" in program.message
+        assert play.accepted and "resume will play" in play.message   # stopped: nothing moves
+        snap = rt.reader.latest()
+        assert snap.station == State.STOPPED and snap.resume_period == 9.5
+        rt.send(Resume(id=rt.next_id(), stop_epoch=int(header[Header.STOP_REQUEST])))
+        rt.tick()                               # sent after the stop: it applies
+        assert rt.reader.latest().station == State.MOVING
+    finally:
+        rt.close()

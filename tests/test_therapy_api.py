@@ -336,6 +336,11 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     wait_limits_applied(api, limits_id + 1)
     np.testing.assert_allclose(server.controller.limits.lower, robot["limits"]["lower"])
     assert api.post(f"/api/sessions/{sid}/end").status_code == 409
+    # her exercise plays only in her session, inside her limits: not under the robot's
+    r = api.post("/api/command", json={"motion": "reach_up"})
+    assert r.status_code == 409 and "only in their session" in r.json()["detail"], r.text
+    r = api.post("/api/program", json={"entries": [{"t": 0, "motion": "reach_up"}]})
+    assert r.status_code == 409, r.text
     session = wait_report(api, sid)
     assert session["state"] == "reported", session
     assert session["lost"] == 0 and session["rows"] > 20 * 100 * 0.8

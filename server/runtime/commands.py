@@ -41,6 +41,9 @@ class SwitchMotion:
     motion: int
     period: float | None
     cancel_program: bool = True
+    #: the stop channel's count when the command was validated (-1: not checked); a command
+    #: that would start motion after a later stop is refused: the stop wins
+    stop_epoch: int = -1
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,9 @@ class Resume:
     """Return from a hold to the motion held from; continues a paused program."""
 
     id: int
+    #: the stop channel's count when the command was validated (-1: not checked); a command
+    #: that would start motion after a later stop is refused: the stop wins
+    stop_epoch: int = -1
 
 
 @dataclass(frozen=True)
@@ -90,6 +96,9 @@ class StartProgram:
 
     id: int
     entries: tuple[ProgramEntry, ...]
+    #: the stop channel's count when the command was validated (-1: not checked); a command
+    #: that would start motion after a later stop is refused: the stop wins
+    stop_epoch: int = -1
 
 
 @dataclass(frozen=True)
@@ -151,6 +160,9 @@ class SetLimits:
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     max_velocity: tuple[float, ...]
+    #: the stop channel's count when the command was validated (-1: not checked); a command
+    #: that would start motion after a later stop is refused: the stop wins
+    stop_epoch: int = -1
 
 
 @dataclass(frozen=True)

@@ -378,6 +378,12 @@ class Runtime:
         if isinstance(outcome, Refusal):      # the station's table forbids it: nothing changes
             self._ack(command, False, outcome.reason, previous, outcome.status)
             return
+        epoch = getattr(command, "stop_epoch", -1)
+        if 0 <= epoch < self._stop_seen and self.station in (State.STILL, State.STOPPED) \
+                and (State.MOVING in outcome.to or State.SETTLING in outcome.to):
+            self._ack(command, False, "a stop came after this command was sent: the stop wins; "
+                                      "send it again to move", previous, 409)
+            return
         try:
             if isinstance(command, SetLimits):
                 self._set_limits(command, ready.posture, previous)

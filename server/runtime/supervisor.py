@@ -199,6 +199,11 @@ class RuntimeSupervisor:
             time.sleep(0.0002)
         return int(header[Header.STOP_SEQ])
 
+    def stop_epoch(self) -> int:
+        """The stop channel's count now: a command carrying it is refused if a stop comes
+        before the loop applies it."""
+        return int(self.shared.header[Header.STOP_REQUEST])
+
     def next_id(self) -> int:
         return next(self._ids)
 
