@@ -32,7 +32,8 @@ def test_every_call(client):
     periodic = [m["name"] for m in motions if m["kind"] == "periodic"]
     assert client.command(periodic[0], period=8.5)["new"]["period"] == 8.5
     assert client.command(period=9.5)["new"] == {"motion": periodic[0], "period": 9.5,
-                                                 "gamma": client.state()["gamma"], "held": False}
+                                                 "gamma": client.state()["gamma"], "held": False,
+                                                 "station": "moving"}
     assert client.set_mode(0.0)["new"]["gamma"] == 0.0
     assert client.hold()["new"]["held"]
     assert client.resume()["new"]["motion"] == periodic[0]

@@ -357,12 +357,15 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     for (name, seg), ex in zip(played, exercises[-2:]):
         q = np.array([[float(r[c]) for c in qcols] for r in seg])
         assert np.all(q > lower) and np.all(q < upper), name
-        phase = np.array([float(r[header.index("phase")]) for r in seg])
+        # from the sample before the set's first: the phase the CPG travels while it joins the
+        # motion counts, as the runtime counts a set's repetitions
+        before = rows[rows.index(seg[0]) - 1]
+        phase = np.array([float(r[header.index("phase")]) for r in [before, *seg]])
         per = np.array([float(r[header.index("period")]) for r in seg])
         t = np.array([float(r[header.index("t")]) for r in seg])
         step = np.diff(phase)
-        moving = (step >= 0) & (step < per[1:] / 2)      # a resume re-anchors the phase: not travel
-        travelled = float(np.sum(step[moving] / per[1:][moving]))
+        moving = (step >= 0) & (step < per / 2)          # a resume re-anchors the phase: not travel
+        travelled = float(np.sum(step[moving] / per[moving]))
         assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
         # whole cycles, the last counted when it ends within one 10 ms sample of the recording
         assert ex["repetitions"] == math.floor(travelled + 1.01 * 0.01 / float(per[-1]) + 1e-9), (name, ex)

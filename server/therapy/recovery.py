@@ -148,14 +148,19 @@ def clear(folder: Path, session_id: int) -> None:
 
 
 class Checkpointer:
-    """Writes `make()`'s recovery point (None: nothing to write) to `folder` every `every_s`
-    s in its own thread, until `stop()`. A failed write is logged once per outage."""
+    """Writes `make`'s recovery point (None: nothing to write) to `folder` every `every_s` s in
+    its own thread, until `stop()`. A failed write is logged once per outage.
+
+    The point is taken first, then `recording` (the session's recorder) writes every row up to
+    now, then the point is saved: so the file always holds every sample up to the point, and a
+    restart replays (from the point's progress) what came after it rather than losing it."""
 
     def __init__(self, folder: Path, session_id: int, make: "PointSource",
-                 every_s: float = CHECKPOINT_S) -> None:
+                 recording: "Drainable | None" = None, every_s: float = CHECKPOINT_S) -> None:
         self.folder = folder
         self.session_id = session_id
         self._make = make
+        self._recording = recording
         self._every = float(every_s)
         self._stop = threading.Event()
         self._failing = False
@@ -168,6 +173,8 @@ class Checkpointer:
         """Write one point now."""
         try:
             point = self._make.recovery_point(self.session_id)
+            if self._recording is not None:
+                self._recording.drain()
             if point is not None:
                 save(self.folder, point)
             if self._failing:
@@ -191,6 +198,12 @@ class Checkpointer:
             self.write()
         else:
             clear(self.folder, self.session_id)
+
+
+class Drainable(Protocol):
+    """The session's recorder: `drain()` writes every row recorded so far to its file."""
+
+    def drain(self) -> None: ...
 
 
 class PointSource(Protocol):

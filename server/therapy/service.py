@@ -84,6 +84,7 @@ class SessionRecorder:
         self.rows = 0
         self.lost = 0
         self._stop = threading.Event()
+        self._drain_lock = threading.Lock()
         path.parent.mkdir(parents=True, exist_ok=True)
         if append and path.exists():
             # a session continued after a crash: its rows so far count, new ones follow
@@ -97,18 +98,23 @@ class SessionRecorder:
                                         daemon=True)
         self._thread.start()
 
-    def _drain(self) -> None:
-        rows, self.cursor, lost = self.recording.rows_since(self.cursor)
-        self.lost += int(lost)
-        if len(rows):
-            self._file.write(self.recording.format_rows(rows))
-            self._file.flush()
-            self.rows += len(rows)
+    def drain(self) -> None:
+        """Write every row recorded so far (from this thread or another: the recovery point's
+        writer calls it before it saves a point)."""
+        with self._drain_lock:
+            if self._file.closed:
+                return
+            rows, self.cursor, lost = self.recording.rows_since(self.cursor)
+            self.lost += int(lost)
+            if len(rows):
+                self._file.write(self.recording.format_rows(rows))
+                self._file.flush()
+                self.rows += len(rows)
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_s):
             try:
-                self._drain()
+                self.drain()
             except Exception:  # noqa: BLE001 - keep recording; the log says what failed
                 log.exception("session recorder: a drain failed")
 
@@ -119,9 +125,10 @@ class SessionRecorder:
         self._stop.set()
         self._thread.join(5.0)
         try:
-            self._drain()
+            self.drain()
         finally:
-            self._file.close()
+            with self._drain_lock:
+                self._file.close()
 
 
 def count_rows(path: Path) -> int:
@@ -265,7 +272,7 @@ class TherapyService:
         poll = min(POLL_S, c.settings.record_seconds / 4)
         recorder = SessionRecorder(c.recording, self.data_dir / session.recording,
                                    0, poll, append=True)       # the new runtime's rows, all
-        checkpointer = Checkpointer(c.data_dir, session.id, c)
+        checkpointer = Checkpointer(c.data_dir, session.id, c, recorder)
         self._active = _Active(session.id, session.patient_id, recorder, checkpointer)
         self._record("session", "server", f"session {session.id} of patient "
                      f"{session.patient_id} continued after a restart ({recorder.rows} rows "
@@ -625,7 +632,7 @@ class TherapyService:
                     log.exception("therapy: limits not reset after a failed session start")
                 raise CommandError(503, f"the session was not started: {_one_line(exc)}",
                                    {"storage": "unavailable"}) from None
-            checkpointer = Checkpointer(c.data_dir, session_id, c)
+            checkpointer = Checkpointer(c.data_dir, session_id, c, recorder)
             self._active = _Active(session_id, patient_id, recorder, checkpointer)
         self._record("session", client, f"session {session_id} of patient {patient_id} started",
                      request | {"session": session_id})
