@@ -270,6 +270,22 @@ class Controller:
             log.error("history: %s event not recorded: %s", event.kind, exc)
         self._notify(event)
 
+    def note(self, kind: str, *, client: str, message: str,
+             request: dict[str, Any] | None = None, tell_listeners: bool = True) -> None:
+        """Record something a client did that does not move the arm (a session started,
+        control taken in the console, ...) and tell the listeners unless told not to; a
+        history failure is logged, not raised."""
+        event = Event(kind=kind, accepted=True, client=client, message=message,
+                      request=dict(request or {}), previous=self._setpoint().model_dump())
+        try:
+            if self.history is None:
+                raise StorageError("the history is not open yet")
+            self.history.record(event)
+        except StorageError as exc:
+            log.error("history: %s event not recorded: %s", kind, exc)
+        if tell_listeners:
+            self._notify(event)
+
     def refuse(self, kind: str, *, client: str, status_code: int, message: str,
                request: dict[str, Any] | None = None) -> None:
         """Record a refusal that happened before the command path (bad auth, a malformed or

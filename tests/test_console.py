@@ -159,13 +159,16 @@ def test_display_names_and_words() -> None:
 
 
 def test_control_lock_has_one_holder() -> None:
+    """One holder at a time, handed over with the holder's consent (every case of the
+    handover: tests/test_console_handover.py)."""
     lock = ControlLock()
     ann, bob = Tab(1, "Ann", "127.0.0.1:1"), Tab(2, "Bob", "127.0.0.1:2")
     assert lock.holder is None and not lock.holds(ann)
-    assert lock.take(ann) is None and lock.holds(ann)
-    assert lock.take(bob) == ann and lock.holds(bob) and not lock.holds(ann)
-    assert not lock.release(ann) and lock.holds(bob)
-    assert lock.release(bob) and lock.holder is None
+    assert lock.ask(ann).handover.previous is None and lock.holds(ann)
+    assert lock.ask(bob).outcome == "pending" and lock.holds(ann) and not lock.holds(bob)
+    assert lock.accept(ann).previous == ann and lock.holds(bob) and not lock.holds(ann)
+    assert not lock.release(ann).held and lock.holds(bob)
+    assert lock.release(bob).held and lock.holder is None
     assert ann.client == "console Ann from 127.0.0.1:1"
 
 

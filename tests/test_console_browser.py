@@ -109,8 +109,13 @@ def command(service: ConsoleService, **body: object) -> dict:
     return response.json()
 
 
+def ask_for_control(page: playwright_sync.Page) -> None:
+    page.get_by_role("button", name=words.ASK_CONTROL_LABEL, exact=True).click()
+
+
 def take_control(page: playwright_sync.Page) -> None:
-    button = page.get_by_role("button", name=words.TAKE_CONTROL_LABEL, exact=True)
+    """Ask for control where nobody else holds it (granted at once), and see it granted."""
+    button = page.get_by_role("button", name=words.ASK_CONTROL_LABEL, exact=True)
     if button.is_visible():
         button.click()
     expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
@@ -249,8 +254,10 @@ def test_drafts_stay_in_their_tab_and_only_the_holder_changes(
     for tab in (tab_a, tab_b):
         expect(tab.get_by_text("bedside tablet (REST, 127.0.0.1)", exact=False).first
                ).to_be_visible(timeout=PAGE_TIMEOUT_MS)
-    # Bob takes control: now Ann watches
-    take_control(tab_b)
+    # Bob asks for control and Ann accepts: now Ann watches
+    ask_for_control(tab_b)
+    tab_a.get_by_role("button", name=words.ACCEPT_CONTROL_LABEL, exact=True).click()
+    expect(tab_b.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     expect(tab_a.get_by_text("Bob has control", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     expect(period_field(tab_a)).to_be_disabled()
     expect(tab_a.get_by_text("Bob (console, 127.0.0.1)", exact=False).first).to_be_visible()

@@ -16,7 +16,10 @@ The front door (`web.auth.ConsoleGate`): with a token, the page asks for it (and
 anything else, and the websocket is refused without the login cookie; a websocket from a foreign
 `Origin` is refused; browser messages are limited to `max_message_bytes`. Each tab gets its own
 controls (`web.controls.TabControls`, per-client GUI handles), so drafts stay in their tab; one tab
-at a time holds control. The scene, the charts, the status line and the event feed are shared.
+at a time holds control, handed over on request (`web.handover`: the holder accepts or declines;
+a closed or lost holder's tab does not block; an override asks to confirm and is recorded with
+both names); Stop works from every tab. The scene, the charts, the status line and the event feed
+are shared.
 
 One console thread (`icpg-console`) moves the robot from `controller.latest()` at `rate_hz`
 (default 40 Hz), redraws the end-effector trace at half that rate, refreshes the charts
@@ -43,9 +46,10 @@ import viser
 
 from web import words
 from web.auth import ConsoleGate, ReportPage, guard_viser
-from web.controls import (ControlLock, ControlsContext, MotionInfo, Tab, TabControls,
-                          paper_rehabilitation_program)
+from web.control_lock import ControlLock, Tab
+from web.controls import ControlsContext, MotionInfo, TabControls, paper_rehabilitation_program
 from web.feed import Feed, FeedItem
+from web.handover import ControlPanel, Handovers, Heartbeat
 from web.panels import LivePanels
 from web.scene import RobotScene
 from web.state_view import StateView
@@ -126,6 +130,9 @@ class Console:
         self._tabs_lock = threading.Lock()
         self.lock = ControlLock()
         self.feed = Feed()
+        self.handovers = Handovers(self.lock, self.feed, controller, self._control_panel,
+                                   self._state_dirty.set)
+        self._heartbeat: Heartbeat | None = None
         self._context: ControlsContext | None = None
         self._view: StateView | None = None
         self._therapy = therapy
@@ -209,7 +216,8 @@ class Console:
             controller=controller, motions=motions,
             aos_gamma=float(robot.gains.gamma) or 10.0,
             command_error=self._command_error_class(), program=self._program_entries(),
-            lock=self.lock, on_command=self._state_dirty.set, on_lock_change=self._on_lock_change)
+            lock=self.lock, on_command=self._state_dirty.set, handovers=self.handovers)
+        self._heartbeat = Heartbeat(server, self.lock)
         if self._therapy is not None:
             from web.therapy_panel import TherapyContext, TherapyHub
 
@@ -278,17 +286,12 @@ class Console:
             panel = self.therapy_hub.remove(client.client_id)
             if panel is not None:
                 panel.close()
-        if self.lock.release(controls.tab):
-            self.feed.add(FeedItem(ts=time.time(), who=words.who(controls.tab.client),
-                                   what="closed the tab; nobody has control", accepted=True))
-        self._state_dirty.set()
+        self.handovers.closed(controls.tab)  # its control passes to an asker, or is free
 
-    def _on_lock_change(self, tab: Tab, previous: Tab | None) -> None:
-        what = "took control" + (f" from {previous.name}" if previous and
-                                 previous.client_id != tab.client_id else "")
-        log.info("console: %s %s", tab.client, what)
-        self.feed.add(FeedItem(ts=time.time(), who=words.who(tab.client), what=what, accepted=True))
-        self._state_dirty.set()
+    def _control_panel(self, client_id: int) -> ControlPanel | None:
+        with self._tabs_lock:
+            controls = self.tabs.get(client_id)
+        return controls.control if controls is not None else None
 
     def _record_gate_refusal(self, client: str, status: int, message: str,
                              request: dict[str, Any]) -> None:
@@ -461,8 +464,11 @@ class Console:
                 if now >= next_plot:
                     next_plot = now + 1.0 / self.plot_rate_hz
                     panels.draw()
+                if self._heartbeat is not None:
+                    self._heartbeat.beat(now)
                 if self._state_dirty.is_set() or now >= next_state:
                     self._state_dirty.clear()
+                    self.handovers.tick()  # a request waiting for a lost holder is granted
                     next_state = now + 1.0 / self.state_poll_hz
                     self._refresh_state()
             except Exception:  # noqa: BLE001 - the page must keep updating after one bad tick

@@ -2,8 +2,9 @@
 
 Every tab gets its own inputs (viser per-client GUI handles), so what one tab types is a draft
 of that tab only, marked "not applied yet" until it is sent; what the inputs show otherwise is the
-service's state (`sync`). One tab at a time holds control (`ControlLock`): only it can change
-anything; every tab can press Stop (a smooth hold: stopping must never wait for a lock). Every
+service's state (`sync`). One tab at a time holds control (`web.control_lock.ControlLock`,
+handed over on request: `web.handover`): only it can change anything; every tab can press Stop
+(a smooth hold: stopping must never wait for a lock, nor for a handover). Every
 input calls one `Controller` method with `client="console <name> from <ip:port>"`; a refusal is
 shown on the tab and, through the controller's event listeners, in every tab's feed. Anything that
 would end a running or paused program asks first.
@@ -24,8 +25,16 @@ from typing import Any
 import viser
 
 from web import words
+from web.control_lock import ControlLock, Tab
+from web.handover import ControlPanel, Handovers
 from web.state_view import StateView
+from web.widgets import ModalSlot, set_if_changed
 from web.words import display_name
+
+# ControlLock, Tab, ModalSlot and set_if_changed keep their old import path (web.controls)
+__all__ = ["ControlLock", "ControlsContext", "ModalSlot", "MotionInfo", "Tab", "TabControls",
+           "ask_to_end_program", "format_period", "paper_rehabilitation_program", "parse_period",
+           "set_if_changed", "slider_bounds"]
 
 log = logging.getLogger(__name__)
 
@@ -75,51 +84,6 @@ class MotionInfo:
     path_m: float = 0.0
 
 
-@dataclass(frozen=True)
-class Tab:
-    """One connected browser tab: viser's client id, the user's name, ip:port."""
-
-    client_id: int
-    name: str
-    address: str
-
-    @property
-    def client(self) -> str:
-        """Who and from where, as the controller records it."""
-        return f"console {self.name} from {self.address}"
-
-
-class ControlLock:
-    """Which tab steers the arm: at most one at a time (thread-safe)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._holder: Tab | None = None
-
-    @property
-    def holder(self) -> Tab | None:
-        with self._lock:
-            return self._holder
-
-    def holds(self, tab: Tab) -> bool:
-        with self._lock:
-            return self._holder is not None and self._holder.client_id == tab.client_id
-
-    def take(self, tab: Tab) -> Tab | None:
-        """`tab` takes control; returns the tab that had it (or None)."""
-        with self._lock:
-            previous, self._holder = self._holder, tab
-            return previous
-
-    def release(self, tab: Tab) -> bool:
-        """`tab` gives control back (when it closes); True if it had it."""
-        with self._lock:
-            if self._holder is not None and self._holder.client_id == tab.client_id:
-                self._holder = None
-                return True
-            return False
-
-
 @dataclass
 class ControlsContext:
     """What every tab's controls share.
@@ -128,7 +92,7 @@ class ControlsContext:
     aos_gamma: the gamma "follow the shape" sets (> 0). command_error: the CommandError class.
     program: the entries "Start the rehabilitation program" sends. lock: the control lock.
     on_command: called after every command from a tab, accepted or refused (re-sync soon).
-    on_lock_change: called with (tab, previous holder) after a tab takes control.
+    handovers: asks, answers and overrides of control (`web.handover.Handovers`).
     """
 
     controller: Any
@@ -138,7 +102,7 @@ class ControlsContext:
     program: list[dict]
     lock: ControlLock
     on_command: Callable[[], None]
-    on_lock_change: Callable[[Tab, Tab | None], None]
+    handovers: Handovers
 
 
 class TabControls:
@@ -163,8 +127,7 @@ class TabControls:
         self.stop_button = gui.add_button(words.STOP_LABEL, color="red", hint=words.STOP_HINT,
                                           order=ORDER_STOP)
         with gui.add_folder("Control", order=ORDER_LOCK):
-            self.lock_text = gui.add_markdown("")
-            self.take_button = gui.add_button(words.TAKE_CONTROL_LABEL, hint=words.TAKE_CONTROL_HINT)
+            self.control = ControlPanel(client, tab, ctx.handovers)
         self.errors = gui.add_markdown("", visible=False, order=ORDER_ERRORS)
         first = ctx.motions[0]
         with gui.add_folder("Exercise", order=ORDER_CONTROLS):
@@ -195,8 +158,8 @@ class TabControls:
             self.program_text = gui.add_markdown("", visible=False)
 
         c = ctx.controller
+        # Stop never needs control: any tab stops the arm, whoever steers it
         self.stop_button.on_click(lambda e: self._run("stop", e, c.hold, needs_control=False))
-        self.take_button.on_click(self._on_take)
         self.motion.on_update(self._on_motion)
         self.period.on_update(self._on_period_typed)
         self.period_form.on_submit(self._on_period_apply)
@@ -225,9 +188,8 @@ class TabControls:
         ctx = self._ctx
         if needs_control and not ctx.lock.holds(self.tab):
             holder = ctx.lock.holder
-            message = (f"{holder.name} has control: press Take control first" if holder
-                       else "nobody has control: press Take control first")
-            self._record_refusal(action, 409, message, kwargs)
+            self._record_refusal(action, 409, words.needs_control_text(
+                holder.name if holder else None), kwargs)
             return False
         if ends_program and not confirmed and self._program_active():
             self._ask_end_program(action, lambda: self._run(
@@ -291,12 +253,6 @@ class TabControls:
 
         ask_to_end_program(self._client, action, go=go, keep=keep, mine=self._mine,
                            slot=self._modal)
-
-    def _on_take(self, event: viser.GuiEvent) -> None:
-        if not self._mine(event):
-            return
-        previous = self._ctx.lock.take(self.tab)
-        self._ctx.on_lock_change(self.tab, previous)
 
     def _on_motion(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
@@ -408,7 +364,6 @@ class TabControls:
             last, self._last = self._last, view
             force, self._force = self._force or last is None, False
             holds = self._ctx.lock.holds(self.tab)
-            holder = self._ctx.lock.holder
             info = self._motions.get(view.motion)
             if force or view.motion != last.motion:
                 shown = display_name(view.motion)
@@ -445,15 +400,7 @@ class TabControls:
                            self.apply_slider_button):
                 set_if_changed(handle, "disabled", not (holds and periodic))
             set_if_changed(self.resume_button, "disabled", not (holds and view.held))
-            set_if_changed(self.take_button, "visible", not holds)
-            if holds:
-                lock = "**You have control.** The other tabs watch."
-            elif holder is not None:
-                lock = f"**{words.escape_markdown(holder.name)}** has control; you are watching."
-            else:
-                lock = "Nobody has control; you are watching."
-            if self.lock_text.content != lock:
-                self.lock_text.content = lock
+            self.control.sync()
             self._sync_program(view, holds)
 
     def _sync_program(self, view: StateView, holds: bool) -> None:
@@ -474,28 +421,9 @@ class TabControls:
         set_if_changed(self.program_text, "visible", bool(text))
 
     def close(self) -> None:
-        """Forget a modal still open (the tab went away)."""
+        """Forget the modals still open (the tab went away)."""
         self._modal.modal = None
-
-
-class ModalSlot:
-    """The one modal window a tab shows at a time: opening one closes the one before."""
-
-    def __init__(self) -> None:
-        self.modal: Any = None
-
-    def open(self, make: Callable[[], Any]) -> Any:
-        """Close the modal shown (if any), then make, remember and return a new one."""
-        if self.modal is not None:
-            self.modal.close()
-        self.modal = make()
-        return self.modal
-
-    def close(self, modal: Any) -> None:
-        """Close `modal`; forget it if it is the one shown."""
-        modal.close()
-        if self.modal is modal:
-            self.modal = None
+        self.control.close()
 
 
 def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[[], Any],
@@ -524,14 +452,6 @@ def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[
     yes.on_click(lambda e: answer(e, True))
     no.on_click(lambda e: answer(e, False))
     return modal
-
-
-def set_if_changed(handle: Any, prop: str, value: Any) -> None:
-    """Write a handle property only when it changes (each write is a message to the tab)."""
-    if getattr(handle, prop) != value:
-        setattr(handle, prop, value)
-
-
 
 
 def _jsonable(request: dict[str, Any]) -> dict[str, Any]:

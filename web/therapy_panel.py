@@ -324,8 +324,7 @@ class TherapyPanel:
         if self._ctx.lock.holds(self.tab):
             return True
         holder = self._ctx.lock.holder
-        message = (f"{holder.name} has control: press Take control first" if holder
-                   else "nobody has control: press Take control first")
+        message = words.needs_control_text(holder.name if holder else None)
         self._refuse(handle, action, kind, 409, message, {"action": action})
         return False
 

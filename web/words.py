@@ -31,8 +31,17 @@ STOP_LABEL = "STOP"  # hidden; the floating Stop of console.js clicks it
 STOP_HINT = "Smoothly stop and hold the posture (hold). Key: Escape or Space."
 RESUME_LABEL = "Resume"
 RESUME_HINT = "Continue the motion (and a paused program) from where it stopped."
-TAKE_CONTROL_LABEL = "Take control"
-TAKE_CONTROL_HINT = "Only one tab steers the arm at a time; the others watch."
+ASK_CONTROL_LABEL = "Ask for control"
+ASK_CONTROL_HINT = ("Only one tab steers the arm at a time; the others watch. The tab in control "
+                    "is asked and answers; with nobody in control you get it at once.")
+TAKE_CONTROL_LABEL = ASK_CONTROL_LABEL  # the older name (tests/test_console_therapy_browser.py)
+FORCE_CONTROL_LABEL = "Take control without asking"
+FORCE_CONTROL_HINT = ("A supervisor's override, for when the person in control cannot answer. "
+                      "It asks you to confirm, and is recorded with both names.")
+ACCEPT_CONTROL_LABEL = "Accept"
+DECLINE_CONTROL_LABEL = "Decline"
+FORCE_CONFIRM_LABEL = "Yes, take control"
+FORCE_KEEP_LABEL = "No, keep watching"
 START_PROGRAM_LABEL = "Start the rehabilitation program"
 END_PROGRAM_LABEL = "End the program"
 CONFIRM_LABEL = "Yes, end the program"
@@ -125,6 +134,109 @@ def who(client: str) -> str:
     if text.startswith("program"):
         return "the program"
     return text
+
+
+# ------------------------------------------------------------------ control of the console
+# `holder`, `asker`: a tab's name (status lines) or `who(tab.client)` (prompts and the feed).
+def needs_control_text(holder: str | None) -> str:
+    """Why a watching tab's change is refused (the console's own 409)."""
+    return (f"{holder} has control: press {ASK_CONTROL_LABEL} first" if holder
+            else f"nobody has control: press {ASK_CONTROL_LABEL} first")
+
+
+def control_status(holds: bool, holder: str | None, waiting_for: str | None = None,
+                   other_asker: str | None = None) -> str:
+    """The line at the top of a tab's Control folder (markdown; names escaped here)."""
+    if holds:
+        asking = (f" **{escape_markdown(other_asker)}** is asking for it." if other_asker
+                  else " The other tabs watch.")
+        return "**You have control.**" + asking
+    if waiting_for is not None:
+        return (f"Waiting for **{escape_markdown(waiting_for)}** to answer your request "
+                "for control.")
+    if holder is None:
+        return "Nobody has control; you are watching."
+    asking = f" {escape_markdown(other_asker)} is asking for it." if other_asker else ""
+    return f"**{escape_markdown(holder)}** has control; you are watching.{asking}"
+
+
+def request_title(asker: str) -> str:
+    return f"{asker} asks for control"
+
+
+def request_text(asker: str) -> str:
+    """The holder's prompt (markdown)."""
+    name = escape_markdown(asker)
+    return (f"**{name}** asks for control of the arm.<br/>*{ACCEPT_CONTROL_LABEL}*: they steer "
+            f"and you watch. *{DECLINE_CONTROL_LABEL}*: you keep control. Stop works from every "
+            "tab either way.")
+
+
+def force_title(holder: str) -> str:
+    return f"Take control from {holder} without asking?"
+
+
+def force_text(holder: str) -> str:
+    """The confirmation of a supervisor's override (markdown)."""
+    return (f"**{escape_markdown(holder)}** is not asked. Use this only when they cannot answer. "
+            "The feed and the service's history record it with both names.")
+
+
+def waiting_text(holder: str) -> str:
+    return f"Your request is sent; waiting for {holder} to answer."
+
+
+def busy_text(asker: str, holder: str) -> str:
+    return (f"{asker} is already asking {holder} for control; ask again once they have an "
+            "answer.")
+
+
+def declined_text(holder: str) -> str:
+    return f"{holder} declined your request for control; they keep it."
+
+
+def withdrawn_text(asker: str) -> str:
+    return f"{asker} closed their tab; their request for control ended."
+
+
+def force_moot_text() -> str:
+    return "Control moved to someone else meanwhile; nothing was taken. Ask them instead."
+
+
+def granted_text(how: str, previous: str | None) -> str:
+    """Told to the tab that now has control (how: a `web.control_lock.How` value). Worded
+    unlike the status line, which says "You have control." on its own."""
+    return {"accepted": f"{previous} accepted your request: the controls are yours.",
+            "released": f"{previous} closed their tab: the controls are yours.",
+            "lost": f"{previous}'s tab lost its connection: the controls are yours."}.get(
+        how, "The controls are yours.")
+
+
+def taken_text(how: str, to: str) -> str:
+    """Told to the tab that had control, or whose request ended, when `to` took it."""
+    if how == "forced":
+        return f"{to} took control without asking (an override)."
+    if how == "lost":
+        return f"{to} took control: this tab did not answer for a few seconds."
+    return f"{to} took control; your request ended."
+
+
+def handover_feed(how: str, to: str, previous: str | None) -> tuple[str, str]:
+    """(who, what) of the feed line for control moving (names as `who()` gives them)."""
+    if how == "accepted" and previous:
+        return previous, f"handed control to {to}"
+    if how == "released" and previous:
+        return previous, f"closed the tab; {to}, who was asking, has control"
+    if how == "lost" and previous:
+        return to, f"took control: {previous}'s tab lost its connection"
+    if how == "forced" and previous:
+        return to, f"took control from {previous} without asking (override)"
+    return to, "took control"
+
+
+def force_history(to: str, previous: str) -> str:
+    """The history message of a supervisor's override (`client` strings, both names)."""
+    return f"control taken without asking: {to} took it from {previous}"
 
 
 # ------------------------------------------------------------------ the therapy panel

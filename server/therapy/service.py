@@ -317,11 +317,9 @@ class TherapyService:
 
     # ---------------------------------------------------------------- records and refusals
     def _record(self, kind: str, client: str, message: str, request: dict[str, Any]) -> None:
-        try:
-            self.controller.history.record(Event(kind=kind, accepted=True, client=client,
-                                                 message=message, request=request))
-        except StorageError as exc:
-            log.error("history: %s not recorded: %s", kind, exc)
+        # as before: in the history; the console's feed hears of sessions through its panel
+        self.controller.note(kind, client=client, message=message, request=request,
+                             tell_listeners=False)
 
     def _refuse(self, kind: str, client: str, exc: CommandError,
                 request: dict[str, Any] | None = None) -> CommandError:
