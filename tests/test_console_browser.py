@@ -19,7 +19,8 @@ import pytest
 import websockets
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
+from tests.console_support import (ARTIFACTS, CHROMIUM, REPO, ConsoleService,
+                                   chromium_browser,
                                    changed_fraction, count_colour, pixel_std, wait_for)
 from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIOUS_PATH_RGB
@@ -49,12 +50,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[playwright_sync.Browser]:
-    with playwright_sync.sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
-        try:
-            yield chromium
-        finally:
-            chromium.close()
+    with chromium_browser() as chromium:
+        yield chromium
 
 
 def dismiss_webgl_notice(page: playwright_sync.Page) -> None:

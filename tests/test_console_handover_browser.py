@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import pytest
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService, wait_for
+from tests.console_support import ARTIFACTS, CHROMIUM, ConsoleService, chromium_browser, wait_for
 from tests.test_console_browser import ask_for_control, blur, command, open_tab, take_control
 from web import words
 
@@ -44,12 +44,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[playwright_sync.Browser]:
-    with playwright_sync.sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
-        try:
-            yield chromium
-        finally:
-            chromium.close()
+    with chromium_browser() as chromium:
+        yield chromium
 
 
 def shows(page: playwright_sync.Page, text: str) -> None:

@@ -17,6 +17,7 @@ import httpx
 import numpy as np
 import pytest
 
+from tests.console_support import wait_for
 from tests.pg_support import PostgresCluster, require_pg_bindir
 from tests.server_support import ServerProcess, ServerThread
 
@@ -25,16 +26,6 @@ DEG = np.pi / 180
 
 def state(http: httpx.Client) -> dict:
     return http.get("/api/state").json()
-
-
-def wait_for(what, check, timeout: float = 60.0, every: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(every)
-    raise AssertionError(f"{what}: not within {timeout} s")
 
 
 def recording(http: httpx.Client, seconds: float) -> tuple[list[str], np.ndarray, list[str]]:
@@ -70,8 +61,8 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
                   "max_velocity": list(lim["max_velocity"])}
         pid = http.post("/api/patients", json={"code": "P-crash", "limits": limits}).json()["id"]
         sid = http.post("/api/sessions", json={"patient": pid}).json()["id"]
-        wait_for("the patient's limits", lambda: state(http)["station"] == "still"
-                 and not state(http)["limits_pending"])
+        wait_for(lambda: state(http)["station"] == "still" and not state(http)["limits_pending"],
+                 60, "the patient's limits")
         t_min = {m["name"]: m["t_min"] for m in http.get("/api/motions").json()}
         period = round(1.15 * t_min["vertical_circle"] + 0.05, 2)
         r = http.post(f"/api/sessions/{sid}/sets", json={
@@ -84,8 +75,9 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         before = state(http)
         runtime = http.get("/api/health").json()["runtime"]
         os.kill(runtime["pid"], signal.SIGKILL)
-        wait_for("a new runtime", lambda: http.get("/api/health").json()["runtime"]["generation"]
-                 == runtime["generation"] + 1 and state(http)["status"] != "dead", timeout=90)
+        wait_for(lambda: http.get("/api/health").json()["runtime"]["generation"]
+                 == runtime["generation"] + 1 and state(http)["status"] != "dead", 90,
+                 "a new runtime")
         after = state(http)
         assert after["station"] == "still" and after["held"]
         assert after["program"]["state"] == "paused"
@@ -99,13 +91,15 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         assert np.abs(np.subtract(s["q"], q)).max() < 2e-3 and np.abs(s["dq"]).max() < 5e-3
         assert http.post("/api/resume").status_code == 200
 
-        # 4. kill -9 of the API (its runtime follows) in the middle of set 2, and start again
-        wait_for("set 2", lambda: state(http)["program"]["next_index"] >= 4, timeout=4 * period)
+        # 4. kill -9 of the API (its runtime follows) in the middle of set 3, and start again
+        # the rest after set 2 is applied: set 3 comes next (entries: set, rest, set, rest, ...)
+        wait_for(lambda: state(http)["program"]["next_index"] >= 4, 4 * period, "set 3")
         time.sleep(0.8 * period)
         before = state(http)
+        runtime = http.get("/api/health").json()["runtime"]
         server.process.send_signal(signal.SIGKILL)
         server.process.wait(10)
-        wait_for("the runtime's exit", lambda: not Path(f"/proc/{runtime['pid']}").exists(), 10)
+        wait_for(lambda: not Path(f"/proc/{runtime['pid']}").exists(), 10, "the runtime's exit")
         server = ServerProcess("--history", str(history), "--record-seconds", "60",
                                port=server.port, unset=("ICPG_START_MOVING",)).start()
         after = state(http)
@@ -116,13 +110,13 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         session = http.get(f"/api/sessions/{sid}").json()
         assert session["state"] == "running" and session["rows"] > 0
         assert http.post("/api/resume").status_code == 200
-        wait_for("the end of the sets", lambda: state(http)["program"]["state"] == "finished",
-                 timeout=8 * period + 30)
+        wait_for(lambda: state(http)["program"]["state"] == "finished", 8 * period + 30,
+                 "the end of the sets")
         assert state(http)["station"] == "still"
         assert http.post(f"/api/sessions/{sid}/end").status_code == 200
-        report = wait_for("the report", lambda: (lambda s: s if s["state"] not in
-                          ("running", "reporting") else None)(
-                              http.get(f"/api/sessions/{sid}").json()), timeout=120)
+        report = wait_for(lambda: (lambda s: s if s["state"] not in ("running", "reporting")
+                                   else None)(http.get(f"/api/sessions/{sid}").json()),
+                          120, "the report")
         assert report["state"] == "reported", report
         reps = [e["repetitions"] for e in report["exercises"]]
         assert reps == [2, 2, 2], reps                          # every set, every repetition

@@ -160,11 +160,19 @@ class LivePanels:
     def show_status(self, view: StateView, path_m: float, console_rate_hz: float) -> None:
         """The status line (moving or STOPPED, in words) and the engineer panel (loop timing
         over the last `timing_window_s`, Lyapunov value, the console's own update rate)."""
-        if view.held:
-            held_from = words.display_name(view.motion)
-            status = ("### &#x25A0; STOPPED\n"
-                      f"The arm holds its posture. **Resume** continues {held_from} "
-                      f"at {words.period_text(view.period, path_m)}.")
+        resume = (f" **Resume** continues {words.display_name(view.motion)} at "
+                  f"{words.period_text(view.period, path_m)}." if view.resumable else "")
+        if view.station == "still":
+            status = ("**Still.** The arm holds its posture; nothing moves until you play an "
+                      "exercise." + resume)
+        elif view.station == "settling":
+            status = ("**Moving into the patient's range.** The arm holds a posture inside it; "
+                      "their limits take effect once it is there (a few seconds).")
+        elif view.station == "fault":
+            status = ("### &#x25A0; RESTARTING\nThe loop process is restarting; the arm comes "
+                      "back still, where it was.")
+        elif view.held:
+            status = "### &#x25A0; STOPPED\nThe arm holds its posture." + resume
         else:
             status = (f"**Moving:** {words.display_name(view.motion)} at "
                       f"{words.period_text(view.period, path_m)} · {words.mode_text(view.gamma)} · "

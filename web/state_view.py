@@ -27,6 +27,10 @@ class StateView:
     period: float | None
     gamma: float
     held: bool
+    #: the station's state: still | moving | stopped | settling | fault (docs/safety.md)
+    station: str = "moving"
+    #: whether Resume has something to continue (a stop, or a restart that interrupted it)
+    resumable: bool = False
     converged: bool | None = None
     lyapunov: float | None = None
     converged_threshold: float | None = None
@@ -47,6 +51,8 @@ class StateView:
             period=None if period is None else float(period),
             gamma=float(state["gamma"]),
             held=held,
+            station=str(state.get("station") or ("stopped" if held else "moving")),
+            resumable=held and state.get("resume_motion") is not None,
             converged=state.get("converged"),
             lyapunov=state.get("lyapunov"),
             converged_threshold=state.get("converged_threshold"),
