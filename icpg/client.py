@@ -49,6 +49,8 @@ class ReferenceFrame:
     (s). motion, period: the desired motion and its period (s; None for a posture). q, dq, ddq:
     reference position (rad), velocity (rad/s), acceleration (rad/s^2). ee: end-effector
     position, (3,) m. mq, mdq: measured (simulated) position (rad) and velocity (rad/s).
+    status: "ok" | "held" | "fault" | "stale" | "dead". station: what the station is doing:
+    "still" | "moving" | "stopped" | "settling" | "fault" (the service's docs/safety.md).
     """
 
     seq: int
@@ -63,6 +65,8 @@ class ReferenceFrame:
     ee: np.ndarray
     mq: np.ndarray
     mdq: np.ndarray
+    status: str = "ok"
+    station: str = "moving"
 
     @classmethod
     def from_json(cls, text: str | bytes, previous_seq: int | None = None) -> "ReferenceFrame":
@@ -71,7 +75,9 @@ class ReferenceFrame:
         arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("q", "dq", "ddq", "ee", "mq", "mdq")}
         return cls(seq=seq, gap=0 if previous_seq is None else seq - previous_seq,
                    t=float(data["t"]), phase=float(data["phase"]), motion=str(data["motion"]),
-                   period=None if data["period"] is None else float(data["period"]), **arrays)
+                   period=None if data["period"] is None else float(data["period"]),
+                   status=str(data.get("status", "ok")), station=str(data.get("station", "moving")),
+                   **arrays)
 
 
 class ICPGClient:

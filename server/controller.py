@@ -118,7 +118,8 @@ class Controller:
             seq=0, t=0.0, phase=0.0, motion=start_name, period=start_period, q=q0.copy(),
             dq=np.zeros_like(q0), ddq=np.zeros_like(q0),
             ee=np.asarray(self.robot.forward_kinematics(q0), dtype=np.float64), mq=q0.copy(),
-            mdq=np.zeros_like(q0), status="stale")
+            mdq=np.zeros_like(q0), status="stale",
+            station="still" if start_setpoint.held else "moving")
         # opened by `launch()` while the runtime process boots (schema upgrades take seconds)
         self.history: History | None = history
         self._supervisor: RuntimeSupervisor | None = None
@@ -1040,8 +1041,13 @@ class Controller:
             self._last_fault = {"message": event.message, "t": event.t, "wall": time.time(),
                                 "count": int(event.request.get("count", 0))}
             log.error("loop fault: %s", event.message)
-        previous = self._runtime_setpoint(event.previous)
-        new = self._runtime_setpoint(event.new)
+        # the station each runtime event comes from (docs/safety.md: settled, a program's step
+        # or end); a fault may come from any
+        was = {"limits": "settling", "program_step": "moving",
+               "program_end": "moving"}.get(event.kind)
+        previous = self._runtime_setpoint(event.previous, was)
+        # the station the event led to (its frame is published before the event is sent)
+        new = self._runtime_setpoint(event.new, self.station().value)
         b = previous.model_dump() if previous else {}
         a = new.model_dump() if new else {}
         client = "program" if event.kind.startswith("program") else "runtime"
@@ -1108,4 +1114,4 @@ class Controller:
         return InitialState(position=tuple(frame.q.tolist()), velocity=tuple(frame.dq.tolist()),
                             setpoint=RuntimeSetpoint(HOLD_ID, None, gamma, held=True),
                             resume=resume, recovered=True, program=program,
-                            seq=frame.seq + 1, t=frame.t, phase=frame.phase)
+                            seq=frame.seq + 1, t=frame.t + self.dt, phase=frame.phase + self.dt)

@@ -25,6 +25,8 @@ class Frame:
         fault) | "stale" (no new frame for STALE_AFTER_S) | "dead" (the runtime process died;
         this is the last frame it published).
     lyapunov: the oscillator's Lyapunov value (0 on the cycle).
+    station: the station's state: still | moving | stopped | settling | fault (the runtime is
+        down); see docs/safety.md.
     """
 
     seq: int
@@ -40,12 +42,14 @@ class Frame:
     mdq: np.ndarray
     status: str = "ok"
     lyapunov: float = 0.0
+    station: str = "still"
 
     def as_dict(self) -> dict:
         return {"seq": self.seq, "t": self.t, "phase": self.phase, "motion": self.motion,
                 "period": self.period, "q": self.q.tolist(), "dq": self.dq.tolist(),
                 "ddq": self.ddq.tolist(), "ee": self.ee.tolist(), "mq": self.mq.tolist(),
-                "mdq": self.mdq.tolist(), "status": self.status, "lyapunov": self.lyapunov}
+                "mdq": self.mdq.tolist(), "status": self.status, "lyapunov": self.lyapunov,
+                "station": self.station}
 
     def to_json(self) -> str:
         return json.dumps(self.as_dict(), separators=(",", ":"), allow_nan=False)

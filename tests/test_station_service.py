@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import signal
 import subprocess
@@ -16,6 +17,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from websockets.sync.client import connect
 
 from tests.console_support import wait_for
 from tests.pg_support import PostgresCluster, require_pg_bindir
@@ -53,6 +55,9 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         q = rows[:, [i for i, h in enumerate(header) if h.startswith("q_")]]
         assert len(rows) >= 400 and set(motions) == {"hold"}
         assert np.ptp(q, axis=0).max() == 0.0, "the arm moved by itself at power-up"
+        with connect(f"{server.ws_url}/ws/reference?rate=100") as ws:   # the stream says so
+            frames = [json.loads(ws.recv(timeout=5.0)) for _ in range(20)]
+        assert {(f["station"], f["status"]) for f in frames} == {("still", "held")}
 
         # 2. a session with 3 sets of 2 repetitions, 1 s rests
         lim = http.get("/api/robot").json()["limits"]
@@ -63,6 +68,14 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         sid = http.post("/api/sessions", json={"patient": pid}).json()["id"]
         wait_for(lambda: state(http)["station"] == "still" and not state(http)["limits_pending"],
                  60, "the patient's limits")
+        # every transition is in the history: the command's row and the runtime's own
+        command = http.get("/api/history", params={"kind": "limits"}).json()["items"][-1]
+        assert command["client"] != "runtime" and command["previous"]["station"] == "still"
+        assert command["new"]["station"] in ("settling", "still")    # inside already: at once
+        settled = wait_for(lambda: [r for r in http.get("/api/history", params={
+            "kind": "limits"}).json()["items"] if r["client"] == "runtime"], 10, "settled row")
+        assert (settled[0]["previous"]["station"], settled[0]["new"]["station"]) == \
+            ("settling", "still")
         t_min = {m["name"]: m["t_min"] for m in http.get("/api/motions").json()}
         period = round(1.15 * t_min["vertical_circle"] + 0.05, 2)
         r = http.post(f"/api/sessions/{sid}/sets", json={

@@ -367,8 +367,10 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
         moving = (step >= 0) & (step < per / 2)          # a resume re-anchors the phase: not travel
         travelled = float(np.sum(step[moving] / per[moving]))
         assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
-        # whole cycles, the last counted when it ends within one 10 ms sample of the recording
-        assert ex["repetitions"] == math.floor(travelled + 1.01 * 0.01 / float(per[-1]) + 1e-9), (name, ex)
+        # whole cycles, the last counted when it ends within one 10 ms sample of the recording,
+        # plus one sample for each step where the phase re-anchored (what moved inside it is lost)
+        slack = 1.01 + int(np.sum(~moving))
+        assert ex["repetitions"] == math.floor(travelled + slack * 0.01 / float(per[-1]) + 1e-9), (name, ex)
         assert ex["repetitions"] >= 1
         # and the phase ran at rate 1: repetitions = elapsed time / period, within one
         assert abs(ex["cycles"] - (t[-1] - t[0]) / float(np.median(per))) < 1.0

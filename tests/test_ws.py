@@ -18,7 +18,7 @@ from websockets.sync.client import connect
 from tests.server_support import ServerThread
 
 FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq", "status",
-          "lyapunov"}
+          "lyapunov", "station"}
 
 
 @pytest.fixture(scope="module")

@@ -112,7 +112,8 @@ class FrameReader:
                           period=None if math.isnan(period) else period,
                           q=row[L.q].copy(), dq=row[L.dq].copy(), ddq=row[L.ddq].copy(),
                           ee=row[L.ee].copy(), mq=row[L.mq].copy(), mdq=row[L.mdq].copy(),
-                          status=status, lyapunov=float(row[L.LYAPUNOV]))
+                          status=status, lyapunov=float(row[L.LYAPUNOV]),
+                          station=STATES[int(row[L.STATION])].value)
             resume_period = float(row[L.RESUME_PERIOD])
             snapshot = Snapshot(
                 frame=frame, gamma=float(row[L.GAMMA]), flags=flags,
@@ -162,8 +163,10 @@ class FrameReader:
 
 
 def with_status(frame: Frame, status: str) -> Frame:
-    """`frame` reported with another status (stale, dead)."""
-    return frame if frame.status == status else replace(frame, status=status)
+    """`frame` reported with another status (stale, dead: then the station is `fault`)."""
+    if frame.status == status:
+        return frame
+    return replace(frame, status=status, station="fault" if status == "dead" else frame.station)
 
 
 class SharedRecording:

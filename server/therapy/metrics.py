@@ -99,16 +99,26 @@ def repetitions(phase, period, interruptions: int = 0) -> int:
     """Whole repetitions completed: floor of the phase travelled / period (see `cycles`), a
     repetition that ends within one sample of the last sample counted as complete (a set of N
     repetitions ends at the loop period its N-th cycle completes, up to one recording interval
-    after the last sample of the set; `interruptions`: stops or restarts inside the set, each of
-    which may drop up to one more sample)."""
+    after the last sample of the set).
+
+    The loop counts a set's cycles at every loop period; the samples miss what moved inside
+    one sample interval where the phase re-anchored (a switch, a resume: that step counts
+    nothing), and a stop or a restart inside the set (`interruptions`) may drop a sample: each
+    allows one more sample of slack."""
+    phase = np.asarray(phase, dtype=np.float64).ravel()
     c = cycles(phase, period)
     if c.size == 0:
         return 0
     steps = np.diff(c)
     steps = steps[steps > 0]
     last_step = float(np.median(steps)) if steps.size else 0.0
-    # a stop or a restart inside the set may drop up to one more sample of movement each
-    return int(math.floor(c[-1] + (1.01 + interruptions) * last_step + 1e-9))
+    T = np.broadcast_to(np.asarray(period, dtype=np.float64), phase.shape)[1:]
+    dphi = np.diff(phase)
+    with np.errstate(invalid="ignore"):
+        reanchored = int(np.sum(np.isfinite(dphi) & np.isfinite(T) & (T > 0)
+                                & ((dphi < 0) | (dphi >= 0.5 * T))))
+    slack = 1.01 + interruptions + reanchored
+    return int(math.floor(c[-1] + slack * last_step + 1e-9))
 
 
 def sparc_per_repetition(speed, fs: float, cycle_count, *, min_samples: int = 8) -> np.ndarray:
