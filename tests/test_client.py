@@ -106,7 +106,9 @@ def test_stream_reconnects_after_a_server_restart(tmp_path):
     first.stop()
     count_before = len(frames)
     assert count_before > 10
-    second = ServerThread(port=port, history_path=tmp_path / "h.sqlite3").start()
+    # the second server plays another motion, so its frames are told from the first's
+    second = ServerThread(port=port, history_path=tmp_path / "h.sqlite3",
+                          start_moving="vertical_circle").start()
     try:
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline and len(frames) < count_before + 10:
@@ -117,4 +119,5 @@ def test_stream_reconnects_after_a_server_restart(tmp_path):
         second.stop()
     assert len(frames) >= count_before + 10
     after = frames[count_before:]
-    assert after[0].gap < 0 or after[0].seq < frames[count_before - 1].seq   # a new server: seq restarted
+    assert {f.motion for f in frames[:count_before]} == {"horizontal_circle"}
+    assert {f.motion for f in after} == {"vertical_circle"}       # every one from the new server
