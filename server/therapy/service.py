@@ -56,17 +56,6 @@ RUNNING, REPORTING, REPORTED, FAILED = "running", "reporting", "reported", "fail
 _FIGURE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}\.png$")
 
 
-def data_folder(history: Any) -> Path:
-    """`therapy/` beside the SQLite history file, or in the user's data folder (platformdirs)
-    when the history is a database server."""
-    path = getattr(history, "sqlite_path", None)
-    if path is not None:
-        return Path(path).parent / "therapy"
-    import platformdirs
-
-    return Path(platformdirs.user_data_path("icpg", appauthor=False)) / "therapy"
-
-
 # ==================================================================== the recorder
 class SessionRecorder:
     """Drains `recording` (a `server.runtime.reader.SharedRecording`) from `cursor` into the
@@ -921,5 +910,5 @@ def install(app: Any, controller: Any) -> TherapyService:
     return service
 
 
-__all__ = ["SessionRecorder", "TherapyService", "check_limits", "data_folder", "install"]
+__all__ = ["SessionRecorder", "TherapyService", "check_limits", "install"]
 
