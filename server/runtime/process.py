@@ -497,8 +497,7 @@ class Runtime:
         if station in (State.STILL, State.STOPPED):
             return f"already {station.value}"
         if posture is None:
-            posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
-            self._cpg.prepare(posture, self.limits, None)
+            posture = self.hold_posture()
         self.osc.set_motion(posture, None, phase_on_switch="keep",
                             blend=self.settings.switch_blend_s)
         previous = self.setpoint
@@ -661,6 +660,13 @@ class Runtime:
                                     t=self._frame_t, message=message,
                                          request={"count": int(header[Header.FAULTS])}))
 
+    def hold_posture(self) -> Any:
+        """The current output as a constant posture (`cpg.ConstantMotion`), checked against the
+        bounds in force: what every stop and hold switches to."""
+        posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
+        self._cpg.prepare(posture, self.limits, None)
+        return posture
+
     def _hold_after_fault(self) -> None:
         """fault -> recovered: hold the last valid output, drop what was playing."""
         try:
@@ -668,8 +674,7 @@ class Runtime:
             if program is not None and program.state in ("running", "paused"):
                 program.state = "cancelled"
             self._pending_limits = None
-            posture = self._cpg.ConstantMotion(self.y.copy(), name="hold")
-            self.osc.set_motion(posture, None, phase_on_switch="keep", blend=0.0)
+            self.osc.set_motion(self.hold_posture(), None, phase_on_switch="keep", blend=0.0)
         except Exception:  # noqa: BLE001 - the output stays the last valid one regardless
             log.exception("runtime: the hold after a fault failed")
         self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=self.setpoint.gamma,
@@ -695,9 +700,7 @@ class Runtime:
             return _Ready(command, command.motion.build())
         elif isinstance(command, Hold):
             # the newest output, at most one loop period old, as the posture to hold
-            posture = cpg.ConstantMotion(self.y.copy(), name="hold")
-            cpg.prepare(posture, self.limits, None)
-            return _Ready(command, posture)
+            return _Ready(command, self.hold_posture())
         return _Ready(command)
 
 
