@@ -25,8 +25,8 @@ from server.storage import export as export_mod
 from server.storage import migrate
 from server.storage.lock import FileLock, LockedError
 from server.storage.models import EventRow
-from server.storage.store import (StorageError, database_target, options_from_settings,
-                                  server_engine, sqlite_engine, where_of)
+from server.storage.database import (StorageError, database_target, options_from_settings,
+                                     server_engine, sqlite_engine, where_of)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -147,7 +147,7 @@ def _run(args: argparse.Namespace, engine: Engine, path: Path | None, where: str
     if args.action == "backup":
         if path is None:
             print("icpg db backup: only for a SQLite file; for PostgreSQL use pg_dump "
-                  "(see the README's Storage section)", file=sys.stderr)
+                  "(see docs/storage.md)", file=sys.stderr)
             return 2
         target = Path(args.output)
         if target.exists():

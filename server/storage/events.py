@@ -26,7 +26,12 @@ import math
 import re
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, TypedDict
+
+from pydantic import JsonValue
+
+if TYPE_CHECKING:
+    from sqlalchemy.engine import RowMapping
 
 MAX_KIND_CHARS = 64
 MAX_CLIENT_CHARS = 256
@@ -57,17 +62,17 @@ class Event:
     client: str
     message: str = ""
     status_code: int = 200
-    request: Any = field(default_factory=dict)
+    request: object = field(default_factory=dict)      # any value: cleaned into JSON when stored
     changed: list[str] = field(default_factory=list)
-    previous: dict[str, Any] = field(default_factory=dict)
-    new: dict[str, Any] = field(default_factory=dict)
+    previous: dict[str, object] = field(default_factory=dict)
+    new: dict[str, object] = field(default_factory=dict)
     ts: float = field(default_factory=time.time)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
 
 
-def clean_text(value: Any, limit: int | None = None) -> str:
+def clean_text(value: object, limit: int | None = None) -> str:
     """`value` as a string without lone surrogates or NUL (each becomes U+FFFD), cut to `limit`
     characters (an ellipsis marks a cut)."""
     text = value if isinstance(value, str) else str(value)
@@ -80,7 +85,7 @@ def clean_text(value: Any, limit: int | None = None) -> str:
     return text
 
 
-def clean_value(value: Any, depth: int = 0) -> Any:
+def clean_value(value: object, depth: int = 0) -> JsonValue:
     """A JSON-safe copy of `value`: strings cleaned, dict keys made strings, tuples/sets made
     lists, non-finite floats made strings ("nan", "inf"), anything else `str()`-ed, nesting
     below MAX_DEPTH levels replaced by "..."."""
@@ -101,7 +106,7 @@ def clean_value(value: Any, depth: int = 0) -> Any:
     return clean_text(value)
 
 
-def dump_json(value: Any, *, shape: type = object, limit: int = MAX_JSON_CHARS) -> str:
+def dump_json(value: object, *, shape: type = object, limit: int = MAX_JSON_CHARS) -> str:
     """Serialise `value` cleaned, at most `limit` characters, keeping its JSON type for
     `shape` list or dict (see the module docstring for the markers)."""
     cleaned = clean_value(value)
@@ -113,7 +118,7 @@ def dump_json(value: Any, *, shape: type = object, limit: int = MAX_JSON_CHARS) 
     if len(text) <= limit:
         return text
     if isinstance(cleaned, list):
-        kept: list[Any] = []
+        kept: list[JsonValue] = []
         size = 2
         for item in cleaned:
             piece = json.dumps(clean_text(item if isinstance(item, str) else
@@ -129,7 +134,7 @@ def dump_json(value: Any, *, shape: type = object, limit: int = MAX_JSON_CHARS) 
     return json.dumps(marker, ensure_ascii=False, separators=(",", ":"))
 
 
-def load_json(text: str | None, *, shape: type = object) -> Any:
+def load_json(text: str | None, *, shape: type = object) -> JsonValue:
     """Parse a stored JSON column back, cleaned; a value that does not parse (or has the wrong
     type for `shape`) comes back as {"unreadable": "<its first 200 characters>"} (or [])."""
     try:
@@ -143,3 +148,45 @@ def load_json(text: str | None, *, shape: type = object) -> Any:
     if shape is dict and not isinstance(value, dict):
         return {} if value is None else {"value": value}
     return value
+
+
+class HistoryItem(TypedDict):
+    """One stored event as `History.page` and `History.between` give it (see `Event`)."""
+
+    id: int
+    ts: float
+    station: str
+    kind: str
+    accepted: bool
+    status_code: int
+    client: str
+    message: str
+    request: JsonValue
+    changed: list[str]
+    previous: dict[str, JsonValue]
+    new: dict[str, JsonValue]
+    seq: int | None
+    t: float | None
+
+
+class HistoryPage(TypedDict):
+    """What `History.page` gives: the matching rows' count and one page of them, newest first."""
+
+    total: int
+    offset: int
+    limit: int
+    items: list[HistoryItem]
+
+
+def row_item(row: RowMapping) -> HistoryItem:
+    """One stored row of `events` as a page item (every string cleaned, JSON parsed, as above)."""
+    return {"id": int(row["id"]), "ts": float(row["ts"]), "station": clean_text(row["station"]),
+            "kind": clean_text(row["kind"]), "accepted": bool(row["accepted"]),
+            "status_code": int(row["status_code"]), "client": clean_text(row["client"]),
+            "message": clean_text(row["message"]), "request": load_json(row["request"]),
+            "changed": [c if isinstance(c, str) else str(c)
+                        for c in load_json(row["changed"], shape=list)],
+            "previous": load_json(row["previous"], shape=dict),
+            "new": load_json(row["new"], shape=dict),
+            "seq": None if row["seq"] is None else int(row["seq"]),
+            "t": None if row["t"] is None else float(row["t"])}

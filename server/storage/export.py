@@ -17,9 +17,9 @@ import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
-from sqlalchemy import Connection, Engine, MetaData, insert, select
+from sqlalchemy import Connection, Engine, MetaData, Table, insert, select
 
 from server.storage import migrate
 from server.storage.models import Base
@@ -30,7 +30,7 @@ def _tables(conn: Connection) -> MetaData:
     return meta
 
 
-def _rows(conn: Connection, table: Any) -> Iterator[dict[str, Any]]:
+def _rows(conn: Connection, table: Table) -> Iterator[dict[str, object]]:
     order = list(table.primary_key.columns) or list(table.columns)
     result = conn.execution_options(stream_results=True, yield_per=1000).execute(
         select(table).order_by(*order))
@@ -92,13 +92,13 @@ def import_json(engine: Engine, source: IO[str], *, batch: int = 1000) -> dict[s
     tables = data.get("tables") or {}
     ordered = Base.metadata.sorted_tables
     referenced = {fk.column.table.name for table in ordered for fk in table.foreign_keys}
-    new_ids: dict[str, dict[Any, Any]] = {name: {} for name in referenced}
+    new_ids: dict[str, dict[object, object]] = {name: {} for name in referenced}
     counts: dict[str, int] = {}
     with engine.begin() as conn:
         for table in ordered:
             columns = {c.name for c in table.columns} - {"id"}
             refs = {fk.parent.name: fk.column.table.name for fk in table.foreign_keys}
-            pending: list[tuple[Any, dict[str, Any]]] = []
+            pending: list[tuple[object, dict[str, object]]] = []
             for row in tables.get(table.name, []):
                 values = {k: v for k, v in row.items() if k in columns}
                 for column, target in refs.items():

@@ -10,6 +10,12 @@ from sqlalchemy import Boolean, Float, ForeignKey, Index, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
+#: one column value as SQLAlchemy takes it in an insert or update
+ColumnValue = str | int | float | bool | None
+#: column name -> value: what one row's insert or update sets
+RowValues = dict[str, ColumnValue]
+
+
 class Base(DeclarativeBase):
     """Declarative base of every icpg table."""
 

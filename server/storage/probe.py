@@ -34,9 +34,9 @@ import threading
 import time
 import zlib
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
-from sqlalchemy import delete, insert
+from sqlalchemy import Connection, delete, insert
 from sqlalchemy.exc import DBAPIError, OperationalError
 
 from server.storage.models import EventRow
@@ -58,7 +58,7 @@ def probe_id(station: str) -> int:
     return -1 - zlib.crc32(station.encode("utf-8", "replace")) % (1 << 30)
 
 
-def write_probe_row(conn: Any, station: str) -> None:
+def write_probe_row(conn: Connection, station: str) -> None:
     """Insert this station's probe row into `events` and delete it again, on `conn` inside a
     transaction: the same table and indexes `record` writes, and nothing left behind."""
     row_id = probe_id(station)

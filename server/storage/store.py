@@ -9,8 +9,8 @@ returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and
   ICPG_STORAGE_TIMEOUT_S; a dead connection is dropped and the next call reconnects.
 
 `mark_applied` / `mark_refused` (best-effort updates of a row already written) return at once:
-a background thread writes them, so a locked database never delays an acknowledgement; `page`
-waits up to 1 s for the marks queued before it.
+a background thread writes them (`server.storage.marks`), so a locked database never delays an
+acknowledgement; `page` waits up to 1 s for the marks queued before it.
 
 `status()` is (writable, reason) from real writes: every `record` and a probe that writes and
 undoes a row (SQLite: and allocates room beside the file, since a full disk can still take
@@ -24,7 +24,8 @@ at `close()`). A flood therefore adds at most 6 rows a minute per (kind, status 
 
 Retention (ICPG_HISTORY_RETENTION_DAYS, default 365; ICPG_HISTORY_RETENTION_ROWS, default 0 = no
 row limit) deletes this station's oldest rows at start and then hourly, in batches, from a
-background thread; other stations' rows in a shared database are theirs to prune.
+background thread (`server.storage.retention`); other stations' rows in a shared database are
+theirs to prune.
 """
 
 from __future__ import annotations
@@ -33,23 +34,24 @@ import errno
 import logging
 import math
 import os
-import queue
-import socket
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from sqlalchemy import Engine, create_engine, delete, event, func, insert, select, update
-from sqlalchemy.engine import URL, make_url
+from sqlalchemy import Engine, func, insert, select
+from sqlalchemy.engine import URL
 from sqlalchemy.exc import SQLAlchemyError
 
-from server.storage import migrate, probe
-from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event,
-                                   clean_text, dump_json, load_json)
+from server.storage import migrate, probe, retention
+from server.storage.database import (StorageError, StoreOptions, database_target, options_from_settings,
+                                     parse_url, server_engine, short_error, sqlite_engine, where_of)
+from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event, HistoryItem,
+                                   HistoryPage, clean_text, dump_json, row_item)
 from server.storage.lock import FileLock, LockedError
-from server.storage.models import EventRow, RefusalWindow
+from server.storage.marks import Mark, MarkWriter
+from server.storage.models import EventRow, RefusalWindow, RowValues
 
 log = logging.getLogger(__name__)
 #: how reasons name a database server by its SQLAlchemy dialect
@@ -57,29 +59,6 @@ _SERVERS = {"postgresql": "PostgreSQL", "mysql": "MySQL", "mssql": "SQL Server"}
 
 REFUSAL_WINDOW_S = 60.0
 REFUSAL_SAMPLES = 5
-RETENTION_INTERVAL_S = 3600.0
-RETENTION_BATCH = 5000
-#: tries of a batch of best-effort marks (1 s apart) before it is given up with a warning
-MARK_ATTEMPTS = 3
-
-
-class StorageError(Exception):
-    """The history cannot be opened or written. The message is one line naming the database
-    (file path or URL without password) and the reason."""
-
-
-def default_sqlite_path() -> Path:
-    """The SQLite file used when neither ICPG_DATABASE_URL nor ICPG_HISTORY_PATH is set:
-    `history.sqlite3` in the user's data folder (platformdirs; on Linux $XDG_DATA_HOME/icpg,
-    by default ~/.local/share/icpg)."""
-    import platformdirs
-
-    return Path(platformdirs.user_data_path("icpg", appauthor=False)) / "history.sqlite3"
-
-
-def default_station() -> str:
-    """This machine's host name (the station name when ICPG_STATION is not set)."""
-    return socket.gethostname() or "station"
 
 
 @dataclass
@@ -88,32 +67,6 @@ class _Window:
     count: int = 0
     sampled: int = 0
     may_sample: bool = True       # False for a window whose first part was already stored
-
-
-@dataclass(frozen=True)
-class _Mark:
-    """A queued best-effort update of one event row (`what`: applied or refused)."""
-
-    row_id: int
-    values: dict[str, Any]
-    what: str
-
-
-@dataclass(frozen=True)
-class StoreOptions:
-    """How a store behaves: station name, bounded waits (s), retention (days, rows; 0 = off)."""
-
-    station: str
-    timeout_s: float = 5.0
-    retention_days: float = 365.0
-    retention_rows: int = 0
-
-
-def _short(exc: BaseException) -> str:
-    """One line for an exception from the driver (without SQLAlchemy's SQL and links)."""
-    orig = getattr(exc, "orig", None) or exc
-    text = " ".join(str(orig).split())
-    return text[:300] or type(orig).__name__
 
 
 class History:
@@ -138,20 +91,15 @@ class History:
         self._closed = threading.Event()
         self._wake = threading.Event()
         self._last_prune = -math.inf
-        self._marks: queue.SimpleQueue[_Mark | None] = queue.SimpleQueue()
-        self._marks_cond = threading.Condition()
-        self._marks_queued = 0
-        self._marks_done = 0
+        self._marks = MarkWriter(engine, self._closed)
         self._health.start()
         self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
         self._thread.start()
-        self._marker = threading.Thread(target=self._write_marks, name="icpg-storage-marks",
-                                        daemon=True)
-        self._marker.start()
+        self._marks.start()
 
     # ================================================================ opening
     @classmethod
-    def from_settings(cls, settings: Any) -> "History":
+    def from_settings(cls, settings: object) -> "History":
         """Open the database the settings name (ICPG_DATABASE_URL, else the SQLite file
         ICPG_HISTORY_PATH, else `default_sqlite_path()`), upgrade its schema (a SQLite file is
         backed up first) and, for SQLite, take the one-server-per-file lock.
@@ -195,7 +143,7 @@ class History:
             except Exception as exc:  # noqa: BLE001 - one line naming the file
                 engine.dispose()
                 raise StorageError(f"cannot open or upgrade the history file {path}: "
-                                   f"{_short(exc)}") from None
+                                   f"{short_error(exc)}") from None
             if result.before is None:
                 log.info("history %s created (schema %s)", path, result.after)
             elif result.changed:
@@ -216,12 +164,12 @@ class History:
         try:
             engine = server_engine(parsed, options)
         except Exception as exc:  # noqa: BLE001 - missing driver, bad option
-            raise StorageError(f"cannot use the database {where}: {_short(exc)}") from None
+            raise StorageError(f"cannot use the database {where}: {short_error(exc)}") from None
         try:
             result = migrate.upgrade(engine, station=options.station)
         except Exception as exc:  # noqa: BLE001 - one line naming the database
             engine.dispose()
-            raise StorageError(f"cannot open or upgrade the database {where}: {_short(exc)}") from None
+            raise StorageError(f"cannot open or upgrade the database {where}: {short_error(exc)}") from None
         if result.changed:
             log.info("database %s upgraded %s -> %s", where, result.before, result.after)
         return cls(engine, where=where, options=options)
@@ -243,71 +191,28 @@ class History:
         return int(row_id)
 
     def mark_applied(self, row_id: int, seq: int, t: float, *, message: str | None = None,
-                     new: dict[str, Any] | None = None, changed: list[str] | None = None) -> None:
+                     new: Mapping[str, object] | None = None, changed: list[str] | None = None) -> None:
         """Best effort: note the loop tick `seq` and loop time `t` (s) at which the command of
         row `row_id` took effect, and optionally the runtime's own message, the setpoint after
         it and the fields that changed. Returns at once (a background thread writes it, so a
         locked database never delays an acknowledgement); never raises."""
-        values: dict[str, Any] = {"seq": int(seq), "t": float(t) if math.isfinite(t) else None}
+        values: RowValues = {"seq": int(seq), "t": float(t) if math.isfinite(t) else None}
         if message is not None:
             values["message"] = clean_text(message, MAX_MESSAGE_CHARS)
         if new is not None:
             values["new"] = dump_json(new, shape=dict)
         if changed is not None:
             values["changed"] = dump_json([str(c) for c in changed], shape=list)
-        self._enqueue_mark(_Mark(int(row_id), values, "applied"))
+        self._marks.put(Mark(int(row_id), values, "applied"))
 
     def mark_refused(self, row_id: int, status_code: int, message: str) -> None:
         """Best effort: turn row `row_id` (recorded as accepted before the command was sent)
         into a refusal with `status_code` and `message`, when the command was refused after its
         row was written (the runtime said no, or did not answer). Returns at once, like
         `mark_applied`; never raises."""
-        self._enqueue_mark(_Mark(int(row_id), {
+        self._marks.put(Mark(int(row_id), {
             "accepted": False, "status_code": int(status_code),
             "message": clean_text(message, MAX_MESSAGE_CHARS)}, "refused"))
-
-    def _enqueue_mark(self, mark: "_Mark") -> None:
-        if self._closed.is_set():
-            log.warning("history closed: row %d not marked %s", mark.row_id, mark.what)
-            return
-        with self._marks_cond:
-            self._marks_queued += 1
-        self._marks.put(mark)
-
-    def _write_marks(self) -> None:
-        """Background: apply queued marks, in batches of what is waiting, until close()."""
-        stop = False
-        while not stop:
-            batch = [self._marks.get()]
-            while True:
-                try:
-                    batch.append(self._marks.get_nowait())
-                except queue.Empty:
-                    break
-            marks = [m for m in batch if m is not None]
-            stop = len(marks) != len(batch)
-            for attempt in range(MARK_ATTEMPTS if marks else 0):
-                try:
-                    with self._engine.begin() as conn:
-                        for mark in marks:
-                            conn.execute(update(EventRow).where(EventRow.id == mark.row_id)
-                                         .values(**mark.values))
-                    break
-                except Exception as exc:  # noqa: BLE001 - best effort, a few tries
-                    if attempt + 1 < MARK_ATTEMPTS and not self._closed.wait(1.0):
-                        continue
-                    log.warning("history: %d row(s) not marked %s: %s", len(marks),
-                                "/".join(sorted({m.what for m in marks})), _short(exc))
-                    break
-            with self._marks_cond:
-                self._marks_done += len(marks)
-                self._marks_cond.notify_all()
-
-    def _wait_marks(self, timeout: float) -> None:
-        """Wait (at most `timeout` s) until every mark queued so far is written or given up."""
-        with self._marks_cond:
-            target = self._marks_queued
-            self._marks_cond.wait_for(lambda: self._marks_done >= target, timeout)
 
     def record_refusal(self, event: Event) -> None:
         """Count an unauthenticated refusal; store it as an event only when it is among the
@@ -355,17 +260,17 @@ class History:
             with self._engine.begin() as conn:
                 conn.execute(insert(RefusalWindow), rows)
         except (SQLAlchemyError, OSError) as exc:
-            log.warning("history: %d refusal count(s) not stored: %s", len(rows), _short(exc))
+            log.warning("history: %d refusal count(s) not stored: %s", len(rows), short_error(exc))
 
     # ================================================================ reading
     def page(self, *, limit: int = 50, offset: int = 0, kind: str | None = None,
-             accepted: bool | None = None, all_stations: bool = False) -> dict[str, Any]:
+             accepted: bool | None = None, all_stations: bool = False) -> HistoryPage:
         """This station's events (every station's with `all_stations`), newest first:
         {"total", "offset", "limit", "items": [{id, ts, station, kind, accepted, status_code,
         client, message, request, changed, previous, new, seq, t}, ...]}; marks queued before
         the call are waited for (at most 1 s). Raises StorageError when the database cannot be
         read."""
-        self._wait_marks(1.0)
+        self._marks.wait(1.0)
         where = []
         if not all_stations:
             where.append(EventRow.station == self.station)
@@ -379,15 +284,15 @@ class History:
                 rows = conn.execute(select(EventRow.__table__).where(*where)
                                     .order_by(EventRow.id.desc()).limit(limit).offset(offset)).all()
         except Exception as exc:  # noqa: BLE001 - one line naming the database, never a 500
-            raise StorageError(f"cannot read the history from {self.where}: {_short(exc)}") from None
+            raise StorageError(f"cannot read the history from {self.where}: {short_error(exc)}") from None
         return {"total": int(total), "offset": offset, "limit": limit,
                 "items": [row_item(row._mapping) for row in rows]}
 
-    def between(self, ts_start: float, ts_end: float, *, limit: int = 1000) -> list[dict[str, Any]]:
+    def between(self, ts_start: float, ts_end: float, *, limit: int = 1000) -> list[HistoryItem]:
         """This station's events with ts_start <= ts <= ts_end (unix s), oldest first, at most
         `limit` (the oldest kept); items as in `page`. Raises StorageError when the database
         cannot be read."""
-        self._wait_marks(1.0)
+        self._marks.wait(1.0)
         where = [EventRow.station == self.station, EventRow.ts >= float(ts_start),
                  EventRow.ts <= float(ts_end)]
         try:
@@ -395,7 +300,7 @@ class History:
                 rows = conn.execute(select(EventRow.__table__).where(*where)
                                     .order_by(EventRow.id.asc()).limit(int(limit))).all()
         except Exception as exc:  # noqa: BLE001 - one line naming the database, never a 500
-            raise StorageError(f"cannot read the history from {self.where}: {_short(exc)}") from None
+            raise StorageError(f"cannot read the history from {self.where}: {short_error(exc)}") from None
         return [row_item(row._mapping) for row in rows]
 
     @property
@@ -412,42 +317,7 @@ class History:
     # ================================================================ lifecycle
     def prune(self) -> int:
         """Apply retention to this station's rows now; returns how many events were deleted."""
-        deleted = 0
-        opts = self.options
-        try:
-            with self._engine.begin() as conn:
-                if opts.retention_days > 0:
-                    cutoff = time.time() - opts.retention_days * 86400.0
-                    conn.execute(delete(RefusalWindow).where(RefusalWindow.station == self.station,
-                                                             RefusalWindow.window_start < cutoff))
-            while not self._closed.is_set():
-                with self._engine.begin() as conn:
-                    ids = self._prune_ids(conn, opts)
-                    if not ids:
-                        break
-                    conn.execute(delete(EventRow).where(EventRow.id.in_(ids)))
-                    deleted += len(ids)
-        except (SQLAlchemyError, OSError) as exc:
-            log.warning("history: retention not applied: %s", _short(exc))
-        if deleted:
-            log.info("history: retention deleted %d event(s) of station %s", deleted, self.station)
-        return deleted
-
-    def _prune_ids(self, conn: Any, opts: StoreOptions) -> list[int]:
-        mine = EventRow.station == self.station
-        ids: list[int] = []
-        if opts.retention_days > 0:
-            cutoff = time.time() - opts.retention_days * 86400.0
-            ids = list(conn.execute(select(EventRow.id).where(mine, EventRow.ts < cutoff)
-                                    .order_by(EventRow.id).limit(RETENTION_BATCH)).scalars())
-        if not ids and opts.retention_rows > 0:
-            # the id of the oldest row to keep; everything of this station below it goes
-            keep_from = conn.execute(select(EventRow.id).where(mine).order_by(EventRow.id.desc())
-                                     .offset(opts.retention_rows - 1).limit(1)).scalar()
-            if keep_from is not None:
-                ids = list(conn.execute(select(EventRow.id).where(mine, EventRow.id < keep_from)
-                                        .order_by(EventRow.id).limit(RETENTION_BATCH)).scalars())
-        return ids
+        return retention.prune(self._engine, self.options, self._closed)
 
     def close(self) -> None:
         """Store the open refusal counts, stop the background thread, close the database and
@@ -456,8 +326,7 @@ class History:
             return
         self._closed.set()
         self._wake.set()
-        self._marks.put(None)                 # write the queued marks, then stop
-        self._marker.join(2 * self.options.timeout_s + 5.0)
+        self._marks.close(2 * self.options.timeout_s + 5.0)   # write the queued marks, then stop
         self._thread.join(10.0)
         self._health.close(self.options.timeout_s + 5.0)
         self._flush_windows(only_ended=False)
@@ -466,7 +335,7 @@ class History:
             self._lock.release()
 
     # ================================================================ internals
-    def _values(self, event: Event) -> dict[str, Any]:
+    def _values(self, event: Event) -> RowValues:
         ts = float(event.ts) if isinstance(event.ts, (int, float)) and math.isfinite(event.ts) \
             else time.time()
         return {"ts": ts, "station": self.station,
@@ -481,7 +350,7 @@ class History:
                 "new": dump_json(event.new, shape=dict)}
 
     def _describe(self, exc: BaseException) -> str:
-        text = _short(exc)
+        text = short_error(exc)
         if "locked" in text or "busy" in text:
             text += f" (waited {self.options.timeout_s:g} s for another process's write lock)"
         elif self.sqlite_path is None and probe.unreachable(exc):
@@ -512,7 +381,7 @@ class History:
         while not self._closed.is_set():
             try:
                 self._flush_windows(only_ended=True)
-                due = time.monotonic() - self._last_prune >= RETENTION_INTERVAL_S
+                due = time.monotonic() - self._last_prune >= retention.RETENTION_INTERVAL_S
                 if due and self._health.ok():
                     self._last_prune = time.monotonic()
                     self.prune()
@@ -520,98 +389,3 @@ class History:
                 log.exception("history: background maintenance failed; retrying")
             self._wake.wait(REFUSAL_WINDOW_S / 4)
             self._wake.clear()
-
-
-def row_item(row: Any) -> dict[str, Any]:
-    """One stored row as a page item (every string cleaned, JSON parsed; see events)."""
-    return {"id": int(row["id"]), "ts": float(row["ts"]), "station": clean_text(row["station"]),
-            "kind": clean_text(row["kind"]), "accepted": bool(row["accepted"]),
-            "status_code": int(row["status_code"]), "client": clean_text(row["client"]),
-            "message": clean_text(row["message"]), "request": load_json(row["request"]),
-            "changed": [c if isinstance(c, str) else str(c)
-                        for c in load_json(row["changed"], shape=list)],
-            "previous": load_json(row["previous"], shape=dict),
-            "new": load_json(row["new"], shape=dict),
-            "seq": None if row["seq"] is None else int(row["seq"]),
-            "t": None if row["t"] is None else float(row["t"])}
-
-
-def options_from_settings(settings: Any) -> StoreOptions:
-    """The StoreOptions the settings give (station defaults to the host name)."""
-    return StoreOptions(
-        station=clean_text(getattr(settings, "station", None) or default_station(), 128),
-        timeout_s=float(getattr(settings, "storage_timeout_s", 5.0)),
-        retention_days=float(getattr(settings, "history_retention_days", 365.0)),
-        retention_rows=int(getattr(settings, "history_retention_rows", 0)))
-
-
-def database_target(settings: Any) -> tuple[URL, Path | None]:
-    """(URL, SQLite path or None) of the database the settings name: ICPG_DATABASE_URL, else the
-    SQLite file ICPG_HISTORY_PATH, else `default_sqlite_path()`. Raises StorageError for a URL
-    that does not parse."""
-    url = getattr(settings, "database_url", None)
-    if url:
-        return parse_url(url)
-    return _sqlite_target(Path(getattr(settings, "history_path", None) or default_sqlite_path()))
-
-
-def parse_url(url: str | URL) -> tuple[URL, Path | None]:
-    """(URL, SQLite path or None) for a SQLAlchemy URL; a sqlite:///FILE URL gives its file."""
-    try:
-        parsed = make_url(url)
-    except Exception as exc:  # noqa: BLE001 - any parse problem is the user's URL
-        raise StorageError(f"ICPG_DATABASE_URL is not a database URL: {exc}") from None
-    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
-        return _sqlite_target(Path(parsed.database))
-    return parsed, None
-
-
-def _sqlite_target(path: Path) -> tuple[URL, Path]:
-    path = Path(os.path.abspath(os.path.expanduser(path)))
-    return URL.create("sqlite+pysqlite", database=str(path)), path
-
-
-def where_of(url: URL, path: Path | None) -> str:
-    """How messages name the database: the file path, or the URL without its password."""
-    return str(path) if path is not None else url.render_as_string(hide_password=True)
-
-
-def sqlite_engine(path: Path, timeout_s: float) -> Engine:
-    """An engine for the SQLite file at `path`: WAL, synchronous=FULL, foreign keys on, busy
-    timeout `timeout_s` s (also the pool's wait for a free connection)."""
-    engine = create_engine(URL.create("sqlite+pysqlite", database=str(path)),
-                           connect_args={"timeout": timeout_s, "check_same_thread": False},
-                           pool_timeout=timeout_s)
-
-    @event.listens_for(engine, "connect")
-    def _pragmas(dbapi_conn: Any, _record: Any) -> None:
-        cur = dbapi_conn.cursor()
-        try:
-            cur.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
-            cur.execute("PRAGMA foreign_keys = ON")
-            try:
-                cur.execute("PRAGMA journal_mode = WAL")
-            except Exception:  # noqa: BLE001 - a read-only file keeps its mode; writes report it
-                pass
-            cur.execute("PRAGMA synchronous = FULL")
-        finally:
-            cur.close()
-
-    return engine
-
-
-def server_engine(url: URL, options: StoreOptions) -> Engine:
-    """An engine for a database server (PostgreSQL): every wait bounded by options.timeout_s,
-    connections checked before use (a restarted server is reconnected to)."""
-    timeout_ms = int(options.timeout_s * 1000)
-    connect_args: dict[str, Any] = {}
-    if url.get_backend_name() == "postgresql":
-        connect_args = {
-            "connect_timeout": max(2, math.ceil(options.timeout_s)),
-            "options": f"-c statement_timeout={timeout_ms} -c lock_timeout={timeout_ms} "
-                       f"-c idle_in_transaction_session_timeout={max(timeout_ms, 60000)}",
-            "tcp_user_timeout": timeout_ms,
-            "application_name": f"icpg {options.station}"[:63],
-        }
-    return create_engine(url, connect_args=connect_args, pool_pre_ping=True,
-                         pool_timeout=options.timeout_s)

@@ -16,13 +16,18 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
+from pydantic import JsonValue
 from sqlalchemy import delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 
 from server.storage.models import PatientExerciseRow, PatientRow, TherapySessionRow
-from server.storage.store import History, StorageError, _short
+from server.storage.database import StorageError, short_error
+from server.storage.store import History
+
+if TYPE_CHECKING:
+    from sqlalchemy.engine import RowMapping
 
 __all__ = ["Conflict", "ExerciseRecord", "PatientRecord", "PatientStore", "SessionRecord",
            "SessionStore"]
@@ -32,11 +37,11 @@ class Conflict(Exception):
     """A unique value (patient code, exercise name) is taken."""
 
 
-def _dump(value: Any) -> str:
+def _dump(value: object) -> str:
     return json.dumps(value, allow_nan=False, separators=(",", ":"))
 
 
-def _load(text: str | None, default: Any = None) -> Any:
+def _load(text: str | None, default: JsonValue = None) -> JsonValue:
     if text is None:
         return default
     try:
@@ -54,7 +59,7 @@ class PatientRecord:
     code: str
     notes: str
     limits: dict[str, list[float]]
-    last_exercise: dict[str, Any]
+    last_exercise: dict[str, JsonValue]
     station: str
     created: float
     updated: float
@@ -69,8 +74,8 @@ class ExerciseRecord:
     patient_id: int
     name: str
     description: str
-    spec: dict[str, Any]
-    record: dict[str, Any]
+    spec: dict[str, JsonValue]
+    record: dict[str, JsonValue]
     path: list[list[float]]
     t_min: float
     fit_error_mm: float
@@ -91,8 +96,8 @@ class SessionRecord:
     recording: str
     rows: int
     lost: int
-    metrics: dict[str, Any] | None
-    summary: dict[str, Any] | None
+    metrics: dict[str, JsonValue] | None
+    summary: dict[str, JsonValue] | None
     error: str | None
 
 
@@ -103,7 +108,7 @@ class _Store:
         self.where = history.where
 
     def _fail(self, exc: BaseException, what: str) -> StorageError:
-        return StorageError(f"cannot {what} in {self.where}: {_short(exc)}")
+        return StorageError(f"cannot {what} in {self.where}: {short_error(exc)}")
 
 
 class PatientStore(_Store):
@@ -140,7 +145,7 @@ class PatientStore(_Store):
             raise self._fail(exc, "read the patients") from None
         return [_patient(r._mapping) for r in rows]
 
-    def update(self, patient_id: int, **values: Any) -> bool:
+    def update(self, patient_id: int, **values: object) -> bool:
         """Change code, notes, limits and/or last_exercise; False when there is no such patient.
         Raises Conflict when the new code is taken."""
         stored = {k: (_dump(v) if k in ("limits", "last_exercise") else v)
@@ -177,8 +182,8 @@ class PatientStore(_Store):
             raise self._fail(exc, "count the patients") from None
 
     # ---------------------------------------------------------------- exercises
-    def add_exercise(self, patient_id: int, *, name: str, description: str, spec: dict[str, Any],
-                     record: dict[str, Any], path: list[list[float]], t_min: float,
+    def add_exercise(self, patient_id: int, *, name: str, description: str, spec: dict[str, JsonValue],
+                     record: dict[str, JsonValue], path: list[list[float]], t_min: float,
                      fit_error_mm: float) -> int:
         """Save an exercise to a patient (and make its spec the patient's last used). Raises
         Conflict when the name is taken."""
@@ -234,7 +239,7 @@ class SessionStore(_Store):
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, "store the session") from None
 
-    def update(self, session_id: int, **values: Any) -> None:
+    def update(self, session_id: int, **values: object) -> None:
         stored = {k: (_dump(v) if k in ("metrics", "summary", "limits") and v is not None else v)
                   for k, v in values.items()}
         try:
@@ -272,14 +277,14 @@ class SessionStore(_Store):
         return [_session(r._mapping) for r in rows]
 
 
-def _patient(row: Any) -> PatientRecord:
+def _patient(row: RowMapping) -> PatientRecord:
     return PatientRecord(id=int(row["id"]), code=row["code"], notes=row["notes"],
                          limits=_load(row["limits"], {}), last_exercise=_load(row["last_exercise"], {}),
                          station=row["station"], created=float(row["created"]),
                          updated=float(row["updated"]))
 
 
-def _exercise(row: Any) -> ExerciseRecord:
+def _exercise(row: RowMapping) -> ExerciseRecord:
     return ExerciseRecord(id=int(row["id"]), patient_id=int(row["patient_id"]), name=row["name"],
                           description=row["description"], spec=_load(row["spec"], {}),
                           record=_load(row["record"], {}), path=_load(row["path"], []),
@@ -287,7 +292,7 @@ def _exercise(row: Any) -> ExerciseRecord:
                           created=float(row["created"]))
 
 
-def _session(row: Any) -> SessionRecord:
+def _session(row: RowMapping) -> SessionRecord:
     return SessionRecord(id=int(row["id"]), patient_id=int(row["patient_id"]),
                          station=row["station"], state=row["state"], started=float(row["started"]),
                          ended=None if row["ended"] is None else float(row["ended"]),
