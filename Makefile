@@ -27,7 +27,7 @@ bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 # Build the image with podman (local stand-in base, wheelhouse, no network), run it, check it,
-# remove it; needs root and `apt-get install podman runc debootstrap`. See README "Docker".
+# remove it; needs root and `apt-get install podman runc debootstrap`. See docs/deployment.md.
 container-smoke: $(STAMP)
 	$(PY) scripts/container_smoke.py
 

@@ -9,7 +9,7 @@ import time
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="icpg simulate", description=__doc__.split(":")[1].strip())
-    parser.add_argument("scenario", help="scenario JSON file (see README, 'Scenario files')")
+    parser.add_argument("scenario", help="scenario JSON file (see docs/scenarios.md)")
     parser.add_argument("-o", "--output", required=True, help="CSV to write ('-' for standard output)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no summary line on standard error")
     args = parser.parse_args(argv)

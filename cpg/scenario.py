@@ -1,7 +1,7 @@
 """Scenario files: a JSON description of one CPG run (limits, gains, motions, a timeline of
 switches), validated with pydantic, simulated with the compiled kernel, written as CSV.
 
-The file format is a contract (see README, "Scenario files"). Units: rad, rad/s, s.
+The file format is a contract (see docs/scenarios.md). Units: rad, rad/s, s.
 """
 
 from __future__ import annotations

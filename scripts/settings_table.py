@@ -1,9 +1,10 @@
-"""The README's configuration table, generated from `server.config.Settings` (one row per field:
-flag, environment variable, default, meaning), so the table and the code cannot disagree.
+"""The configuration table of docs/deployment.md, generated from `server.config.Settings` (one
+row per field: flag, environment variable, default, meaning), so the table and the code cannot
+disagree.
 
     .venv/bin/python scripts/settings_table.py            # print the table
-    .venv/bin/python scripts/settings_table.py --write    # replace the table in README.md
-    .venv/bin/python scripts/settings_table.py --check    # exit 1 when README.md differs
+    .venv/bin/python scripts/settings_table.py --write    # replace the table in docs/deployment.md
+    .venv/bin/python scripts/settings_table.py --check    # exit 1 when docs/deployment.md differs
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def table() -> str:
 
 
 def readme_table(text: str) -> tuple[int, int]:
-    """(start, end) of the configuration table in the README text."""
+    """(start, end) of the configuration table in the document's text."""
     start = text.index(HEADER)
     end = start + len(HEADER)
     while end < len(text) and text.startswith("| `", end):
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args(argv)
     fresh = table()
-    readme = REPO / "README.md"
+    readme = REPO / "docs" / "deployment.md"
     text = readme.read_text()
     start, end = readme_table(text)
     if args.write:
@@ -67,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.check:
         if text[start:end] != fresh:
-            print("README.md's configuration table differs from server.config.Settings; run "
-                  "scripts/settings_table.py --write", file=sys.stderr)
+            print("docs/deployment.md's configuration table differs from server.config.Settings; "
+                  "run scripts/settings_table.py --write", file=sys.stderr)
             return 1
         return 0
     sys.stdout.write(fresh)

@@ -1,5 +1,6 @@
-"""The README's configuration table is generated from `server.config.Settings`: every field is a
-row (flag, variable, default, meaning) and nothing else is (scripts/settings_table.py --write)."""
+"""The configuration table (docs/deployment.md, linked from the README) is generated from
+`server.config.Settings`: every field is a row (flag, variable, default, meaning) and nothing
+else is (scripts/settings_table.py --write)."""
 
 from __future__ import annotations
 
