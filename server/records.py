@@ -7,9 +7,18 @@ rad/s, rad/s^2, m, ms for loop timing.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, GetPydanticSchema, JsonValue, model_validator
+from pydantic_core import core_schema
+
+#: a JSON value (what `json.loads` returns) for type checkers; pydantic takes it as any value,
+#: unchecked and published as any value in the OpenAPI schema, as before the alias (its own
+#: `JsonValue` would check every value again and add a schema of its own)
+JSONValue = Annotated[JsonValue,
+                      GetPydanticSchema(lambda _type, _handler: core_schema.any_schema())]
+#: a JSON object
+JSONObject = dict[str, JSONValue]
 
 ProgramState = Literal["none", "running", "paused", "finished", "cancelled"]
 StationState = Literal["still", "moving", "stopped", "settling", "fault"]

@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from server.records import JSONValue
+
+if TYPE_CHECKING:
+    from cpg import JointLimits, Motion
 
 #: Largest number of entries in one program, and the latest entry time (s).
 MAX_PROGRAM_ENTRIES = 1000
@@ -29,7 +34,8 @@ class CommandError(Exception):
     or the history is not available); `message` is one line naming the key and what is allowed;
     `detail` carries machine-readable facts (e.g. {"valid": [...]} or {"t_min": 4.1})."""
 
-    def __init__(self, status_code: int, message: str, detail: dict[str, Any] | None = None):
+    def __init__(self, status_code: int, message: str,
+                 detail: dict[str, JSONValue] | None = None) -> None:
         super().__init__(message)
         self.status_code = int(status_code)
         self.message = message
@@ -50,21 +56,37 @@ class LibraryMotion:
     nominal_period: float | None
     t_min: float
     description: str
-    motion: Any               # cpg.FourierMotion | cpg.ConstantMotion
+    motion: Motion            # cpg.FourierMotion | cpg.ConstantMotion
     #: the patient an exercise was designed for (None: a library motion, anyone's)
     owner: int | None = None
 
 
 @dataclass(frozen=True)
 class ResolvedEntry:
-    """A validated program entry: at `t` s of program time, `motion` at `period` (s or None)."""
+    """A validated program entry (of a timeline or a program of sets): `motion` at `period` (s or
+    None), or a rest (`motion` None: the arm holds the posture it reached), due at `t` s of
+    program time, or `after_cycles` cycles / `after_s` s after the entry before it (the runtime's
+    rules: `server.runtime.commands.ProgramEntry`)."""
 
     t: float
-    motion: LibraryMotion
+    motion: LibraryMotion | None
     period: float | None
+    after_cycles: float | None = None
+    after_s: float | None = None
 
 
-def finite_number(name: str, value: Any, *, low: float | None = None, high: float | None = None,
+def check_owner(info: LibraryMotion, patient: int | None) -> None:
+    """A patient's exercise plays only while that patient (`patient`: the one on the station, or
+    None) is on the station (their session runs), so their limits and T_min bind it; 409
+    otherwise."""
+    if info.owner is not None and info.owner != patient:
+        raise CommandError(409, f"exercise {info.name!r} was designed for patient "
+                                f"{info.owner}; it plays only in their session, inside their "
+                                "limits: start a session for them first",
+                           {"key": "motion", "owner": info.owner})
+
+
+def finite_number(name: str, value: object, *, low: float | None = None, high: float | None = None,
                   strict_low: bool = False) -> float:
     """`value` as a float, or a 422 naming `name` and the allowed range."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
@@ -89,7 +111,7 @@ class Validator:
         max_period, max_gamma: the largest period (s) and gamma a client may set.
     """
 
-    def __init__(self, motions: dict[str, LibraryMotion], limits: Any, *, max_period: float,
+    def __init__(self, motions: dict[str, LibraryMotion], limits: JointLimits, *, max_period: float,
                  max_gamma: float) -> None:
         import cpg
 
@@ -99,17 +121,17 @@ class Validator:
         self.max_period = float(max_period)
         self.max_gamma = float(max_gamma)
 
-    def lookup(self, name: Any) -> LibraryMotion:
+    def lookup(self, name: object) -> LibraryMotion:
         if not isinstance(name, str) or name not in self.motions:
             valid = list(self.motions)
             raise CommandError(422, f"unknown motion {name!r}; valid motions: {', '.join(valid)}",
                                {"key": "motion", "valid": valid})
         return self.motions[name]
 
-    def gamma(self, gamma: Any) -> float:
+    def gamma(self, gamma: object) -> float:
         return finite_number("gamma", gamma, low=0.0, high=self.max_gamma)
 
-    def period(self, period: Any) -> float:
+    def period(self, period: object) -> float:
         return finite_number("period", period, low=0.0, strict_low=True, high=self.max_period)
 
     def resolve_period(self, info: LibraryMotion, period: float | None) -> float | None:
@@ -155,7 +177,7 @@ class Validator:
             raise CommandError(422, f"motion {info.name!r}: {exc}", {"key": "motion"}) from None
         return target
 
-    def program(self, entries: Any, current_motion: str) -> list[ResolvedEntry]:
+    def program(self, entries: object, current_motion: str) -> list[ResolvedEntry]:
         """Validate a timeline [{"t", "motion"?, "period"?}] starting from `current_motion`."""
         if not isinstance(entries, list) or not entries:
             raise CommandError(422, "a program needs a non-empty list of entries", {"key": "entries"})

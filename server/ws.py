@@ -23,11 +23,15 @@ import asyncio
 import contextlib
 import logging
 import math
+from typing import TYPE_CHECKING
 
 from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from server.frame import Frame
+
+if TYPE_CHECKING:
+    from server.controller import Controller
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +72,8 @@ def _parse_rate(raw: str | None, loop_rate: float) -> float:
 @router.websocket("/ws/reference")
 async def reference_stream(websocket: WebSocket) -> None:
     app = websocket.app
-    controller = app.state.controller
-    clients: set = app.state.stream_clients
+    controller: Controller = app.state.controller
+    clients: set[WebSocket] = app.state.stream_clients
     try:
         rate = _parse_rate(websocket.query_params.get("rate"), controller.settings.loop_rate)
     except ValueError as exc:
@@ -100,7 +104,8 @@ async def reference_stream(websocket: WebSocket) -> None:
                 await websocket.close()
 
 
-async def _send_frames(websocket: WebSocket, controller, encoder: FrameEncoder, rate: float) -> None:
+async def _send_frames(websocket: WebSocket, controller: Controller, encoder: FrameEncoder,
+                       rate: float) -> None:
     loop = asyncio.get_running_loop()
     period = 1.0 / rate
     deadline = loop.time()

@@ -8,12 +8,13 @@ sees them. The controller checks everything that depends on the robot or the mot
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.records import (CommandResult, LoopTiming, MotionInfo, ProgramEntryResolved,  # noqa: F401
-                            ProgramResult, ProgramStatus, ProgramSummary, Setpoint, State)
+from server.records import (CommandResult, JSONObject, JSONValue, LoopTiming,  # noqa: F401
+                            MotionInfo, ProgramEntryResolved, ProgramResult, ProgramStatus,
+                            ProgramSummary, Setpoint, State)
 
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Period = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0,
@@ -42,6 +43,9 @@ class ModeRequest(_Request):
     gamma: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
 
 
+# the request form of a timeline row; `ProgramEntryResolved` is the form a program's status
+# shows (every motion named, the sets' triggers), `server.runtime.commands.ProgramEntry` the
+# runtime's (motions by id)
 class ProgramEntry(_Request):
     """One row of a timeline: at `t` s after the start, switch to motion/period."""
 
@@ -59,8 +63,8 @@ class ProgramRequest(_Request):
 
 
 class Error(BaseModel):
-    detail: Any = Field(description="one line saying what was wrong and what is allowed "
-                                    "(a list of errors for malformed bodies)")
+    detail: JSONValue = Field(description="one line saying what was wrong and what is allowed "
+                                          "(a list of errors for malformed bodies)")
     model_config = ConfigDict(extra="allow")
 
 
@@ -100,7 +104,7 @@ class Health(BaseModel):
     stops_unrecorded: int = Field(description="stops applied since the service started that "
                                               "the history could not take")
     faults: int
-    last_fault: dict[str, Any] | None
+    last_fault: JSONObject | None     # {"message", "t" (CPG s), "wall" (unix s), "count"}
     time: float
     stream_clients: int
     warnings: list[str] = Field(
@@ -119,7 +123,7 @@ class Gains(BaseModel):
     K: list[float]
     D: list[float]
     gamma: float
-    p: Any
+    p: JSONValue                      # the psi form: "auto", null (exact psi) or a number
 
 
 class Robot(BaseModel):
@@ -144,10 +148,10 @@ class HistoryItem(BaseModel):
     status_code: int
     client: str
     message: str
-    request: Any
+    request: JSONValue
     changed: list[str]
-    previous: dict[str, Any]
-    new: dict[str, Any]
+    previous: JSONObject
+    new: JSONObject
     station: str = Field(description="the icpg serve station that wrote the row")
     seq: int | None = Field(None, description="loop sequence number of the first frame that "
                                               "showed an accepted command")

@@ -7,9 +7,11 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse
 
+from server.records import JSONObject
 from server.routes import schemas
 from server.routes.deps import AuthDep, ControllerDep
 from server.security import exposure_warnings
+from server.storage import events
 
 router = APIRouter(prefix="/api", tags=["status"])
 
@@ -18,7 +20,7 @@ _UNAUTHORIZED = {401: {"model": schemas.Error, "description": "missing or wrong 
 
 
 @router.get("/health", response_model=schemas.Health)
-def health(controller: ControllerDep, request: Request) -> dict:
+def health(controller: ControllerDep, request: Request) -> JSONObject:
     """`ok`, or `degraded` with the reasons (loop fault in the last ICPG_FAULT_HOLD_S s, loop
     thread not running, history write errors); also the number of stream clients, and
     `warnings`: settings that expose the robot (a non-loopback bind without ICPG_TOKEN, ...)."""
@@ -27,25 +29,27 @@ def health(controller: ControllerDep, request: Request) -> dict:
 
 
 @router.get("/robot", response_model=schemas.Robot)
-def robot(controller: ControllerDep) -> dict:
+def robot(controller: ControllerDep) -> JSONObject:
     """Joint names, limits (rad, rad/s), gains, loop rate."""
     return controller.robot_info()
 
 
 @router.get("/motions", response_model=list[schemas.MotionInfo])
-def motions(controller: ControllerDep) -> list[dict]:
+def motions(controller: ControllerDep) -> list[schemas.MotionInfo]:
     """The motion library: name, kind, nominal period (s), T_min (s, computed by the server from
     the robot's velocity limit), description."""
     return controller.motion_list()
 
 
 @router.get("/state", response_model=schemas.State)
-def state(controller: ControllerDep) -> dict:
+def state(controller: ControllerDep) -> schemas.State:
     """The newest loop sample plus mode, Lyapunov value, `converged`, program and loop timing."""
     return controller.state()
 
 
-@router.get("/recording.csv", response_class=PlainTextResponse, dependencies=[AuthDep],
+# CSV text, not JSON: no response model; `responses` names the media type
+@router.get("/recording.csv", response_class=PlainTextResponse, response_model=None,
+            dependencies=[AuthDep],
             responses={200: {"content": {"text/csv": {}}}, **_UNAUTHORIZED})
 def recording(controller: ControllerDep,
               seconds: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
@@ -64,7 +68,8 @@ def history(controller: ControllerDep,
             limit: Annotated[int, Query(ge=1, le=1000)] = 50,
             offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
             kind: Annotated[str | None, Query(max_length=40)] = None,
-            accepted: Annotated[Literal["true", "false"] | None, Query()] = None) -> dict:
+            accepted: Annotated[Literal["true", "false"] | None,
+                                Query()] = None) -> events.HistoryPage:
     """The session record, newest first: every accepted command and every refusal (with the
     callers' addresses and what they sent: needs the token when one is set)."""
     flag = None if accepted is None else accepted == "true"
