@@ -14,10 +14,16 @@ docs/math.md. `cpg.timeline.play` is the one loop that steps an oscillator throu
     True
 """
 
+from typing import TYPE_CHECKING
+
 from cpg.errors import CPGError, InfeasibleMotionError, PeriodTooShortError
 from cpg.motion import ConstantMotion, FourierMotion, Motion, motion_from_dict
-from cpg.oscillator import BoundedOscillator, StepStatus, UnboundedOscillator, prepare
 from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits
+from cpg.status import StepStatus
+
+if TYPE_CHECKING:
+    from cpg.oscillator import BoundedOscillator, UnboundedOscillator, prepare
+    from cpg.scenario import Scenario, SimulationResult, load_scenario, simulate
 
 __all__ = [
     "BoundedOscillator", "CPGError", "ConstantMotion", "DEFAULT_SATURATION_P", "FourierMotion", "Gains",
@@ -26,8 +32,13 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    # the scenario layer pulls in pydantic; load it only when asked for
+def __getattr__(name: str) -> object:
+    # loaded only when asked for: the oscillators pull in numba (the compiled kernel), the
+    # scenario layer pydantic; a light submodule (cpg.schema for the robot-side client) needs neither
+    if name in ("BoundedOscillator", "UnboundedOscillator", "prepare"):
+        from cpg import oscillator
+
+        return getattr(oscillator, name)
     if name in ("load_scenario", "simulate", "Scenario", "SimulationResult"):
         from cpg import scenario
 

@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpg import BoundedOscillator, Gains
+from cpg import BoundedOscillator, Gains, schema
 from cpg import timeline as tl
-from cpg.csvtable import Column, matrix_columns
 from cpg.csvtable import write_csv as write_csv_table
 from motions.library import Library, MotionEntry, load_library
 from motions.robots import Robot, load_robot
@@ -339,19 +338,24 @@ def check_rehab(run: RehabRun) -> RehabReport:
     return RehabReport(checks, tracking)
 
 
+#: the run's CSV: the recording's fields (`cpg.schema`) less the period and the acceleration
+CSV_FIELDS = (schema.T, schema.PHASE, schema.MOTION, schema.Q, schema.DQ, schema.EE, schema.MQ, schema.MDQ)
+
+
+def _joint_numbers(n: int) -> list[str]:
+    """The CSV's joint labels: 1..n (columns q1..qn, not q_<joint name> as the service's)."""
+    return [str(i) for i in range(1, n + 1)]
+
+
 def csv_columns(n: int) -> list[str]:
     """CSV header: t, phase, motion, q1..qn, dq1..dqn, ee_x, ee_y, ee_z, mq1..mqn, mdq1..mdqn."""
-    return (["t", "phase", "motion"] + [f"q{i}" for i in range(1, n + 1)] + [f"dq{i}" for i in range(1, n + 1)]
-            + ["ee_x", "ee_y", "ee_z"] + [f"mq{i}" for i in range(1, n + 1)] + [f"mdq{i}" for i in range(1, n + 1)])
+    return schema.header(CSV_FIELDS, _joint_numbers(n), sep="")
 
 
 def write_csv(run: RehabRun, path: str) -> None:
     """Write the run as CSV (units: s, s, name, rad, rad/s, m, rad, rad/s)."""
-    n = run.robot.n
-    names = np.asarray(run.motion_names)[run.motion]
-    columns = [Column("t", run.t, ".3f"), Column("phase", run.phase, ".9g"), Column("motion", names, ""),
-               *matrix_columns("q", run.q), *matrix_columns("dq", run.dq),
-               *(Column(f"ee_{a}", run.ee[:, i]) for i, a in enumerate("xyz")),
-               *matrix_columns("mq", run.mq), *matrix_columns("mdq", run.mdq)]
-    assert [c.name for c in columns] == csv_columns(n)
+    values = {"t": run.t, "phase": run.phase, "motion": np.asarray(run.motion_names)[run.motion],
+              "q": run.q, "dq": run.dq, "ee": run.ee, "mq": run.mq, "mdq": run.mdq}
+    columns = schema.table(CSV_FIELDS, values, _joint_numbers(run.robot.n), sep="",
+                           formats={"t": ".3f", "phase": ".9g"})
     write_csv_table(columns, path)

@@ -27,6 +27,8 @@ from urllib.parse import urlsplit, urlunsplit
 import httpx
 import numpy as np
 
+from cpg.schema import FRAME_ARRAYS
+
 __all__ = ["ICPGClient", "ICPGError", "ReferenceFrame"]
 
 
@@ -42,7 +44,7 @@ class ICPGError(Exception):
 
 @dataclass(frozen=True)
 class ReferenceFrame:
-    """One sample of the reference stream. Arrays shape (n,) unless stated.
+    """One sample of the reference stream (the frame of `cpg.schema`). Arrays shape (n,) unless stated.
 
     seq: loop tick counter; gap: seq minus the previous frame's seq on this connection (1 when
     nothing was skipped at the loop rate; 0 for the first frame). t, phase: CPG time and phase
@@ -72,7 +74,7 @@ class ReferenceFrame:
     def from_json(cls, text: str | bytes, previous_seq: int | None = None) -> "ReferenceFrame":
         data = json.loads(text)
         seq = int(data["seq"])
-        arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("q", "dq", "ddq", "ee", "mq", "mdq")}
+        arrays = {k: np.asarray(data[k], dtype=np.float64) for k in FRAME_ARRAYS}
         return cls(seq=seq, gap=0 if previous_seq is None else seq - previous_seq,
                    t=float(data["t"]), phase=float(data["phase"]), motion=str(data["motion"]),
                    period=None if data["period"] is None else float(data["period"]),

@@ -1,4 +1,7 @@
-"""The loop's output sample, as published to the websocket stream and the console."""
+"""The loop's output sample, as published to the websocket stream and the console.
+
+Its fields and their order (the stream's JSON keys) are the frame of `cpg.schema`.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +10,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpg.schema import FRAME_ARRAYS, FRAME_KEYS
+
 #: A frame older than this (s of wall time) is reported with status "stale".
 STALE_AFTER_S = 0.1
+
+#: a value of the frame's JSON object: a number, a name, None (a posture's period), an array's list
+FrameValue = int | float | str | None | list[float]
 
 
 @dataclass(frozen=True)
@@ -44,12 +52,14 @@ class Frame:
     lyapunov: float = 0.0
     station: str = "still"
 
-    def as_dict(self) -> dict:
-        return {"seq": self.seq, "t": self.t, "phase": self.phase, "motion": self.motion,
-                "period": self.period, "q": self.q.tolist(), "dq": self.dq.tolist(),
-                "ddq": self.ddq.tolist(), "ee": self.ee.tolist(), "mq": self.mq.tolist(),
-                "mdq": self.mdq.tolist(), "status": self.status, "lyapunov": self.lyapunov,
-                "station": self.station}
+    def as_dict(self) -> dict[str, FrameValue]:
+        """The stream's JSON object: the schema's keys in order, arrays as lists."""
+        values = vars(self)      # the fields by name: one dict lookup each, close to a dict literal
+        out: dict[str, FrameValue] = {k: values[k] for k in FRAME_KEYS}
+        for k in FRAME_ARRAYS:
+            out[k] = values[k].tolist()
+        return out
 
     def to_json(self) -> str:
+        """The stream's message: compact JSON (no NaN: a non-finite value raises ValueError)."""
         return json.dumps(self.as_dict(), separators=(",", ":"), allow_nan=False)

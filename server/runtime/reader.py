@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from cpg import schema
 from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
 from server.station import STATES, State
@@ -180,13 +181,8 @@ class SharedRecording:
         self.rate = float(rate)
 
     def header(self) -> list[str]:
-        cols = ["t", "phase", "motion", "period"]
-        for prefix in ("q", "dq", "ddq"):
-            cols += [f"{prefix}_{j}" for j in self.joint_names]
-        cols += ["ee_x", "ee_y", "ee_z"]
-        for prefix in ("mq", "mdq"):
-            cols += [f"{prefix}_{j}" for j in self.joint_names]
-        return cols
+        """The CSV header: the recording of `cpg.schema`, a column per joint named q_<joint>."""
+        return schema.header(schema.RECORDING, self.joint_names)
 
     def snapshot(self, seconds: float | None = None) -> np.ndarray:
         """Rows oldest first (optionally only the last `seconds` of CPG time)."""

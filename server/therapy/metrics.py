@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: SPARC parameters (Balasubramanian et al. 2015): zero-padding levels, largest cut-off (Hz), amplitude threshold.
 SPARC_PAD_LEVEL = 4
@@ -26,7 +27,7 @@ SPARC_FC_MAX = 10.0
 SPARC_AMP_THRESHOLD = 0.05
 
 
-def sparc(speed, fs: float, *, pad_level: int = SPARC_PAD_LEVEL, fc_max: float = SPARC_FC_MAX,
+def sparc(speed: ArrayLike, fs: float, *, pad_level: int = SPARC_PAD_LEVEL, fc_max: float = SPARC_FC_MAX,
           amp_threshold: float = SPARC_AMP_THRESHOLD) -> float:
     """Spectral arc length of a speed profile (dimensionless, <= 0; closer to 0 is smoother).
 
@@ -74,7 +75,7 @@ def sparc(speed, fs: float, *, pad_level: int = SPARC_PAD_LEVEL, fc_max: float =
     return -float(np.sum(np.sqrt((np.diff(f) / span) ** 2 + np.diff(mag) ** 2)))
 
 
-def cycles(phase, period) -> np.ndarray:
+def cycles(phase: ArrayLike, period: ArrayLike) -> np.ndarray:
     """Cumulative repetitions (N,) at each sample from the CPG phase (s) and period (s).
 
     phase: (N,) phi in s (it runs at rate 1 once converged; a motion with period T repeats every
@@ -95,7 +96,7 @@ def cycles(phase, period) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(inc)])
 
 
-def repetitions(phase, period, interruptions: int = 0) -> int:
+def repetitions(phase: ArrayLike, period: ArrayLike, interruptions: int = 0) -> int:
     """Whole repetitions completed: floor of the phase travelled / period (see `cycles`), a
     repetition that ends within one sample of the last sample counted as complete (a set of N
     repetitions ends at the loop period its N-th cycle completes, up to one recording interval
@@ -121,7 +122,7 @@ def repetitions(phase, period, interruptions: int = 0) -> int:
     return int(math.floor(c[-1] + slack * last_step + 1e-9))
 
 
-def sparc_per_repetition(speed, fs: float, cycle_count, *, min_samples: int = 8) -> np.ndarray:
+def sparc_per_repetition(speed: ArrayLike, fs: float, cycle_count: ArrayLike, *, min_samples: int = 8) -> np.ndarray:
     """SPARC of each whole repetition: (R,) for the R complete cycles in `cycle_count`.
 
     speed: (N,) samples at fs Hz; cycle_count: (N,) cumulative repetitions (`cycles`). Repetition
@@ -167,13 +168,14 @@ class RangeOfMotion:
         """(n,) bool: the joint went below its lower or above its upper limit."""
         return (self.used_min < self.lower) | (self.used_max > self.upper)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, list[float] | list[int]]:
+        """JSON-ready, in deg (share 0..1; outside: the joints' indices from 0)."""
         return {"used_min_deg": np.degrees(self.used_min).tolist(), "used_max_deg": np.degrees(self.used_max).tolist(),
                 "used_deg": np.degrees(self.used).tolist(), "allowed_deg": np.degrees(self.allowed).tolist(),
                 "share": self.share.tolist(), "outside": [int(j) for j in np.flatnonzero(self.outside)]}
 
 
-def range_of_motion(q, lower, upper) -> RangeOfMotion:
+def range_of_motion(q: ArrayLike, lower: ArrayLike, upper: ArrayLike) -> RangeOfMotion:
     """Range of motion used per joint: q (N, n) rad against lower, upper (n,) rad (N >= 1)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
@@ -202,7 +204,8 @@ class PathError:
     distances_mm: np.ndarray
 
 
-def distance_to_polyline(points, polyline, *, closed: bool = True, chunk: int = 4096) -> np.ndarray:
+def distance_to_polyline(points: ArrayLike, polyline: ArrayLike, *, closed: bool = True,
+                         chunk: int = 4096) -> np.ndarray:
     """(N,) distance (m) from each point (N, 3) to the nearest point of the polyline (M, 3) m.
 
     closed: the last vertex joins the first (a periodic path). Exact segment distances, in chunks
@@ -230,7 +233,7 @@ def distance_to_polyline(points, polyline, *, closed: bool = True, chunk: int = 
     return out
 
 
-def path_error(points, desired, *, closed: bool = True) -> PathError:
+def path_error(points: ArrayLike, desired: ArrayLike, *, closed: bool = True) -> PathError:
     """End-effector path error: points (N, 3) m against the desired path (M, 3) m, in mm."""
     d = distance_to_polyline(points, desired, closed=closed) * 1e3
     if d.size == 0:
@@ -238,7 +241,7 @@ def path_error(points, desired, *, closed: bool = True) -> PathError:
     return PathError(float(np.mean(d)), float(np.max(d)), d)
 
 
-def ee_speed(points, t) -> np.ndarray:
+def ee_speed(points: ArrayLike, t: ArrayLike) -> np.ndarray:
     """End-effector speed (N,) m/s from positions (N, 3) m at times t (N,) s (central differences)."""
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
@@ -247,7 +250,7 @@ def ee_speed(points, t) -> np.ndarray:
     return np.linalg.norm(np.gradient(p, t, axis=0), axis=1)
 
 
-def peak_speed_cm_s(speed) -> float:
+def peak_speed_cm_s(speed: ArrayLike) -> float:
     """Largest speed in cm/s of a speed profile in m/s (0 for none)."""
     s = np.asarray(speed, dtype=np.float64)
     return float(np.nanmax(s) * 100.0) if s.size else 0.0

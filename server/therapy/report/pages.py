@@ -1,0 +1,104 @@
+"""The report's HTML pages: a session's report and a patient's trend, from Jinja2 templates.
+
+The templates are package data, server/therapy/templates/ (`session_report.html`,
+`patient_trend.html` on `report_base.html`); autoescaped, so every name, label and message is
+text on the page. The numbers are formatted there; the filters below do the rest (a duration,
+a time in the session, who sent a command, the joints outside the patient's range).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+from jinja2 import Environment, PackageLoader, StrictUndefined
+
+from server.therapy.report.measures import SessionMetrics, SessionSummary
+
+#: history kinds that are faults of the service (shown in red and counted on the report)
+FAULT_KINDS = frozenset({"fault", "runtime_died"})
+#: most history lines listed on a report (the rest are counted)
+MAX_EVENT_ROWS = 300
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """One line of the service's history during a session: ts (unix s), kind (command, hold,
+    program_step, fault, ...), whether it took effect, who (client) and what (message)."""
+
+    ts: float
+    kind: str
+    accepted: bool
+    client: str
+    message: str
+
+    @property
+    def is_fault(self) -> bool:
+        return self.kind in FAULT_KINDS
+
+
+def _fmt_duration(seconds: float) -> str:
+    """"12 s", or "3 min 05 s" from a minute on."""
+    seconds = max(0.0, float(seconds))
+    return f"{int(seconds // 60)} min {int(round(seconds % 60)):02d} s" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _clock(seconds: float) -> str:
+    """A time from the session's start, "m:ss.s" (0 before it)."""
+    seconds = max(0.0, seconds)
+    return f"{int(seconds // 60)}:{seconds % 60:04.1f}"
+
+
+def _who_words(client: str) -> str:
+    """Who sent a command, without the address ("console Ann from 127.0.0.1:5000" -> "console Ann")."""
+    return client.split(" from ")[0] if client else ""
+
+
+def _joint_numbers(mask: np.ndarray) -> list[int]:
+    """The joints (numbered from 1) where the (n,) bool mask is true."""
+    return [int(j) + 1 for j in np.flatnonzero(mask)]
+
+
+def _mean(values: np.ndarray) -> float:
+    """The mean of an array (a range of motion's shares, averaged over the joints)."""
+    return float(np.mean(values))
+
+
+@functools.cache
+def _environment() -> Environment:
+    """The templates' environment, built once: autoescaped, an unknown name an error."""
+    env = Environment(loader=PackageLoader("server.therapy", "templates"), autoescape=True,
+                      undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env.filters.update(duration=_fmt_duration, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
+                       mean=_mean)
+    env.tests["finite"] = math.isfinite
+    return env
+
+
+def session_page(sm: SessionMetrics, figures: Sequence[Mapping[str, str]], events: Sequence[SessionEvent], *,
+                 title: str, patient: str, label: str, csv_href: str, img_prefix: str,
+                 started: float | None) -> str:
+    """A session's report page (complete HTML, UTF-8 text).
+
+    sm: the session's measures. figures: per exercise, the PNG file name of each figure kind
+    ("joints", "path", "speed"), shown as img_prefix + name. events: the history during the
+    session, listed with their time from `started` (unix s; default the first event's).
+    csv_href: the link to the recording CSV.
+    """
+    t0 = started if started is not None else (events[0].ts if events else 0.0)
+    return _environment().get_template("session_report.html").render(
+        sm=sm, figures=figures, events=list(events), faults=sum(e.is_fault for e in events), t0=t0,
+        max_rows=MAX_EVENT_ROWS, title=title, patient=patient, label=label, csv_href=csv_href,
+        img_prefix=img_prefix)
+
+
+def trend_page(summaries: Sequence[SessionSummary], figure_src: str, *, patient: str,
+               report_links: Sequence[str] | None) -> str:
+    """A patient's page (complete HTML): the trend figure at `figure_src` and a table of the
+    sessions (oldest first), each linked to its report when `report_links` (one per session)."""
+    return _environment().get_template("patient_trend.html").render(
+        summaries=list(summaries), figure_src=figure_src, report_links=report_links,
+        heading=f"Patient {patient}" if patient else "Patient")
