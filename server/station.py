@@ -13,7 +13,7 @@ The arm is in exactly one of five states:
 
 `TRANSITIONS` maps every (state, event) pair to either a `Transition` (the states it may lead
 to and who may cause it) or a `Refusal` (the HTTP status and the reason a client is told).
-The runtime process applies the table at every command (`server.runtime.process`), so the
+The runtime process applies the table at every command (`server.runtime.apply`), so the
 state it publishes in each frame is the state of record; the API process checks the same table
 before it writes anything (`Controller`), so a refused request names the reason at once.
 `tests/test_station.py` checks that every pair is in the table, and drives the runtime through

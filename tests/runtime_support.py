@@ -1,4 +1,4 @@
-"""Helpers for the runtime tests: a `server.runtime.process.Runtime` built in this process on a
+"""Helpers for the runtime tests: a `server.runtime.tick.Runtime` built in this process on a
 real shared-memory segment, stepped by calling `tick()` (no loop, no timing), and commands
 applied the way the runtime's receiver thread applies them."""
 
@@ -10,7 +10,7 @@ from typing import Any
 
 from server.config import Settings
 from server.runtime.commands import Command, InitialState, RuntimeConfig, Setpoint
-from server.runtime.process import Runtime
+from server.runtime.tick import Runtime
 from server.runtime.reader import FrameReader
 from server.runtime.shared import Geometry, Header, SharedState
 

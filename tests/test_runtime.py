@@ -1,4 +1,4 @@
-"""The runtime (server.runtime.process.Runtime) stepped in this process: commands applied at
+"""The runtime (server.runtime.tick.Runtime) stepped in this process: commands applied at
 the next tick, programs paused by a hold, faults held, convergence, blended switches, and every
 frame published through the shared memory inside the limits."""
 

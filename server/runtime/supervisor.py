@@ -24,13 +24,18 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
+from multiprocessing.connection import Connection
 from multiprocessing.connection import wait as wait_for_objects
-from typing import Any
+from multiprocessing.process import BaseProcess
+from typing import TYPE_CHECKING
 
 from server.runtime.commands import (Ack, Command, InitialState, Ready, RuntimeConfig,
                                      RuntimeEvent, Shutdown)
 from server.runtime.process import runtime_main
 from server.runtime.shared import Geometry, Header, SharedState
+
+if TYPE_CHECKING:
+    from server.config import Settings
 
 log = logging.getLogger("icpg.supervisor")
 
@@ -57,7 +62,7 @@ class RuntimeSupervisor:
         on_started: called (the starting thread) with the generation after each start.
     """
 
-    def __init__(self, settings: Any, motion_names: list[str], n: int, *,
+    def __init__(self, settings: Settings, motion_names: list[str], n: int, *,
                  on_event: Callable[[RuntimeEvent], None],
                  on_death: Callable[[int | None], InitialState | None],
                  on_started: Callable[[int], None] | None = None) -> None:
@@ -80,8 +85,8 @@ class RuntimeSupervisor:
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._stop_lock = threading.Lock()
-        self._process: Any = None
-        self._conn: Any = None
+        self._process: BaseProcess | None = None
+        self._conn: Connection | None = None
         self._ready = threading.Event()
         self._alive = False
         self._stopping = False
@@ -245,7 +250,7 @@ class RuntimeSupervisor:
             if not future.done():
                 future.set_exception(RuntimeUnavailable(reason))
 
-    def _read(self, conn: Any, process: Any) -> None:
+    def _read(self, conn: Connection, process: BaseProcess) -> None:
         while True:
             try:
                 message = conn.recv()
@@ -264,7 +269,7 @@ class RuntimeSupervisor:
             elif isinstance(message, Ready):
                 self._ready.set()
 
-    def _watch(self, process: Any) -> None:
+    def _watch(self, process: BaseProcess) -> None:
         wait_for_objects([process.sentinel])
         process.join()
         if self._stopping or process is not self._process:
