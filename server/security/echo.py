@@ -10,12 +10,8 @@ from __future__ import annotations
 import json
 import math
 import re
-from typing import TypeAlias, Union
-
+from pydantic import JsonValue as JSONValue  # a JSON document, as json.loads returns it
 from starlette.responses import JSONResponse
-
-#: a JSON document as Python builds it (what `json.loads` returns, and `json.dumps` takes)
-JSONValue: TypeAlias = Union[None, bool, int, float, str, list["JSONValue"], dict[str, "JSONValue"]]
 
 #: most characters of one string echoed back or stored; more is cut with a note
 ECHO_CHARS = 200

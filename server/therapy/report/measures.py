@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from pydantic import JsonValue as JSONValue  # a value of the measures' JSON dictionaries
 
 from server.therapy import metrics as M
 from server.therapy.report.kinematics import ArmTrace, Source, arm_trace
@@ -21,9 +22,6 @@ from server.therapy.report.recording import Recording
 if TYPE_CHECKING:
     from cpg import JointLimits
     from motions.robots import Robot
-
-#: a value of the measures' JSON dictionaries
-JSONValue = None | bool | int | float | str | list["JSONValue"] | dict[str, "JSONValue"]
 
 
 @dataclass(frozen=True)
