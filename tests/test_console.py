@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 from tests.console_support import wait_for
 from web import words
 from web.auth import ConsoleGate, clean_name
-from web.controls import (PERIOD_STEP, ControlLock, Tab, format_period, paper_rehabilitation_program,
-                          parse_period, slider_bounds)
+from web.control_lock import ControlLock, Tab
+from web.library_view import paper_rehabilitation_program
+from web.periods import PERIOD_STEP, format_period, parse_period, slider_bounds
 from web.feed import Feed, FeedItem
 from web.words import display_name
 from web.panels import History, decimate, fraction_of_limits

@@ -284,8 +284,9 @@ def test_report_paths_need_the_login_and_existing_ids(running: tuple) -> None:
 def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None:
     from server.controller import CommandError
     from server.therapy.service import TherapyService
-    from web.controls import ControlLock
-    from web.therapy_panel import TherapyContext, TherapyHub, report_page
+    from web.control_lock import ControlLock
+    from web.therapy_hub import TherapyContext, TherapyHub
+    from web.therapy_reports import report_page
 
     ctl, service, _ = running
     not_yet = TherapyService(ctl)  # a real service before its start()

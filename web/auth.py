@@ -17,8 +17,8 @@ server's opening handshake (`process_request`) and its message limit (`max_size`
   reports, which a link cannot fetch from the REST API (that needs a bearer header).
 
 Every refusal is reported to `on_refusal(client, status_code, message, request)` so the service's
-history and the console's feed show it. `guard_viser(gate)` installs the gate into the
-`websockets.asyncio.server.serve` call a `viser.ViserServer` makes while it starts.
+history and the console's feed show it. `web.viser_hooks.guard_viser(gate)` installs the gate into
+the websocket server a `viser.ViserServer` starts.
 """
 
 from __future__ import annotations
@@ -33,15 +33,14 @@ import re
 import secrets
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from http.cookies import SimpleCookie
 from importlib import resources
 from pathlib import Path
-from typing import Any
 from urllib.parse import unquote, urlsplit
 
+from websockets.asyncio.server import ServerConnection
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
@@ -67,7 +66,16 @@ _REPORT_PATH = re.compile(r"^/icpg/report/(?:(session|patient)/([0-9]{1,12})|"
 REPORT_CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; "
               "frame-ancestors 'none'; form-action 'none'")
 
-RefusalSink = Callable[[str, int, str, dict[str, Any]], None]
+#: What a refusal records of the request: {"path": the path without its query, "origin": the
+#: Origin header or None}.
+RefusedRequest = dict[str, str | None]
+#: on_refusal(client, status_code, message, request)
+RefusalSink = Callable[[str, int, str, RefusedRequest], None]
+#: viser's own HTTP answer to a request (its `process_request`): a response, or None to go on
+#: with the websocket handshake.
+ViserHttp = Callable[[ServerConnection, Request], Response | None]
+#: The gate's `process_request`: the same, as a coroutine function.
+GatedHttp = Callable[[ServerConnection, Request], Awaitable[Response | None]]
 
 
 @dataclass(frozen=True)
@@ -177,7 +185,7 @@ class ConsoleGate:
         with self._lock:
             return self._sessions.get(morsel.value)
 
-    def claim(self, connection: Any) -> Visitor | None:
+    def claim(self, connection: ServerConnection) -> Visitor | None:
         """Who opened `connection` (a websockets ServerConnection the gate admitted); asked once
         per connection, when the console builds its tab."""
         with self._lock:
@@ -223,11 +231,11 @@ class ConsoleGate:
             name = found
         return None, Visitor(name, address)
 
-    def wrap(self, viser_http: Callable[[Any, Request], Response | None] | None
-             ) -> Callable[[Any, Request], Any]:
+    def wrap(self, viser_http: ViserHttp | None) -> GatedHttp:
         """viser's `process_request`, behind the gate (a coroutine function)."""
 
-        async def process_request(connection: Any, request: Request) -> Response | None:
+        async def process_request(connection: ServerConnection, request: Request
+                                  ) -> Response | None:
             remote = connection.remote_address or ("?", 0)
             address = f"{remote[0]}:{remote[1]}"
             path = request.path.partition("?")[0]
@@ -329,35 +337,4 @@ def _response(status: int, body: bytes, content_type: str, *, gzip_ok: bool = Fa
         headers["Content-Encoding"] = "gzip"
     headers["Content-Length"] = str(len(body))
     return Response(status, http.HTTPStatus(status).phrase, Headers(headers), body)
-
-
-_PATCH_LOCK = threading.Lock()
-
-
-@contextmanager
-def guard_viser(gate: ConsoleGate) -> Iterator[list[bool]]:
-    """While active, the websocket server a `viser.ViserServer` starts goes through `gate`.
-
-    Yields a list that holds True once the gate was installed; the caller must check it (a viser
-    whose server no longer matches would otherwise start unguarded).
-    """
-    import websockets.asyncio.server as ws_server
-
-    installed: list[bool] = []
-    original = ws_server.serve
-
-    def serve(handler: Any, *args: Any, **kwargs: Any) -> Any:
-        if getattr(handler, "__qualname__", "").startswith("WebsockServer._background_worker"):
-            kwargs["process_request"] = gate.wrap(kwargs.get("process_request"))
-            kwargs["max_size"] = gate.max_message_bytes
-            kwargs["max_queue"] = 16
-            installed.append(True)
-        return original(handler, *args, **kwargs)
-
-    with _PATCH_LOCK:
-        ws_server.serve = serve  # type: ignore[assignment]
-        try:
-            yield installed
-        finally:
-            ws_server.serve = original  # type: ignore[assignment]
 

@@ -21,7 +21,7 @@ a closed or lost holder's tab does not block; an override asks to confirm and is
 both names); Stop works from every tab. The scene, the charts, the status line and the event feed
 are shared.
 
-One console thread (`icpg-console`) moves the robot from `controller.latest()` at `rate_hz`
+One console thread (`web.console_thread`) moves the robot from `controller.latest()` at `rate_hz`
 (default 40 Hz), redraws the end-effector trace at half that rate, refreshes the charts
 (`plot_rate_hz`), and writes the service's state into every tab (on every controller event, and
 at least `state_poll_hz` times a second).
@@ -39,34 +39,30 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
 
 from web import words
-from web.auth import ConsoleGate, ReportPage, guard_viser
+from web.auth import ConsoleGate, RefusedRequest, ReportPage
 from web.control_lock import ControlLock, Tab
-from web.controls import ControlsContext, MotionInfo, TabControls, paper_rehabilitation_program
+from web.console_thread import ConsoleThread
+from web.controls import ControlsContext, TabControls
 from web.feed import Feed, FeedItem
 from web.handover import ControlPanel, Handovers, Heartbeat
+from web.library_view import LibraryView, PathSwitch, motion_key
 from web.panels import LivePanels
 from web.scene import RobotScene
 from web.state_view import StateView
+from web.viser_hooks import guard_viser, live_connections
+
+if TYPE_CHECKING:
+    from server.controller import Controller
+    from server.therapy.service import TherapyService
+    from web.therapy_hub import TherapyHub
 
 log = logging.getLogger(__name__)
-
-#: The previous desired path stays on screen after a switch for at least one cycle of the new
-#: motion, longer while the controller does not report convergence, at most 3 cycles.
-PREVIOUS_PATH_MIN_CYCLES = 1.0
-PREVIOUS_PATH_MAX_CYCLES = 3.0
-#: Length of a "cycle" for a posture, s (how long the previous path stays after going to rest).
-POSTURE_CYCLE_S = 10.0
-#: The trace is redrawn every TRACE_EVERY robot updates (it is the costliest message to send; at
-#: 40 robot updates/s it still grows 20 times a second).
-TRACE_EVERY = 2
-#: A failing console tick logs its traceback at most this often, s.
-ERROR_LOG_INTERVAL_S = 10.0
 
 
 class Console:
@@ -91,11 +87,11 @@ class Console:
         tabs' controls by viser client id; `lock`: who holds control; `feed`: the event feed.
     """
 
-    def __init__(self, controller: Any, host: str = "127.0.0.1", port: int = 8080, *,
+    def __init__(self, controller: Controller, host: str = "127.0.0.1", port: int = 8080, *,
                  token: str | None = None, allowed_origins: list[str] | tuple[str, ...] = (),
                  allowed_hosts: list[str] | tuple[str, ...] = (), max_message_bytes: int = 65536, rate_hz: float = 40.0,
                  plot_rate_hz: float = 5.0, state_poll_hz: float = 4.0,
-                 therapy: Any = None) -> None:
+                 therapy: TherapyService | None = None) -> None:
         if rate_hz < 30.0:
             raise ValueError(f"rate_hz must be >= 30 updates per second, got {rate_hz!r}")
         if plot_rate_hz <= 0 or state_poll_hz <= 0:
@@ -113,17 +109,11 @@ class Console:
                                 on_refusal=self._record_gate_refusal,
                                 cookie_name=f"icpg_console_{int(port)}")
         self._server: viser.ViserServer | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._thread: ConsoleThread | None = None
         self._state_dirty = threading.Event()
-        self.measured_rate_hz = 0.0
-        self._entries: dict[str, Any] = {}
-        self._paths: dict[tuple[str, float | None], np.ndarray] = {}
+        self._library: LibraryView | None = None
         self._path_m: dict[str, float] = {}
-        self._shown_motion: str | None = None
-        self._previous_motion: str | None = None
-        self._previous_period: float | None = None
-        self._switched_at = 0.0
+        self._path_switch = PathSwitch()
         self.scene: RobotScene | None = None
         self.panels: LivePanels | None = None
         self.tabs: dict[int, TabControls] = {}
@@ -136,9 +126,7 @@ class Console:
         self._context: ControlsContext | None = None
         self._view: StateView | None = None
         self._therapy = therapy
-        self.therapy_hub: Any = None  # web.therapy_panel.TherapyHub, with a therapy service
-        self._motions_key: tuple | None = None
-        self._fk_robot: Any = None  # the console thread's own robot model (exercise paths)
+        self.therapy_hub: TherapyHub | None = None  # with a therapy service
         if therapy is not None:
             self.gate.reports = self._report_page
 
@@ -147,6 +135,11 @@ class Console:
     def port(self) -> int:
         """The port the page is served on (the bound one after `start()`)."""
         return self._server.get_port() if self._server is not None else self._requested_port
+
+    @property
+    def measured_rate_hz(self) -> float:
+        """Robot updates sent to the page per second, over the last 2 s."""
+        return self._thread.measured_rate_hz if self._thread is not None else 0.0
 
     @property
     def url(self) -> str:
@@ -161,8 +154,7 @@ class Console:
         """
         if self._server is not None:
             raise RuntimeError("console already started")
-        library = self._controller.library
-        self._entries = {name: library.get(name) for name in library.names}
+        self._library = LibraryView(self._controller)
         # websockets logs every plain HTTP answer of viser's server as a "rejected connection"
         logging.getLogger("websockets.server").setLevel(logging.WARNING)
         with guard_viser(self.gate) as installed:
@@ -188,14 +180,19 @@ class Console:
             self.therapy_hub.start()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="icpg-console", daemon=True)
+        assert self.scene is not None and self.panels is not None and self._heartbeat is not None
+        self._thread = ConsoleThread(self._controller, server, self.scene, self.panels,
+                                     self._heartbeat, rate_hz=self.rate_hz,
+                                     plot_rate_hz=self.plot_rate_hz,
+                                     state_poll_hz=self.state_poll_hz, refresh=self._tick_state,
+                                     dirty=self._state_dirty)
         self._thread.start()
         log.info("therapist console on %s", self.url)
 
     def _build(self, server: viser.ViserServer) -> None:
         """Lay out the shared page: theme, camera, scene, charts, feed; first state read."""
-        controller = self._controller
+        controller, library = self._controller, self._library
+        assert library is not None
         robot = controller.robot
         server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         server.gui.main_panel.dock_right()
@@ -207,19 +204,19 @@ class Console:
         server.initial_camera.up = (0.0, 0.0, 1.0)
 
         self.scene = RobotScene(server, robot.urdf_path, robot.joint_names,
-                                centre=self._centre_position())
+                                centre=library.centre_position())
         timing_window = float(getattr(controller.settings, "timing_window_s", 10.0))
         self.panels = LivePanels(server.gui, robot.limits, robot.joint_names, timing_window)
-        motions = self._motion_infos()
+        motions = library.motion_infos()
         self._path_m = {m.name: m.path_m for m in motions}
         self._context = ControlsContext(
             controller=controller, motions=motions,
             aos_gamma=float(robot.gains.gamma) or 10.0,
-            command_error=self._command_error_class(), program=self._program_entries(),
+            command_error=self._command_error_class(), program=library.program(),
             lock=self.lock, on_command=self._state_dirty.set, handovers=self.handovers)
         self._heartbeat = Heartbeat(server, self.lock)
         if self._therapy is not None:
-            from web.therapy_panel import TherapyContext, TherapyHub
+            from web.therapy_hub import TherapyContext, TherapyHub
 
             self.therapy_hub = TherapyHub(TherapyContext(
                 service=self._therapy, controller=controller, lock=self.lock,
@@ -231,10 +228,8 @@ class Console:
 
     def stop(self) -> None:
         """Stop the console thread and the viser server (idempotent)."""
-        self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+            self._thread.stop()  # keeps its measured rate
         if self.therapy_hub is not None:
             self.therapy_hub.stop()
         if self._server is not None:
@@ -251,10 +246,10 @@ class Console:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         """A tab opened the websocket (the gate admitted it): build its controls."""
         assert self._server is not None and self._context is not None
-        # viser keeps each client's raw websocket here (viser.infra.WebsockServer); the gate
-        # remembered who it admitted on that connection. Without it the tab gets no controls.
-        live = getattr(getattr(self._server, "_websock_server", None), "_live_connections", {})
-        connection = live.get(client.client_id)
+        # the gate remembered who it admitted on this client's websocket; without that the tab
+        # gets no controls
+        live = live_connections(self._server)
+        connection = live.get(client.client_id) if live is not None else None
         visitor = self.gate.claim(connection) if connection is not None else None
         if visitor is None:  # not admitted by the gate: never give it controls
             log.warning("console: client %d has no admitted handshake; no controls", client.client_id)
@@ -294,7 +289,7 @@ class Console:
         return controls.control if controls is not None else None
 
     def _record_gate_refusal(self, client: str, status: int, message: str,
-                             request: dict[str, Any]) -> None:
+                             request: RefusedRequest) -> None:
         self._controller.refuse("console", client=client, status_code=status, message=message,
                                 request=request)
 
@@ -305,79 +300,22 @@ class Console:
 
         return CommandError
 
-    def _centre_position(self) -> np.ndarray | None:
-        """End-effector position (3,) m of the library's first constant posture, if any."""
-        for entry in self._entries.values():
-            if entry.kind == "posture":
-                return np.asarray(entry.task_path(count=1), dtype=np.float64).reshape(-1, 3)[0]
-        return None
-
-    def _program_entries(self) -> list[dict]:
-        """The paper's rehabilitation timeline with this library's motion names."""
-        names = list(self._entries)
-        periodic = [n for n in names if self._entries[n].kind == "periodic"]
-        postures = [n for n in names if self._entries[n].kind == "posture"]
-        horizontal = next((n for n in periodic if "horizontal" in n), periodic[0] if periodic else names[0])
-        vertical = next((n for n in periodic if "vertical" in n), horizontal)
-        centre = postures[0] if postures else horizontal
-        return paper_rehabilitation_program(horizontal, vertical, centre)
-
     def _task_path(self, motion: str, period: float | None) -> np.ndarray | None:
-        """The desired end-effector path (200, 3) m of a periodic motion, None for a posture:
-        a library motion's task path, or for a motion added later (an exercise) the end
-        effector of its joint motion over one period."""
-        key = (motion, None)  # the geometric path does not depend on the period
-        if key in self._paths:
-            return self._paths[key]
-        entry = self._entries.get(motion)
-        if entry is not None:
-            if entry.kind != "periodic":
-                return None
-            path = np.asarray(entry.task_path(period=period, count=200), dtype=np.float64)
-        else:
-            info = getattr(self._controller, "motions", {}).get(motion)
-            if info is None or info.kind != "periodic":
-                return None
-            path = self._joint_motion_path(info.motion)
-        self._paths[key] = path
-        return path
-
-    def _joint_motion_path(self, motion: Any, count: int = 200) -> np.ndarray:
-        """End-effector points (count, 3) m of a `cpg.FourierMotion` over one period, from the
-        console's own robot model (Pinocchio data is not shared between threads)."""
-        if self._fk_robot is None:
-            from motions.robots import load_robot
-
-            self._fk_robot = load_robot(self._controller.robot.name)
-        _, q, _ = motion.sample(None, count)
-        return np.asarray(self._fk_robot.forward_kinematics_many(q), dtype=np.float64)
-
-    def _motion_infos(self, listed: list[Any] | None = None) -> list[MotionInfo]:
-        """Every motion the controller plays now (`listed`, default `controller.motion_list()`),
-        in its order, with T_min under the bounds in force and the length of its path (m)."""
-        out = []
-        listed = self._controller.motion_list() if listed is None else listed
-        for m in listed:
-            periodic = m.kind == "periodic"
-            path = self._task_path(m.name, None) if periodic else None
-            out.append(MotionInfo(name=m.name, periodic=periodic,
-                                  t_min=float(m.t_min) if periodic else 0.0,
-                                  nominal_period=float(m.nominal_period) if periodic else None,
-                                  path_m=words.path_length_m(path) if path is not None else 0.0))
-        self._motions_key = _motion_key(listed)
-        return out
+        """The desired end-effector path (200, 3) m of `motion`, None for a posture."""
+        assert self._library is not None
+        return self._library.task_path(motion, period)
 
     def _refresh_motions(self) -> None:
         """New motions (exercises) or new T_min (new bounds): every tab's motion list again."""
         listed = self._controller.motion_list()
-        if self._context is None or _motion_key(listed) == self._motions_key:
+        if self._context is None or self._library is None or motion_key(listed) == self._library.key:
             return
-        motions = self._motion_infos(listed)
+        motions = self._library.motion_infos(listed)
         self._path_m = {m.name: m.path_m for m in motions}
         self._context.motions = motions
         self._each_tab("motions update", lambda controls: controls.set_motions(motions))
 
-    def _each_tab(self, what: str, apply: Callable[[TabControls], Any]) -> None:
+    def _each_tab(self, what: str, apply: Callable[[TabControls], object]) -> None:
         """`apply` to every open tab's controls; a tab closing meanwhile does not stop the others."""
         with self._tabs_lock:
             tabs = list(self.tabs.values())
@@ -389,19 +327,23 @@ class Console:
 
     def _report_page(self, kind: str, ident: int) -> ReportPage:
         """The gate's report callback (runs in a worker thread of viser's event loop)."""
-        from web.therapy_panel import report_page
+        from web.therapy_reports import report_page
 
         return report_page(self._therapy, kind, ident, self._command_error_class())
 
     # -- events --------------------------------------------------------------------------------
-    def _on_controller_event(self, event: Any = None, *args: Any, **kwargs: Any) -> None:
+    def _on_controller_event(self, event: dict[str, object]) -> None:
         """Controller listener (called from a controller thread): a feed line; refresh soon."""
-        if isinstance(event, dict):
-            try:
-                self.feed.add(FeedItem.from_event(event))
-            except Exception:  # noqa: BLE001 - one odd event must not stop the feed
-                log.exception("console: could not show event %r", event)
+        try:
+            self.feed.add(FeedItem.from_event(event))
+        except Exception:  # noqa: BLE001 - one odd event must not stop the feed
+            log.exception("console: could not show event %r", event)
         self._state_dirty.set()
+
+    def _tick_state(self) -> None:
+        """The console thread's state refresh."""
+        self.handovers.tick()  # a request waiting for a lost holder is granted
+        self._refresh_state()
 
     def _refresh_state(self) -> None:
         """Read the controller's state and write it into the inputs, indicators and paths."""
@@ -413,76 +355,6 @@ class Console:
         self._each_tab("sync", lambda controls: controls.sync(view))
         self.panels.show_status(view, self._path_m.get(view.motion, 0.0), self.measured_rate_hz)
         self.panels.show_feed(self.feed.markdown())
-        now = time.monotonic()
-        if view.motion != self._shown_motion:
-            self._previous_motion, self._shown_motion = self._shown_motion, view.motion
-            self._switched_at = now
-            log.debug("console: path switch %s -> %s", self._previous_motion, view.motion)
-        previous = None
-        if self._previous_motion is not None and self._previous_motion != view.motion:
-            cycle = view.period or POSTURE_CYCLE_S
-            age = now - self._switched_at
-            settled = bool(view.converged) and age > PREVIOUS_PATH_MIN_CYCLES * cycle
-            if age < PREVIOUS_PATH_MAX_CYCLES * cycle and not settled:
-                previous = self._task_path(self._previous_motion, None)
-            else:
-                log.debug("console: previous path %s gone after %.2f s (settled %s)", self._previous_motion, age, settled)
-                self._previous_motion = None
-        self.scene.set_desired_paths(self._task_path(view.motion, view.period), previous)
-
-    # -- the console thread ----------------------------------------------------------------
-    def _run(self) -> None:
-        assert self._server is not None and self.scene is not None and self.panels is not None
-        server, scene, panels = self._server, self.scene, self.panels
-        tick = 1.0 / self.rate_hz
-        next_plot = next_state = time.monotonic()
-        last_seq = None
-        deadline = time.monotonic()
-        rate_window: list[float] = []
-        last_error_log = -ERROR_LOG_INTERVAL_S
-        updates = 0
-        while not self._stop.is_set():
-            deadline += tick
-            now = time.monotonic()
-            try:
-                frame = self._controller.latest()
-                if frame is not None and frame.seq != last_seq:
-                    last_seq = frame.seq
-                    updates += 1
-                    with server.atomic():
-                        scene.set_joints(frame.q)
-                        scene.trace.append(frame.t, frame.ee)
-                        if updates % TRACE_EVERY == 0:
-                            scene.trace.draw(frame.period)
-                    panels.append(frame.t, frame.phase, frame.period, frame.q, frame.dq)
-                    # robot updates sent per second, over the last 2 s
-                    rate_window.append(now)
-                    while rate_window and rate_window[0] < now - 2.0:
-                        rate_window.pop(0)
-                    if len(rate_window) > 1 and rate_window[-1] > rate_window[0]:
-                        self.measured_rate_hz = (len(rate_window) - 1) / (rate_window[-1] - rate_window[0])
-                if now >= next_plot:
-                    next_plot = now + 1.0 / self.plot_rate_hz
-                    panels.draw()
-                if self._heartbeat is not None:
-                    self._heartbeat.beat(now)
-                if self._state_dirty.is_set() or now >= next_state:
-                    self._state_dirty.clear()
-                    self.handovers.tick()  # a request waiting for a lost holder is granted
-                    next_state = now + 1.0 / self.state_poll_hz
-                    self._refresh_state()
-            except Exception:  # noqa: BLE001 - the page must keep updating after one bad tick
-                if now - last_error_log > ERROR_LOG_INTERVAL_S:  # at most one traceback per interval
-                    last_error_log = now
-                    log.exception("console update failed; continuing")
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                deadline = time.monotonic()  # fell behind: do not try to catch up in a burst
-
-
-def _motion_key(listed: list[Any]) -> tuple:
-    """What the tabs' motion lists depend on: each motion's name and T_min, in order (the bounds
-    change T_min; `Controller._use_limits` updates one motion after the other)."""
-    return tuple((m.name, float(m.t_min)) for m in listed)
+        previous = self._path_switch.previous(view, time.monotonic())
+        self.scene.set_desired_paths(self._task_path(view.motion, view.period),
+                                     None if previous is None else self._task_path(previous, None))

@@ -7,81 +7,38 @@ handed over on request: `web.handover`): only it can change anything; every tab 
 (a smooth hold: stopping must never wait for a lock, nor for a handover). Every
 input calls one `Controller` method with `client="console <name> from <ip:port>"`; a refusal is
 shown on the tab and, through the controller's event listeners, in every tab's feed. Anything that
-would end a running or paused program asks first.
-
-Periods are typed as text and parsed here: "1e3" is 1000 s (which the service refuses as too long),
-never 13 s; a value out of range is refused with the service's reason, never rewritten.
+would end a running or paused program asks first. Periods are typed as text (`web.periods`).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import viser
 
 from web import words
 from web.control_lock import ControlLock, Tab
 from web.handover import ControlPanel, Handovers
+from web.library_view import MotionInfo
+from web.periods import PERIOD_STEP, format_period, parse_period, slider_bounds
 from web.state_view import StateView
-from web.widgets import ModalSlot, set_if_changed
+from web.widgets import ModalSlot, ask_to_end_program, set_if_changed
 from web.words import display_name
 
-# ControlLock, Tab, ModalSlot and set_if_changed keep their old import path (web.controls)
-__all__ = ["ControlLock", "ControlsContext", "ModalSlot", "MotionInfo", "Tab", "TabControls",
-           "ask_to_end_program", "format_period", "paper_rehabilitation_program", "parse_period",
-           "set_if_changed", "slider_bounds"]
+if TYPE_CHECKING:
+    from server.controller import Controller
+    from web.library_view import ProgramStep
 
 log = logging.getLogger(__name__)
 
-#: The slider moves in steps of this many s; it starts just above T_min on this grid.
-PERIOD_STEP = 0.1
 #: GUI order of the parts of a tab (smaller is higher on the panel).
 ORDER_STOP, ORDER_STATUS, ORDER_LOCK, ORDER_ERRORS, ORDER_CONTROLS = 0.0, 1.0, 2.0, 3.0, 4.0
-
-
-def slider_bounds(t_min: float, nominal: float | None, current: float | None = None
-                  ) -> tuple[float, float]:
-    """(lowest, highest) period the slider offers, s.
-
-    The lowest is T_min rounded up to the next multiple of PERIOD_STEP, strictly above T_min
-    (a period equal to T_min reaches the velocity limit, which the CPG does not allow); the
-    highest is 3 nominal periods, at least 30 s, and at least the `current` period (so a long
-    period set elsewhere is shown where it is, not pinned at the end). Longer periods can be typed.
-    """
-    low = (math.floor(t_min / PERIOD_STEP + 1e-9) + 1) * PERIOD_STEP
-    high = max(30.0, 3.0 * (nominal or 10.0))
-    if current is not None and math.isfinite(current) and current > high:
-        high = math.ceil(current)
-    return round(low, 6), round(max(high, low + PERIOD_STEP), 6)
-
-
-def parse_period(text: str) -> float | None:
-    """The period a user typed, s, or None when it is not a number. No rounding, no clamping."""
-    cleaned = text.strip().replace(",", ".").removesuffix("s").strip()
-    try:
-        return float(cleaned)
-    except ValueError:
-        return None
-
-
-def format_period(period: float | None) -> str:
-    return "" if period is None else f"{round(period, 6):g}"
-
-
-@dataclass(frozen=True)
-class MotionInfo:
-    """What the controls need to know about one library motion. Times in s, length in m."""
-
-    name: str
-    periodic: bool
-    t_min: float
-    nominal_period: float | None
-    path_m: float = 0.0
+#: What the console records of a request it refuses itself: JSON scalars by field.
+RecordedRequest = dict[str, str | int | float | bool | None]
 
 
 @dataclass
@@ -95,11 +52,11 @@ class ControlsContext:
     handovers: asks, answers and overrides of control (`web.handover.Handovers`).
     """
 
-    controller: Any
+    controller: Controller
     motions: list[MotionInfo]
     aos_gamma: float
     command_error: type[Exception]
-    program: list[dict]
+    program: list[ProgramStep]
     lock: ControlLock
     on_command: Callable[[], None]
     handovers: Handovers
@@ -179,9 +136,9 @@ class TabControls:
         """An event from this tab's user (not from the console writing an input)."""
         return event.client is not None and event.client_id == self.tab.client_id
 
-    def _run(self, action: str, event: viser.GuiEvent | None, method: Callable[..., Any],
-             *args: Any, needs_control: bool = True, ends_program: bool = False,
-             confirmed: bool = False, **kwargs: Any) -> bool:
+    def _run(self, action: str, event: viser.GuiEvent | None, method: Callable[..., object],
+             *args: object, needs_control: bool = True, ends_program: bool = False,
+             confirmed: bool = False, **kwargs: object) -> bool:
         """Call a controller method for this tab; show a refusal; re-sync. True if accepted."""
         if event is not None and not self._mine(event):
             return False
@@ -215,7 +172,7 @@ class TabControls:
         return accepted
 
     def _record_refusal(self, action: str, status: int, message: str,
-                        request: dict[str, Any]) -> None:
+                        request: dict[str, object]) -> None:
         """A refusal made by the console itself: shown here, recorded in the history and feed."""
         kind = {"stop": "hold", "resume": "resume", "set the follow mode": "mode"}.get(action, "command")
         try:
@@ -242,7 +199,7 @@ class TabControls:
     def _program_active(self) -> bool:
         return self._last is not None and bool(self._last.program.get("active"))
 
-    def _ask_end_program(self, action: str, go: Callable[[], Any]) -> None:
+    def _ask_end_program(self, action: str, go: Callable[[], object]) -> None:
         """A modal: "<action> ends the program. End it?" Yes runs `go`, No keeps everything."""
 
         def keep() -> None:
@@ -426,49 +383,8 @@ class TabControls:
         self.control.close()
 
 
-def ask_to_end_program(client: viser.ClientHandle, action: str, *, go: Callable[[], Any],
-                       keep: Callable[[], Any], mine: Callable[[viser.GuiEvent], bool],
-                       slot: ModalSlot) -> Any:
-    """Open, in `slot`, the tab's modal "<action> ends the program ... End it?" and return it:
-    Yes closes it and calls `go()`, No closes it and calls `keep()`. Only events for which
-    `mine(event)` holds (this tab's user) answer it."""
-    modal = slot.open(lambda: client.gui.add_modal("End the program?"))
-    with modal:
-        client.gui.add_markdown(
-            f"**{action[0].upper() + action[1:]}** ends the program that is running now (the "
-            "rehabilitation program, or the session's sets). Stop (or Resume) would keep it.")
-        yes = client.gui.add_button(words.CONFIRM_LABEL, color="red")
-        no = client.gui.add_button(words.KEEP_LABEL)
 
-    def answer(event: viser.GuiEvent, run: bool) -> None:
-        if not mine(event):
-            return
-        slot.close(modal)
-        if run:
-            go()
-        else:
-            keep()
-
-    yes.on_click(lambda e: answer(e, True))
-    no.on_click(lambda e: answer(e, False))
-    return modal
-
-
-def _jsonable(request: dict[str, Any]) -> dict[str, Any]:
+def _jsonable(request: dict[str, object]) -> RecordedRequest:
+    """A request as the history records it: JSON scalars kept, anything else as its repr."""
     return {k: (v if isinstance(v, (str, int, float, bool, type(None))) else repr(v))
             for k, v in request.items()}
-
-
-def paper_rehabilitation_program(horizontal: str, vertical: str, centre: str) -> list[dict]:
-    """The paper's rehabilitation timeline (scenarios.md, A) as program entries.
-
-    Each entry is what `Controller.start_program` takes: {"t": s from the start, "motion": name,
-    "period": s, or None for the posture}.
-    """
-    return [
-        {"t": 0.0, "motion": horizontal, "period": 10.0},
-        {"t": 26.0, "motion": horizontal, "period": 7.0},
-        {"t": 48.0, "motion": vertical, "period": 7.0},
-        {"t": 72.0, "motion": horizontal, "period": 15.0},
-        {"t": 100.0, "motion": centre, "period": None},
-    ]

@@ -11,10 +11,13 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 from web import words
+
+#: A controller event, or the part of it a line reads (request, new): JSON-like values by key.
+Event = Mapping[str, object]
 
 
 @dataclass(frozen=True)
@@ -29,7 +32,7 @@ class FeedItem:
     status_code: int | None = None
 
     @classmethod
-    def from_event(cls, event: dict[str, Any]) -> "FeedItem":
+    def from_event(cls, event: Event) -> "FeedItem":
         """A feed line from a controller event."""
         accepted = bool(event.get("accepted", True))
         kind = str(event.get("kind", ""))
@@ -52,14 +55,14 @@ class FeedItem:
 
 
 
-def _period(value: Any) -> str:
+def _period(value: object) -> str:
     try:
         return f"{float(value):g} s"
     except (TypeError, ValueError):
         return str(value)
 
 
-def _asked_words(kind: str, request: dict[str, Any]) -> str:
+def _asked_words(kind: str, request: Event) -> str:
     if kind == "command":
         parts = []
         if request.get("motion") is not None:
@@ -77,7 +80,7 @@ def _asked_words(kind: str, request: dict[str, Any]) -> str:
             "console": "open the console"}.get(kind, kind)
 
 
-def _accepted_words(kind: str, request: dict[str, Any], new: dict[str, Any], message: str) -> str:
+def _accepted_words(kind: str, request: Event, new: Event, message: str) -> str:
     if kind == "command":
         motion = new.get("motion") or request.get("motion")
         period = new.get("period", request.get("period"))

@@ -18,14 +18,19 @@ import concurrent.futures
 import logging
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING
 
 import viser
+from websockets.asyncio.server import ServerConnection
 
 from web import words
 from web.control_lock import Answer, Asked, ControlLock, Handover, How, Request, Tab
 from web.feed import Feed, FeedItem
+from web.viser_hooks import live_connections
 from web.widgets import ModalSlot, set_if_changed
+
+if TYPE_CHECKING:
+    from server.controller import Controller
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +164,7 @@ class Handovers:
         on_change: called after every change (the console re-syncs the tabs soon).
     """
 
-    def __init__(self, lock: ControlLock, feed: Feed, controller: Any,
+    def __init__(self, lock: ControlLock, feed: Feed, controller: Controller,
                  panel_of: Callable[[int], ControlPanel | None],
                  on_change: Callable[[], None]) -> None:
         self.lock = lock
@@ -305,30 +310,28 @@ class Heartbeat:
         holder = self._lock.holder
         if holder is None:
             return
-        # viser keeps each client's websocket here (viser.infra.WebsockServer)
-        ws = getattr(self._server, "_websock_server", None)
-        connection = getattr(ws, "_live_connections", {}).get(holder.client_id)
-        loop = getattr(ws, "_background_event_loop", None)
-        if connection is None or loop is None or not hasattr(connection, "ping"):
-            if connection is None and ws is not None and hasattr(ws, "_live_connections"):
-                return  # gone: its disconnect releases it
-            # viser's internals moved: trust viser's client list (slower to see a dead link)
+        live = live_connections(self._server)
+        if live is None:  # viser keeps them elsewhere: trust its client list (slower to see a loss)
             if holder.client_id in self._server.get_clients():
                 self._lock.seen(holder)
             return
+        connection = live.get(holder.client_id)
+        if connection is None:
+            return  # gone: its disconnect releases it
         try:
-            future = asyncio.run_coroutine_threadsafe(_pong(connection, self._timeout), loop)
+            future = asyncio.run_coroutine_threadsafe(_pong(connection, self._timeout),
+                                                      self._server.get_event_loop())
         except RuntimeError:  # the server's loop is closing
             return
         future.add_done_callback(lambda done: self._answered(done, holder))
 
-    def _answered(self, future: concurrent.futures.Future, holder: Tab) -> None:
+    def _answered(self, future: concurrent.futures.Future[bool], holder: Tab) -> None:
         if not future.cancelled() and future.exception() is None and future.result():
             self._lock.seen(holder)
 
 
-async def _pong(connection: Any, timeout: float) -> bool:
-    """True when `connection` (a websockets connection) answers a ping within `timeout` s."""
+async def _pong(connection: ServerConnection, timeout: float) -> bool:
+    """True when `connection` (a tab's websocket) answers a ping within `timeout` s."""
     try:
         waiter = await connection.ping()
         await asyncio.wait_for(waiter, timeout)

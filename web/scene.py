@@ -8,8 +8,8 @@ Positions are in the robot base frame, in m; joint positions in rad.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
 
 import numpy as np
 import viser
@@ -37,6 +37,9 @@ PREVIEW_DASH_ON, PREVIEW_DASH_OFF = 4, 3
 POSTURE_TRACE_S = 5.0
 #: Most points kept in the trace; beyond that older points are dropped (bounds the message size).
 MAX_TRACE_POINTS = 900
+
+#: A desired path on screen: its line segments' handle and the points (N, 3) m it was drawn from.
+ShownPath = tuple[viser.LineSegmentsHandle, np.ndarray]
 
 
 def closed_path_segments(points: np.ndarray) -> np.ndarray:
@@ -77,10 +80,10 @@ class PreviewPath:
     """A designed exercise's path, dashed purple, in one tab's scene (`client.scene`), with a
     "preview" label at its first point: what the arm would follow, before it is played."""
 
-    def __init__(self, scene: Any, name: str = "/therapy/preview") -> None:
+    def __init__(self, scene: viser.SceneApi, name: str = "/therapy/preview") -> None:
         self._scene = scene
         self._name = name
-        self._handles: list[Any] = []
+        self._handles: list[viser.SceneNodeHandle] = []
         self.points: np.ndarray | None = None
 
     def show(self, points: np.ndarray, label: str = "preview") -> None:
@@ -130,7 +133,7 @@ class EndEffectorTrace:
         self._name = name
         self._times: deque[float] = deque(maxlen=MAX_TRACE_POINTS)
         self._points: deque[np.ndarray] = deque(maxlen=MAX_TRACE_POINTS)
-        self._handle: Any = None
+        self._handle: viser.LineSegmentsHandle | None = None
 
     @staticmethod
     def window(period: float | None) -> float:
@@ -220,8 +223,8 @@ class RobotScene:
         self._urdf_q = np.zeros(len(urdf_order))
         self._urdf_index = np.array([urdf_order.index(name) for name in joint_names], dtype=int)
         self.trace = EndEffectorTrace(server)
-        self._current_path: tuple[Any, np.ndarray] | None = None
-        self._previous_path: tuple[Any, np.ndarray] | None = None
+        self._current_path: ShownPath | None = None
+        self._previous_path: ShownPath | None = None
         if centre is not None:
             server.scene.add_icosphere("/centre", radius=0.02, color=CENTRE_RGB, cast_shadow=False,
                                        receive_shadow=False,
@@ -244,8 +247,8 @@ class RobotScene:
         self._previous_path = self._draw_path("/desired/previous", self._previous_path, previous,
                                               PREVIOUS_PATH_RGB)
 
-    def _draw_path(self, name: str, shown: tuple[Any, np.ndarray] | None,
-                   points: np.ndarray | None, rgb: tuple[int, int, int]) -> tuple[Any, np.ndarray] | None:
+    def _draw_path(self, name: str, shown: ShownPath | None, points: np.ndarray | None,
+                   rgb: tuple[int, int, int]) -> ShownPath | None:
         """(handle, points) now on screen under `name`, after replacing `shown` by `points`."""
         if shown is not None and points is not None and shown[1] is points:
             return shown

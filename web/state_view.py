@@ -7,8 +7,23 @@ pydantic models (read through `model_dump()`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TypedDict
+
+from pydantic import BaseModel
+
+#: What `Controller.state()` or `program_status()` answers: a pydantic model or its dict.
+Record = BaseModel | Mapping[str, object] | None
+
+
+class ProgramView(TypedDict):
+    """What the page shows of a program (see `program_view`)."""
+
+    state: str
+    active: bool
+    fraction: float
+    text: str
 
 
 @dataclass(frozen=True)
@@ -34,11 +49,12 @@ class StateView:
     converged: bool | None = None
     lyapunov: float | None = None
     converged_threshold: float | None = None
-    timing: dict[str, Any] = field(default_factory=dict)
-    program: dict[str, Any] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+    program: ProgramView = field(default_factory=lambda: ProgramView(
+        state="none", active=False, fraction=0.0, text=""))
 
     @classmethod
-    def from_state(cls, state: Any, program_status: Any) -> "StateView":
+    def from_state(cls, state: Record, program_status: Record) -> "StateView":
         """Read a `Controller.state()` and a `Controller.program_status()` (mappings or models)."""
         state, program_status = as_mapping(state), as_mapping(program_status)
         held = bool(state["held"])
@@ -61,14 +77,14 @@ class StateView:
         )
 
 
-def as_mapping(value: Any) -> dict[str, Any]:
-    """A dict from a mapping or a pydantic model."""
+def as_mapping(value: Record) -> dict:
+    """A dict from a mapping or a pydantic model (JSON-like values; {} for None)."""
     if hasattr(value, "model_dump"):
         return value.model_dump()
     return dict(value or {})
 
 
-def program_view(status: Any) -> dict[str, Any]:
+def program_view(status: Record) -> ProgramView:
     """What the page shows of a program, from a `Controller.program_status()`.
 
     Returns {"state": "none" | "running" | "paused" | "finished" | "cancelled",
@@ -100,7 +116,7 @@ def program_view(status: Any) -> dict[str, Any]:
             "text": text}
 
 
-def _entry_text(entry: dict[str, Any]) -> str:
+def _entry_text(entry: dict) -> str:
     name = str(entry.get("motion", "")).replace("_", " ")
     period = entry.get("period")
     return name if period is None else f"{name} at {float(period):g} s"

@@ -14,9 +14,13 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from web import words
+
+if TYPE_CHECKING:
+    from cpg import JointLimits
+    from motions.exercises import Exercise
 
 #: The form's shape names -> the service's.
 SHAPE_NAMES = {"circle": "circle", "line": "line", "figure-eight": "figure_eight"}
@@ -100,7 +104,7 @@ def robot_range_text(lower_rad: float, upper_rad: float) -> str:
     return f"{words.degrees_text(low)} to {words.degrees_text(high)}"
 
 
-def limits_from_form(ranges: Sequence[str], speed_text: str, robot_limits: Any,
+def limits_from_form(ranges: Sequence[str], speed_text: str, robot_limits: JointLimits,
                      joint_labels: Sequence[str]) -> PatientLimits:
     """A patient's limits from the form: one "low to high" range (deg) per joint and one top
     speed (deg/s) for every joint, capped at each joint's own top speed.
@@ -204,7 +208,7 @@ def motion_name(text: str, shape: str, size_cm: float) -> str:
     return name
 
 
-def exercise_body(form: ExerciseForm) -> dict[str, Any]:
+def exercise_body(form: ExerciseForm) -> dict[str, object]:
     """The body `motions.exercises.parse_exercise` takes (m, s, deg) from a design form.
 
     Raises FormError naming the form's field for a value that is unreadable or out of range.
@@ -220,7 +224,7 @@ def exercise_body(form: ExerciseForm) -> dict[str, Any]:
     if not 0 < period <= MAX_PERIOD_S:
         raise FormError(words.DESIGN_PERIOD_LABEL,
                         f"must be above 0 and at most {MAX_PERIOD_S:g} s, got {period:g}")
-    body: dict[str, Any] = {"name": motion_name(form.name, shape, size), "shape": shape,
+    body: dict[str, object] = {"name": motion_name(form.name, shape, size), "shape": shape,
                             "centre": list(parse_centre_cm(form.centre_cm)), "period": period}
     if shape == "line":
         direction = DIRECTION_VECTORS.get(form.direction)
@@ -249,7 +253,7 @@ _FIELD_LABELS = {"radius": words.SIZE_LABEL, "length": words.SIZE_LABEL, "size":
                  "shape": words.SHAPE_LABEL}
 
 
-def parse_exercise_form(form: ExerciseForm) -> Any:
+def parse_exercise_form(form: ExerciseForm) -> Exercise:
     """The exercise spec (`motions.exercises.parse_exercise`) of a design form; FormError
     naming the form's field when the form or the spec's own checks refuse a value."""
     from pydantic import ValidationError
