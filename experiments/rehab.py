@@ -21,6 +21,7 @@ from cpg import BoundedOscillator, Gains, schema
 from cpg import timeline as tl
 from cpg.csvtable import write_csv as write_csv_table
 from motions.library import Library, MotionEntry, load_library
+from motions.paper import REHAB_STEPS
 from motions.robots import Robot, load_robot
 from motions.sim import SimulatedRobot
 
@@ -58,13 +59,7 @@ class Timeline:
 
 #: The paper's timeline (scenarios.md, A) with the issue's settled windows.
 PAPER_TIMELINE = Timeline(
-    events=(
-        Event(0.0, "horizontal_circle", 10.0),
-        Event(26.0, "horizontal_circle", 7.0),
-        Event(48.0, "vertical_circle", 7.0),
-        Event(72.0, "horizontal_circle", 15.0),
-        Event(100.0, "centre"),
-    ),
+    events=tuple(Event(*step) for step in REHAB_STEPS),
     duration=120.0,
     checks=(
         CheckWindow(20.0, 26.0, "horizontal_circle"),

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
+from motions.paper import REHAB_STEPS
 from web import words
 
 if TYPE_CHECKING:
@@ -58,14 +59,11 @@ class ProgramStep(TypedDict):
 
 
 def paper_rehabilitation_program(horizontal: str, vertical: str, centre: str) -> list[ProgramStep]:
-    """The paper's rehabilitation timeline (scenarios.md, A) as program entries."""
-    return [
-        {"t": 0.0, "motion": horizontal, "period": 10.0},
-        {"t": 26.0, "motion": horizontal, "period": 7.0},
-        {"t": 48.0, "motion": vertical, "period": 7.0},
-        {"t": 72.0, "motion": horizontal, "period": 15.0},
-        {"t": 100.0, "motion": centre, "period": None},
-    ]
+    """The paper's rehabilitation timeline (`motions.paper.REHAB_STEPS`) as program entries,
+    with this library's names for its horizontal and vertical circles and its centre posture."""
+    names = {"horizontal_circle": horizontal, "vertical_circle": vertical, "centre": centre}
+    return [{"t": step.t, "motion": names[step.motion], "period": step.period}
+            for step in REHAB_STEPS]
 
 
 def motion_key(listed: Sequence[ListedMotion]) -> tuple[tuple[str, float], ...]:
