@@ -6,7 +6,7 @@ Each subcommand lives with the package it belongs to and is imported only when i
     icpg simulate SCENARIO.json -o OUT.csv     -> cpg.cli
     icpg motions build [--robot iiwa|panda]    -> motions.cli
     icpg scenario rehab|biped|biped-modes|biped-gaits -> experiments.cli
-    icpg serve [--host H] [--port P] ...       -> server.cli
+    icpg serve [--host H] [--port P] ...       -> icpg.serve
     icpg db status|upgrade|export|import|backup -> server.storage.cli
 """
 
@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("cpg.cli", "run a CPG scenario file and write the sampled outputs as CSV"),
     "motions": ("motions.cli", "build or list the motion library"),
     "scenario": ("experiments.cli", "run one of the paper's experiments and write CSV + figures"),
-    "serve": ("server.cli", "start the REST/websocket service and the therapist console"),
+    "serve": ("icpg.serve", "start the REST/websocket service and the therapist console"),
     "db": ("server.storage.cli", "the history database: status, upgrade, export, import, backup"),
 }
 

@@ -1,27 +1,39 @@
-"""The FastAPI application around a `Controller` (which the caller starts and stops)."""
+"""The FastAPI application around a `Controller` (which the caller starts and stops) and a
+`TherapyService` (which the app's lifespan starts and stops), and the uvicorn server that
+serves it. `icpg serve` (`icpg.serve`) builds both services and passes them in."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import socket
-from typing import Any
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from server.config import Settings
 from server.controller import CommandError, Controller
-from server.routes import commands, schemas, status, therapy
+from server.records import JSONValue
+from server.routes import commands, schemas, status
+from server.routes import therapy as therapy_routes
 from server.routes.deps import client_id, kind_of_path, require_token
 from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, ConnectionLimits,
                              HeaderGuard, HostGuard, OriginGuard, RefusalRecorder, SafeJSONResponse,
                              capped_protocol, connection_cap, install_flood_filters,
                              safe_jsonable, safe_text, served_hosts, stalling_websocket_protocol)
-from server.therapy.service import install as install_therapy
+from server.storage import StorageError
+from server.therapy.service import TherapyService
 from server.ws import FrameEncoder
 from server.ws import router as ws_router
+
+if TYPE_CHECKING:
+    import uvicorn
 
 log = logging.getLogger(__name__)
 
@@ -31,17 +43,17 @@ _MAX_ERRORS = 5
 ECHO_LOC = 8
 
 
-def _refusal(description: str) -> dict[str, Any]:
+def _refusal(description: str) -> dict[str, object]:
     return {"model": schemas.Error, "description": description}
 
 
 #: what the guards of `server.security` answer before any route runs (OpenAPI)
-_GUARD_READ: dict[int | str, dict[str, Any]] = {
+_GUARD_READ: dict[int | str, dict[str, object]] = {
     400: _refusal("the Host header names no host this server serves (ICPG_ALLOWED_HOSTS)"),
     413: _refusal("request body over ICPG_MAX_BODY_BYTES"),
     431: _refusal("request target and headers too large"),
 }
-_GUARD_WRITE: dict[int | str, dict[str, Any]] = {
+_GUARD_WRITE: dict[int | str, dict[str, object]] = {
     **_GUARD_READ,
     403: _refusal("a foreign Origin (not listed in ICPG_CORS_ORIGINS)"),
     408: _refusal("the body did not arrive in time"),
@@ -49,25 +61,45 @@ _GUARD_WRITE: dict[int | str, dict[str, Any]] = {
 }
 
 
-def _clean_errors(errors: list[Any]) -> list[dict[str, Any]]:
+def _clean_errors(errors: Sequence[Mapping[str, object]]) -> list[dict[str, JSONValue]]:
     """Pydantic errors made JSON-safe and bounded: at most _MAX_ERRORS, each echoed input cut
     by `server.security.safe_jsonable` (a NaN, a lone surrogate or a huge value would otherwise
     fail to serialise or be echoed whole)."""
     out = []
     for err in errors[:_MAX_ERRORS]:
-        item = {"type": safe_text(str(err.get("type")), 60),
-                "loc": [safe_jsonable(p) for p in list(err.get("loc", ()))[:ECHO_LOC]],
-                "msg": safe_text(str(err.get("msg", "")))}
+        item: dict[str, JSONValue] = {
+            "type": safe_text(str(err.get("type")), 60),
+            "loc": [safe_jsonable(p) for p in list(err.get("loc", ()))[:ECHO_LOC]],
+            "msg": safe_text(str(err.get("msg", "")))}
         if "input" in err:
             item["input"] = safe_jsonable(err["input"])
         out.append(item)
     return out
 
 
+def _lifespan(therapy: TherapyService
+              ) -> Callable[[FastAPI], contextlib.AbstractAsyncContextManager[None]]:
+    """The app's lifespan: `therapy` started when the server starts serving (in a worker
+    thread: it reads the database), stopped when it shuts down."""
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        try:
+            await run_in_threadpool(therapy.start)
+        except Exception:  # noqa: BLE001 - the rest of the service runs; therapy says 503
+            log.exception("therapy: the service did not start; its calls answer 503")
+        try:
+            yield
+        finally:
+            await run_in_threadpool(therapy.stop)
+    return lifespan
 
-def create_app(controller: Controller) -> FastAPI:
-    """Build the app. Routes: see `server.routes`; websocket: `server.ws`."""
+
+def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
+    """Build the app around `controller` (started and stopped by the caller) and `therapy`
+    (started and stopped by the app's lifespan). Routes: see `server.routes`; websocket:
+    `server.ws`."""
     app = FastAPI(
+        lifespan=_lifespan(therapy),
         default_response_class=SafeJSONResponse,
         title="icpg",
         version="0.1.0",
@@ -79,6 +111,7 @@ def create_app(controller: Controller) -> FastAPI:
             "`Authorization: Bearer <token>`. Stream: `WS /ws/reference?rate=100`."),
     )
     app.state.controller = controller
+    app.state.therapy = therapy
     app.state.frame_encoder = FrameEncoder()
     app.state.stream_clients = set()
 
@@ -101,6 +134,12 @@ def create_app(controller: Controller) -> FastAPI:
         facts = safe_jsonable({k: v for k, v in exc.detail.items() if k != "detail"})
         body = {"detail": safe_text(exc.message, 4 * 1024), **facts}
         return SafeJSONResponse(body, status_code=exc.status_code, headers=headers)
+
+    @app.exception_handler(StorageError)
+    async def _storage_error(request: Request, exc: StorageError) -> JSONResponse:
+        # the database failed (e.g. PostgreSQL down) under a route: nothing was done
+        return await _command_error(request, CommandError(503, f"not done: {exc}",
+                                                          {"storage": "unavailable"}))
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -133,8 +172,7 @@ def create_app(controller: Controller) -> FastAPI:
     app.include_router(status.router, responses=_GUARD_READ)
     app.include_router(commands.router, responses=_GUARD_WRITE)
     app.include_router(commands.read_router, responses=_GUARD_READ)
-    app.include_router(therapy.router, responses=_GUARD_WRITE)
-    install_therapy(app, controller)      # its service starts and stops with the lifespan
+    app.include_router(therapy_routes.router, responses=_GUARD_WRITE)
     app.include_router(ws_router)
     return app
 
@@ -159,8 +197,9 @@ def bind_socket(host: str, port: int, send_buffer_bytes: int) -> socket.socket:
     return sock
 
 
-def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any, socket.socket]:
-    """The uvicorn.Server for `create_app(controller)` and its bound listening socket
+def make_server(app: FastAPI, settings: Settings, *,
+                log_level: str = "info") -> tuple[uvicorn.Server, socket.socket]:
+    """The uvicorn.Server for `app` (from `create_app`) and its bound listening socket
     (bound now, so a busy port fails here with a clear error and port 0 gets a real one).
 
     Bounded: at most ICPG_MAX_CONNECTIONS connections (lowered to what the open-file limit
@@ -172,7 +211,6 @@ def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any
     """
     import uvicorn
 
-    settings = controller.settings
     cap = connection_cap(settings.max_connections)
     if cap < settings.max_connections:
         log.warning("ICPG_MAX_CONNECTIONS=%d lowered to %d: the open-file limit (ulimit -n) "
@@ -180,7 +218,7 @@ def make_server(controller: Controller, *, log_level: str = "info") -> tuple[Any
     limits = ConnectionLimits(max_connections=cap, idle_timeout_s=settings.keep_alive_timeout_s)
     sock = bind_socket(settings.host, settings.port, settings.send_buffer_bytes)
     install_flood_filters()
-    config = uvicorn.Config(create_app(controller), log_level=log_level, lifespan="on",
+    config = uvicorn.Config(app, log_level=log_level, lifespan="on",
                             http=capped_protocol(limits),
                             # a peer that takes no data is aborted after ICPG_STREAM_STALL_TIMEOUT_S
                             # (uvicorn's graceful close never ends for one; it held its slot)

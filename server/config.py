@@ -1,7 +1,7 @@
 """Service settings: one pydantic-settings model, every field overridable by an ICPG_* variable.
 
-`icpg serve` flags override the environment, which overrides the defaults below. The README's
-configuration table lists exactly these fields.
+`icpg serve` flags override the environment, which overrides the defaults below. The settings
+table in docs/deployment.md lists exactly these fields.
 """
 
 from __future__ import annotations

@@ -55,12 +55,14 @@ class ServerThread:
         self._thread: threading.Thread | None = None
 
     def start(self) -> "ServerThread":
-        from server.app import make_server
+        from server.app import create_app, make_server
         from server.controller import Controller
+        from server.therapy.service import TherapyService
 
         self.controller = Controller(self.settings)
         self.controller.start()
-        self._server, self._sock = make_server(self.controller, log_level="warning")
+        app = create_app(self.controller, TherapyService(self.controller))
+        self._server, self._sock = make_server(app, self.settings, log_level="warning")
         self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._sock]},
                                         name="uvicorn", daemon=True)
         self._thread.start()

@@ -35,10 +35,12 @@ def _load_schema() -> schemathesis.BaseSchema:
     from server.app import create_app
     from server.config import Settings
     from server.controller import Controller
+    from server.therapy.service import TherapyService
 
     controller = Controller(Settings(console=False, history_path=":memory:" ))
     try:
-        return schemathesis.openapi.from_dict(create_app(controller).openapi())
+        app = create_app(controller, TherapyService(controller))
+        return schemathesis.openapi.from_dict(app.openapi())
     finally:
         controller.stop()
 

@@ -1,6 +1,7 @@
 """The house: cpg at the ground, motions above it, the service and the experiments beside each other
-on top; no import from a lower package to a higher one (read from every module's import
-statements, lazy imports inside functions included)."""
+on it, the console on the service, and icpg (the front door) above them all; no import from a
+lower package to a higher one (read from every module's import statements, lazy imports inside
+functions included)."""
 
 from __future__ import annotations
 
@@ -18,10 +19,10 @@ ALLOWED = {
     "experiments": {"cpg", "motions"},
     "server": {"cpg", "motions"},
     "web": {"cpg", "motions", "server"},
+    # the front door at the top: the CLI dispatcher, the client, and `icpg serve` (icpg/serve.py),
+    # the one composition root that builds the service and starts the console beside it
+    "icpg": {"cpg", "motions", "experiments", "server", "web"},
 }
-
-#: the one composition root: `icpg serve` (server/cli.py) starts the console next to the service
-COMPOSITION = {"server/cli.py": {"web"}}
 
 
 def imported_packages(path: Path) -> set[str]:
@@ -43,10 +44,16 @@ def test_no_import_goes_down_to_up(package):
     wrong = {}
     for path in sorted((REPO / package).rglob("*.py")):
         rel = str(path.relative_to(REPO))
-        bad = imported_packages(path) - ALLOWED[package] - {package} - COMPOSITION.get(rel, set())
+        bad = imported_packages(path) - ALLOWED[package] - {package}
         if bad:
             wrong[rel] = sorted(bad)
     assert not wrong, f"{package} may import only {sorted(ALLOWED[package])}: {wrong}"
+
+
+def test_nothing_in_the_service_imports_its_console():
+    wrong = sorted(str(p.relative_to(REPO)) for p in (REPO / "server").rglob("*.py")
+                   if "web" in imported_packages(p))
+    assert not wrong, f"server must not import web (icpg/serve.py composes them): {wrong}"
 
 
 def test_the_scanner_sees_lazy_and_dynamic_imports(tmp_path):

@@ -7,20 +7,25 @@ rad and rad/s, inside the robot's (GET /api/robot).
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Annotated
 
 from fastapi import APIRouter, Body, Depends, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from server.records import ExerciseSet, JSONObject
 from server.routes import schemas
-from server.records import ExerciseSet
 from server.routes.deps import AuthDep, ClientDep
-from server.therapy.service import TherapyService
-from server.validation import CommandError
+from server.therapy.service import TherapyService, not_started
+from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
+                                  SessionStarted, SessionView)
 
-_ERRORS: dict[int | str, dict[str, Any]] = {
+if TYPE_CHECKING:
+    from motions.exercises import Exercise
+
+_ERRORS: dict[int | str, dict[str, object]] = {
     401: {"model": schemas.Error, "description": "missing or wrong bearer token"},
     404: {"model": schemas.Error, "description": "no such patient, session or file"},
     409: {"model": schemas.Error, "description": "conflicts with the current state (a session "
@@ -41,9 +46,10 @@ _PNG = {"content": {"image/png": {}}}
 
 
 def get_service(request: Request) -> TherapyService:
-    service = getattr(request.app.state, "therapy", None)
-    if service is None or not service.started:
-        raise CommandError(503, "the therapy service has not started", {"therapy": "down"})
+    """The app's therapy service (`server.app.create_app`), or 503 until it has started."""
+    service: TherapyService = request.app.state.therapy
+    if not service.started:
+        raise not_started()
     return service
 
 
@@ -105,44 +111,50 @@ class SessionCreate(_Body):
     patient: Annotated[int, Field(strict=True, ge=1, le=2**62, description="patient id")]
 
 
+class SetsStarted(schemas.ProgramResult):
+    """The program of sets started (GET /api/program follows it) in session `session`."""
+
+    session: int
+
+
 # ---------------------------------------------------------------------- patients
-@router.get("/patients")
-def list_patients(service: ServiceDep) -> list[dict]:
+@router.get("/patients", response_model=list[PatientView])
+def list_patients(service: ServiceDep) -> list[PatientView]:
     """Every patient: id, code, notes, limits, last exercise parameters, saved exercises, and
     `session` (the id of their running session, or null)."""
     return service.list_patients()
 
 
-@router.post("/patients", status_code=201)
-def create_patient(body: PatientCreate, service: ServiceDep, client: ClientDep) -> dict:
+@router.post("/patients", status_code=201, response_model=PatientView)
+def create_patient(body: PatientCreate, service: ServiceDep, client: ClientDep) -> PatientView:
     """A new patient (201 with its `id`); 422 naming the field (a limit outside the robot's
     names the joint); 409 when the code is taken."""
     return service.create_patient(body.code, body.notes, body.limits, client=client)
 
 
-@router.get("/patients/{patient_id}")
-def get_patient(patient_id: Id, service: ServiceDep) -> dict:
+@router.get("/patients/{patient_id}", response_model=PatientView)
+def get_patient(patient_id: Id, service: ServiceDep) -> PatientView:
     return service.get_patient(patient_id)
 
 
-@router.put("/patients/{patient_id}")
+@router.put("/patients/{patient_id}", response_model=PatientView)
 def update_patient(patient_id: Id, body: PatientUpdate, service: ServiceDep,
-                   client: ClientDep) -> dict:
+                   client: ClientDep) -> PatientView:
     """Change the code, notes and/or limits; new limits of a patient whose session runs apply
     at once (the arm moves inside them first)."""
     return service.update_patient(patient_id, code=body.code, notes=body.notes,
                                   limits=body.limits, client=client)
 
 
-@router.delete("/patients/{patient_id}")
-def delete_patient(patient_id: Id, service: ServiceDep, client: ClientDep) -> dict:
+@router.delete("/patients/{patient_id}", response_model=PatientDeleted)
+def delete_patient(patient_id: Id, service: ServiceDep, client: ClientDep) -> PatientDeleted:
     """Delete the patient with their saved exercises, sessions and reports (409 while their
     session runs)."""
     return service.delete_patient(patient_id, client=client)
 
 
-@router.get("/patients/{patient_id}/exercises")
-def patient_exercises(patient_id: Id, service: ServiceDep) -> list[dict]:
+@router.get("/patients/{patient_id}/exercises", response_model=list[SavedExercise])
+def patient_exercises(patient_id: Id, service: ServiceDep) -> list[SavedExercise]:
     """The exercises saved to the patient: the form they were built from (`spec`), the
     designed path (`path`, [[x, y, z], ...] m, for a preview), T_min (s), the fit error (mm),
     and whether they are playable now (they are added again when a session starts)."""
@@ -165,24 +177,26 @@ def patient_figure(patient_id: Id, name: FigureName, service: ServiceDep) -> Fil
 
 
 # ---------------------------------------------------------------------- exercises
-def _invalid(errors: list[dict[str, Any]]) -> RequestValidationError:
+def _invalid(errors: list[dict[str, object]]) -> RequestValidationError:
     return RequestValidationError(errors)
 
 
-def _spec_errors(exc: ValidationError) -> list[dict[str, Any]]:
-    out = []
+def _spec_errors(exc: ValidationError) -> list[dict[str, object]]:
+    """The form's errors as the body's (`loc` from "body", the shape's union tag left out)."""
+    out: list[dict[str, object]] = []
     for err in exc.errors():
         loc = list(err.get("loc", ()))
         if loc and loc[0] in ("circle", "line", "figure_eight"):
             loc = loc[1:]                 # the union's tag: the field is what follows
-        item = {"type": err.get("type"), "loc": ["body", *loc], "msg": err.get("msg", "")}
+        item: dict[str, object] = {"type": err.get("type"), "loc": ["body", *loc],
+                                   "msg": err.get("msg", "")}
         if "input" in err:
             item["input"] = err["input"]
         out.append(item)
     return out
 
 
-ExerciseBody = Annotated[dict[str, Any], Body(
+ExerciseBody = Annotated[JSONObject, Body(
     description="{\"patient\": id, \"name\", \"shape\": circle | line | figure_eight, "
                 "\"radius\" (m, circle), \"length\" and \"direction\" (line), \"size\" (m, "
                 "figure_eight), \"centre\" [x, y, z] (m), \"plane\": horizontal | vertical | "
@@ -192,8 +206,8 @@ ExerciseBody = Annotated[dict[str, Any], Body(
                "centre": [0.6, 0.0, 0.5], "plane": "tilted", "tilt_deg": 30, "period": 8}])]
 
 
-@router.post("/exercises", status_code=201)
-def build_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> dict:
+@router.post("/exercises", status_code=201, response_model=ExerciseBuilt)
+def build_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> ExerciseBuilt:
     """Build an exercise against the patient's limits (in the build worker), add it to
     /api/motions (POST /api/command plays it) and save it to the patient. 201: {name, t_min (s,
     the patient's), fit_error_mm, path ([[x, y, z], ...] m, the preview), description, ...};
@@ -202,15 +216,15 @@ def build_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -
     return service.build_exercise(patient, spec, client=client)
 
 
-@router.post("/exercises/preview")
-def preview_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> dict:
+@router.post("/exercises/preview", response_model=ExerciseBuilt)
+def preview_exercise(service: ServiceDep, client: ClientDep, body: ExerciseBody) -> ExerciseBuilt:
     """The same build and checks as POST /api/exercises, answered (200, same fields) without
     adding or saving anything: for a form whose path is drawn while it is being designed."""
     patient, spec = _parse_exercise(body)
     return service.build_exercise(patient, spec, client=client, preview=True)
 
 
-def _parse_exercise(body: dict[str, Any]) -> tuple[int, Any]:
+def _parse_exercise(body: JSONObject) -> tuple[int, Exercise]:
     """(patient id, exercise spec) of a body, or a 422 naming the field."""
     data = dict(body)
     patient = data.pop("patient", None)
@@ -229,15 +243,15 @@ def _parse_exercise(body: dict[str, Any]) -> tuple[int, Any]:
 
 
 # ---------------------------------------------------------------------- sessions
-@router.get("/sessions")
+@router.get("/sessions", response_model=list[SessionView])
 def list_sessions(service: ServiceDep,
-                  patient: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[dict]:
+                  patient: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[SessionView]:
     """Sessions, oldest first (one patient's with ?patient=id)."""
     return service.list_sessions(patient)
 
 
-@router.post("/sessions", status_code=201)
-def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -> dict:
+@router.post("/sessions", status_code=201, response_model=SessionStarted)
+def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -> SessionStarted:
     """Start a session for the patient (201 with its `id`): the patient's limits become the
     bounds (the arm moves inside them first), their saved exercises are added to the motions,
     and the reference and the measured arm are recorded (ICPG_RECORD_RATE Hz). One session at a
@@ -245,8 +259,9 @@ def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -
     return service.start_session(body.patient, client=client)
 
 
-@router.post("/sessions/{session_id}/sets")
-def run_sets(session_id: Id, body: SessionSets, service: ServiceDep, client: ClientDep) -> dict:
+@router.post("/sessions/{session_id}/sets", response_model=SetsStarted)
+def run_sets(session_id: Id, body: SessionSets, service: ServiceDep,
+             client: ClientDep) -> JSONObject:
     """Play a program of sets in the running session: each set plays its exercise at its
     period (T_min is the patient's) for its repetitions (cycles of the phase; a Stop does not
     count) or minutes, then the arm rests `rest_s` s; after the last set it rests. Every set is
@@ -256,15 +271,15 @@ def run_sets(session_id: Id, body: SessionSets, service: ServiceDep, client: Cli
     return service.run_sets(session_id, body.sets, rest_s=body.rest_s, client=client)
 
 
-@router.get("/sessions/{session_id}")
-def get_session(session_id: Id, service: ServiceDep) -> dict:
+@router.get("/sessions/{session_id}", response_model=SessionView)
+def get_session(session_id: Id, service: ServiceDep) -> SessionView:
     """The session: state (running, reporting, reported, failed), times, limits, samples
     recorded, and once reported its summary and per-exercise measures."""
     return service.get_session(session_id)
 
 
-@router.post("/sessions/{session_id}/end")
-def end_session(session_id: Id, service: ServiceDep, client: ClientDep) -> dict:
+@router.post("/sessions/{session_id}/end", response_model=SessionView)
+def end_session(session_id: Id, service: ServiceDep, client: ClientDep) -> SessionView:
     """End the running session: the robot's limits again, the recording closed, the report
     made in the background (GET /api/sessions/{id} says when: state `reported`)."""
     return service.end_session(session_id, client=client)
@@ -296,7 +311,7 @@ def session_recording(session_id: Id, service: ServiceDep) -> StreamingResponse:
     ICPG_RECORD_RATE Hz), as far as it is written (a running session's grows)."""
     path, size = service.recording_file(session_id)
 
-    def chunks():
+    def chunks() -> Iterator[bytes]:
         left = size
         with open(path, "rb") as fh:
             while left > 0:
