@@ -1,13 +1,14 @@
 # Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing
 # (or when pyproject.toml changed since the last install): a plain `pip install -e '.[test,bench]'`.
 #   make serve ARGS='--port 9000'                  flags for `icpg serve`
-#   make test PYTEST_ARGS='-m "not container and not slow"'   the fast loop (no podman, no clone)
+#   make test-fast                                   the developer's loop (no podman, clone, browser)
+#   make test PYTEST_ARGS=tests/test_api.py           one file
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: serve test venv bench container-smoke wheelhouse clean
+.PHONY: serve test test-fast venv bench container-smoke wheelhouse clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,8 +21,18 @@ venv: $(STAMP)
 serve: $(STAMP)
 	$(VENV)/bin/icpg serve $(ARGS)
 
+# the whole suite, one test at a time (what CI runs: the timing-sensitive tests -- browser, stream
+# rates, a runtime's death noticed within 100 ms -- are sound only on a host they do not share)
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+# the developer's loop: everything but the container build, the fresh clone/venv installs and
+# the browser (CI runs those too, in `make test`), on WORKERS pytest-xdist workers (whole files
+# to a worker, so a file's module-scoped server starts once)
+WORKERS ?= 2
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile \
+	  -m "not slow and not browser and not container" $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

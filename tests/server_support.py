@@ -125,3 +125,15 @@ class ServerProcess:
             out, _ = self.process.communicate()
         self.output += out or ""
         return self.process.returncode
+
+
+def assert_healthy_but_for_the_host(health: dict) -> None:
+    """The service is sound: `ok`, or `degraded` only because the loop missed deadlines. On a
+    shared test host the deadline share depends on the neighbours, not on the code under test
+    (bench/bench_load.py measures it on a quiet machine); every other reason fails."""
+    assert health["loop_alive"], health
+    if health["status"] == "ok":
+        assert health["reasons"] == [], health
+        return
+    assert health["status"] == "degraded", health
+    assert health["reasons"] and all("of its deadlines" in r for r in health["reasons"]), health

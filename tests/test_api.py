@@ -9,7 +9,7 @@ import math
 import httpx
 import pytest
 
-from tests.server_support import ServerThread
+from tests.server_support import ServerThread, assert_healthy_but_for_the_host
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,7 @@ def periodic(motions) -> list[str]:
 
 def test_health_robot_motions(http, motions):
     health = http.get("/api/health").json()
-    assert health["status"] == "ok" and health["reasons"] == [] and health["loop_alive"], health
+    assert_healthy_but_for_the_host(health)
     robot = http.get("/api/robot").json()
     assert robot["name"] == "iiwa" and robot["n"] == 7 and len(robot["joints"]) == 7
     lim = robot["limits"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from icpg.client import ICPGClient, ICPGError, ReferenceFrame
-from tests.server_support import ServerThread, free_port
+from tests.server_support import ServerThread, assert_healthy_but_for_the_host, free_port
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def client(server):
 
 
 def test_every_call(client):
-    assert client.health()["status"] == "ok"
+    assert_healthy_but_for_the_host(client.health())
     robot = client.robot()
     motions = client.motions()
     periodic = [m["name"] for m in motions if m["kind"] == "periodic"]

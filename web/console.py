@@ -295,10 +295,13 @@ class Console:
 
     # -- what the console needs from the library ----------------------------------------------
     @staticmethod
-    def _command_error_class() -> type[Exception]:
+    def _command_error_class() -> tuple[type[Exception], ...]:
+        """What a refusal is: the controller's CommandError, and the history's StorageError (the
+        database failed: nothing was done; REST answers both with their status, 503 for storage)."""
         from server.controller import CommandError
+        from server.storage import StorageError
 
-        return CommandError
+        return (CommandError, StorageError)
 
     def _task_path(self, motion: str, period: float | None) -> np.ndarray | None:
         """The desired end-effector path (200, 3) m of `motion`, None for a posture."""

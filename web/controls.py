@@ -46,7 +46,7 @@ class ControlsContext:
     """What every tab's controls share.
 
     controller: the service's Controller. motions: the library's motions, in library order.
-    aos_gamma: the gamma "follow the shape" sets (> 0). command_error: the CommandError class.
+    aos_gamma: the gamma "follow the shape" sets (> 0). command_error: the refusal classes (CommandError, StorageError).
     program: the entries "Start the rehabilitation program" sends. lock: the control lock.
     on_command: called after every command from a tab, accepted or refused (re-sync soon).
     handovers: asks, answers and overrides of control (`web.handover.Handovers`).
@@ -55,7 +55,7 @@ class ControlsContext:
     controller: Controller
     motions: list[MotionInfo]
     aos_gamma: float
-    command_error: type[Exception]
+    command_error: tuple[type[Exception], ...]
     program: list[ProgramStep]
     lock: ControlLock
     on_command: Callable[[], None]

@@ -63,7 +63,7 @@ class TherapyContext:
     """What every tab's therapy panel shares.
 
     service: the `TherapyService`. controller: the `Controller`. lock: the console's control
-    lock. command_error: the CommandError class. joint_labels: short joint names (n).
+    lock. command_error: the refusal classes (CommandError, StorageError). joint_labels: short joint names (n).
     robot_limits: the robot's own `cpg.JointLimits`. on_command: called after every action
     (the console re-reads the controller's state and motions soon).
     """
@@ -71,7 +71,7 @@ class TherapyContext:
     service: TherapyService
     controller: Controller
     lock: ControlLock
-    command_error: type[Exception]
+    command_error: tuple[type[Exception], ...]
     joint_labels: list[str]
     robot_limits: JointLimits
     on_command: Callable[[], None]

@@ -37,7 +37,7 @@ REPORT_LINKS = _HTML.from_string(
 
 
 def report_page(service: TherapyService | None, kind: str, ident: int,
-                command_error: type[Exception]) -> ReportPage:
+                command_error: tuple[type[Exception], ...]) -> ReportPage:
     """A report page for the console's gate (`web.auth.ReportPage`): kind "session" (the
     session's report, figures inline), "recording" (its CSV file) or "patient" (the patient's
     progress). Links inside point to the console's own report paths. A refusal of the service
@@ -69,7 +69,7 @@ def report_page(service: TherapyService | None, kind: str, ident: int,
             return ReportPage(200, body, "text/csv; charset=utf-8",
                               file_name=f"session-{ident}-recording.csv")
     except command_error as exc:
-        status = int(getattr(exc, "status_code", 404))
+        status = int(getattr(exc, "status_code", 503))   # a StorageError: the database failed
         return message_page(status, "Not available", getattr(exc, "message", str(exc)))
     return message_page(404, "Not found", f"no report of kind {kind!r}")
 
