@@ -10,6 +10,11 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: serve test test-fast venv bench container-smoke wheelhouse clean
 
+# Python may cache compiled modules (__pycache__, ignored by git) even where the environment says
+# not to: without the cache every test process, every `icpg serve` and every runtime process
+# compiles the project (and pytest re-rewrites ~400 plugin modules) from source, about 10 s a run
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
@@ -31,7 +36,7 @@ test: $(STAMP)
 # to a worker, so a file's module-scoped server starts once)
 WORKERS ?= 2
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile \
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile --hypothesis-profile=fast \
 	  -m "not slow and not browser and not container" $(PYTEST_ARGS)
 
 bench: $(STAMP)

@@ -1,16 +1,30 @@
 """Suite-wide settings.
 
-Hypothesis: during development every run draws new examples (exploration); under CI (CI set) the
-examples are derandomized, so a submission's result does not depend on the draw of the day. A
+Hypothesis profiles (the number of examples is the profile's, never a test's): during development
+every run draws new examples (exploration); `fast` draws fewer (the developer's tier); under CI (CI
+set) the examples are derandomized, so a submission's result does not depend on the draw of the day. A
 failure found while exploring is kept in .hypothesis/ and replayed first on the next local run.
 """
 
 import os
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
+import pytest
 from hypothesis import settings
 
-settings.register_profile("ci", derandomize=True, print_blob=True)
-settings.register_profile("dev", print_blob=True)
+if TYPE_CHECKING:
+    from tests.server_support import ServerThread
+
+#: examples per property in the whole suite (what CI runs) and in the developer's tier
+#: (`make test-fast` passes `--hypothesis-profile=fast`): the same properties, fewer draws
+EXAMPLES, FAST_EXAMPLES = 25, 5
+# no per-example deadline: several properties integrate seconds of the oscillator per example,
+# and on a shared 2-core host how long that takes says nothing about the code
+settings.register_profile("ci", derandomize=True, print_blob=True, max_examples=EXAMPLES,
+                          deadline=None)
+settings.register_profile("dev", print_blob=True, max_examples=EXAMPLES, deadline=None)
+settings.register_profile("fast", print_blob=True, max_examples=FAST_EXAMPLES, deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 # The service starts still (nothing moves until an operator plays something). Most tests here
@@ -18,3 +32,15 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 # (`--start-moving horizontal_circle`, inherited by every `icpg serve` subprocess too). The tests
 # of the default (tests/test_station*.py) pass `start_moving=None` or clear the variable.
 os.environ.setdefault("ICPG_START_MOVING", "horizontal_circle")
+
+
+@pytest.fixture(scope="session")
+def shared_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator["ServerThread"]:
+    """One service (default settings, its own history) for the test files that need nothing
+    else of it: started once per test process instead of once per file. A file whose tests
+    need other settings (a token, limits, a cap) starts its own."""
+    from tests.server_support import ServerThread
+
+    service = ServerThread(history_path=tmp_path_factory.mktemp("shared") / "history.sqlite3")
+    yield service.start()
+    service.stop()

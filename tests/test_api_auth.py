@@ -9,11 +9,14 @@ import pytest
 from tests.server_support import ServerThread
 
 TOKEN = "s3cret-token-for-tests"
+#: the one origin the module's server lets call it cross-site
+CORS_ORIGIN = "http://console.example"
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = ServerThread(history_path=tmp_path_factory.mktemp("auth") / "h.sqlite3", token=TOKEN).start()
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("auth") / "h.sqlite3", token=TOKEN,
+                       cors_origins=[CORS_ORIGIN]).start()
     yield srv
     srv.stop()
 
@@ -84,6 +87,7 @@ def test_refusals_are_recorded(server):
     assert TOKEN not in str(items)
 
 
+@pytest.mark.slow
 def test_a_non_ascii_token_works(tmp_path):
     token = "s\u00e9same-\u00fcber-\u2603"
     srv = ServerThread(history_path=tmp_path / "h.sqlite3", token=token).start()
@@ -107,15 +111,10 @@ def test_the_python_client_sends_the_token(server):
         assert anon.state()["gamma"] == 3.0
 
 
-def test_cors_allows_only_the_configured_origins(tmp_path):
-    srv = ServerThread(history_path=tmp_path / "h.sqlite3", cors_origins=["http://console.example"]).start()
-    try:
-        preflight = {"Access-Control-Request-Method": "POST"}
-        ok = httpx.options(f"{srv.base_url}/api/command",
-                           headers={"Origin": "http://console.example", **preflight})
-        other = httpx.options(f"{srv.base_url}/api/command",
-                              headers={"Origin": "http://evil.example", **preflight})
-    finally:
-        srv.stop()
-    assert ok.headers.get("access-control-allow-origin") == "http://console.example"
+def test_cors_allows_only_the_configured_origins(server):
+    preflight = {"Access-Control-Request-Method": "POST"}
+    ok = httpx.options(f"{server.base_url}/api/command", headers={"Origin": CORS_ORIGIN, **preflight})
+    other = httpx.options(f"{server.base_url}/api/command",
+                          headers={"Origin": "http://evil.example", **preflight})
+    assert ok.headers.get("access-control-allow-origin") == CORS_ORIGIN
     assert "access-control-allow-origin" not in other.headers

@@ -301,6 +301,7 @@ def _closed_by_server(socks: list[socket.socket], wait: float) -> int:
     return len(closed)
 
 
+@pytest.mark.slow
 def test_2000_idle_connections_against_a_low_cap_and_the_api_still_answers(tmp_path, caplog):
     caplog.set_level(logging.WARNING, logger="icpg.security")
     cap = 50
@@ -328,6 +329,7 @@ def test_2000_idle_connections_against_a_low_cap_and_the_api_still_answers(tmp_p
         srv.stop()
 
 
+@pytest.mark.slow
 def test_when_every_connection_is_busy_a_new_one_gets_503(tmp_path):
     from websockets.sync.client import connect
 
@@ -477,6 +479,7 @@ def test_exposure_warnings():
     assert len(exposure_warnings(Settings(allowed_hosts=["*"], cors_origins=["*"]))) == 2
 
 
+@pytest.mark.slow
 def test_a_non_loopback_bind_without_a_token_warns_in_the_log_and_in_health(tmp_path):
     srv = ServerProcess("--host", "0.0.0.0", "--history", str(tmp_path / "h.sqlite3")).start()
     try:

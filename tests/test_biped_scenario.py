@@ -86,6 +86,7 @@ def paper():
     return run.run_timeline()
 
 
+@pytest.mark.slow
 def test_paper_timeline_keeps_the_zmp_inside_at_every_sample(paper):
     r = paper
     assert r.names == [n for _, n in run.PAPER_TIMELINE]          # every entry took effect
@@ -94,6 +95,7 @@ def test_paper_timeline_keeps_the_zmp_inside_at_every_sample(paper):
     assert r.replay.zmp_margin.min() > 0.02
 
 
+@pytest.mark.slow
 def test_paper_timeline_bounds_speed_phase_offsets_and_delays(paper):
     r = paper
     lo, hi = np.radians(M.LOWER_DEG), np.radians(M.UPPER_DEG)
@@ -111,6 +113,7 @@ def test_paper_timeline_bounds_speed_phase_offsets_and_delays(paper):
         assert 0.0 <= wait <= (2 if longer else 1) * old.step_time + 1e-9
 
 
+@pytest.mark.slow
 def test_switch_to_a_longer_step_waits_for_b_stance_and_keeps_the_zmp_inside():
     """50/1 -> 80/1.7 asked at 8 s, when the next early single support is A's: it takes effect
     one step later, in B's."""
@@ -124,6 +127,7 @@ def test_switch_to_a_longer_step_waits_for_b_stance_and_keeps_the_zmp_inside():
 @pytest.mark.xfail(strict=True, reason="50/1 -> 80/1.7 entered early in A's single support: B lands "
                                        "early (CPG error after the morph), the lower-foot rule hands the "
                                        "support to B while the gait's ZMP is still over A: ~240 ms outside")
+@pytest.mark.slow
 def test_switch_to_a_longer_step_in_a_stance_keeps_the_zmp_inside():
     """Why the rule above: the same switch forced into A's stance."""
     r = run.run_timeline(((0.0, "walk_L50_T2"), (4.0, "walk_L50_T1"), (8.0, "walk_L80_T1.7")), t_end=11.5,
@@ -133,6 +137,7 @@ def test_switch_to_a_longer_step_in_a_stance_keeps_the_zmp_inside():
     assert r.replay.zmp_margin.min() > 0
 
 
+@pytest.mark.slow
 def test_csv_and_figures(tmp_path):
     out = tmp_path / "biped"
     assert scenario.main(["biped", "-o", str(out), "--until", "2.0"]) == 0

@@ -13,10 +13,8 @@ from tests.server_support import ServerThread, assert_healthy_but_for_the_host, 
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = ServerThread(history_path=tmp_path_factory.mktemp("client") / "h.sqlite3").start()
-    yield srv
-    srv.stop()
+def server(shared_service):
+    return shared_service
 
 
 @pytest.fixture()
@@ -85,6 +83,7 @@ def test_stream_yields_frames_with_gaps(client):
     assert err.value.status_code == 422
 
 
+@pytest.mark.slow
 def test_stream_reconnects_after_a_server_restart(tmp_path):
     port = free_port()
     first = ServerThread(port=port, history_path=tmp_path / "h.sqlite3").start()

@@ -333,6 +333,7 @@ def test_console_status_and_feed_follow_commands_from_outside_the_page(controlle
     console.stop()  # idempotent
 
 
+@pytest.mark.slow
 def test_console_serves_another_robot(tmp_path: Path) -> None:
     """Nothing in the console is iiwa-specific: the panda (URDF with .dae meshes and gripper
     joints the CPG does not drive) loads, and its library fills the dropdown."""

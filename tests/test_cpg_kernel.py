@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, strategies as st
 
 import cpg
 from cpg import kernel, reference
@@ -31,7 +31,6 @@ def bounded_case(draw, p_choice=None):
     return osc
 
 
-@settings(max_examples=80, deadline=None)
 @given(bounded_case())
 def test_jit_rhs_and_step_equal_reference(osc):
     model = osc._reference_model
@@ -51,7 +50,6 @@ def test_jit_rhs_and_step_equal_reference(osc):
         assert np.abs(osc._x - x_ref).max() <= tol
 
 
-@settings(max_examples=40, deadline=None)
 @given(st.data())
 def test_unbounded_jit_equals_reference(data):
     n = data.draw(st.integers(1, 7))
@@ -68,7 +66,6 @@ def test_unbounded_jit_equals_reference(data):
     assert np.allclose(osc._x, x_ref, rtol=1e-10, atol=1e-12)
 
 
-@settings(max_examples=80, deadline=None)
 @given(bounded_case())
 def test_psi_partial_derivatives_match_finite_differences(osc):
     """psi_phi = d psi / d phi at fixed s1; psi_t = (d psi / d s1) * ds1/dt."""
@@ -141,7 +138,6 @@ def test_batch_step_equals_single_steps():
     assert np.array_equal(X, np.array([o._x for o in oscs]))
 
 
-@settings(max_examples=40, deadline=None)
 @given(bounded_case(), st.floats(0, 20))
 def test_vectorised_lyapunov_over_phases_equals_reference(osc, phi):
     x = osc.state

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, strategies as st
 
 import cpg
 from tests.cpg_strategies import feasible_motion, limits
@@ -17,7 +17,6 @@ def motion_and_phase(draw):
     return motion, period, draw(st.floats(-20, 20))
 
 
-@settings(max_examples=60, deadline=None)
 @given(motion_and_phase())
 def test_derivatives_match_finite_differences(case):
     motion, period, phi = case
@@ -32,7 +31,6 @@ def test_derivatives_match_finite_differences(case):
         assert np.allclose(analytic, numeric, atol=1e-6 * scale * w**order * 50, rtol=1e-5), order
 
 
-@settings(max_examples=40, deadline=None)
 @given(motion_and_phase(), st.floats(0.5, 5.0))
 def test_period_scaling_is_fn_of_P_phi_over_T(case, factor):
     """Erratum B: f(phi) = f_n(P phi / T), f' = (P/T) f_n', f'' = (P/T)^2 f_n''."""
@@ -48,7 +46,6 @@ def test_period_scaling_is_fn_of_P_phi_over_T(case, factor):
     assert np.allclose(motion.evaluate(phi + T, T)[0], f, atol=1e-10)
 
 
-@settings(max_examples=40, deadline=None)
 @given(st.data())
 def test_t_min_is_the_feasibility_edge(data):
     lim = data.draw(limits())
@@ -113,7 +110,6 @@ def test_bad_motion_input(kwargs, message):
         cpg.FourierMotion(**kwargs)
 
 
-@settings(max_examples=40, deadline=None)
 @given(st.data())
 def test_a_period_equal_to_t_min_is_refused(data):
     """T must be strictly above T_min, even where the speed ratio at T_min rounds below 1."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, note, settings, strategies as st
+from hypothesis import given, note, strategies as st
 
 import cpg
 from cpg import kernel, reference
@@ -30,7 +30,6 @@ def exact_case(draw):
     return lim, motion, period, pos, vel, draw(st.sampled_from([0.0, 1.0, 10.0])), draw(st.floats(0, 5))
 
 
-@settings(max_examples=40, deadline=None)
 @given(exact_case())
 def test_V3_never_rises_with_exact_psi(case):
     """dV3/dt <= 0 for the continuous system. With gamma = 10 and a far start near the limits the
@@ -50,7 +49,6 @@ def test_V3_never_rises_with_exact_psi(case):
     assert V[-1] < 0.5 * V0 + 1e-9
 
 
-@settings(max_examples=30, deadline=None)
 @given(st.data())
 def test_V1_never_rises(data):
     lim = data.draw(limits())
@@ -84,7 +82,6 @@ def moderate_case(draw):
     return lim, motion, period, pos, vel, draw(st.floats(0, 5))
 
 
-@settings(max_examples=30, deadline=None)
 @given(moderate_case())
 def test_gamma_zero_phase_is_time_and_output_converges(case):
     lim, motion, period, pos, vel, phase = case
@@ -100,7 +97,6 @@ def test_gamma_zero_phase_is_time_and_output_converges(case):
     assert np.allclose(osc.dy, f1, atol=1e-3 * lim.max_velocity.max())
 
 
-@settings(max_examples=20, deadline=None)
 @given(moderate_case())
 def test_aos_converges_to_the_orbit_with_a_constant_phase_offset(case):
     lim, motion, period, pos, vel, phase = case
@@ -132,7 +128,6 @@ def switching_case(draw):
     return lim, motions, pos, vel, schedule, draw(st.sampled_from([0.0, 10.0])), draw(st.sampled_from(["auto", 8.0]))
 
 
-@settings(max_examples=40, deadline=None)
 @given(switching_case())
 def test_bounds_hold_and_outputs_are_continuous_across_random_switches(case):
     lim, motions, pos, vel, schedule, gamma, p = case
@@ -166,6 +161,7 @@ def test_starting_next_to_a_limit_stays_inside():
     assert osc.lyapunov < 1e-6
 
 
+@pytest.mark.slow
 def test_printed_psi_t_makes_V3_rise():
     """Erratum A: the printed psi_t (without J_gp^-1 tanh(g_v)) breaks dV3/dt <= 0; ours keeps it."""
     lim = cpg.JointLimits([-1.5, -1.0, -2.0], [1.5, 1.0, 2.0], [1.5, 1.0, 2.0])
@@ -196,7 +192,6 @@ def test_printed_psi_t_makes_V3_rise():
     assert printed[-1] > 1e-5 > 1e-9 > corrected[-1]   # and the error does not converge (seen: 1.7e-4 vs 1e-12)
 
 
-@settings(max_examples=25, deadline=None)
 @given(st.data())
 def test_a_blended_switch_keeps_the_acceleration_continuous(data):
     """blend > 0: right after the switch ddy changes per step no more than it did just before it

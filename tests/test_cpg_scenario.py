@@ -134,12 +134,21 @@ def bad(path: str, value):
         (bad("oscillator", "elastic"), "oscillator"),
     ],
 )
-def test_bad_input_gives_one_clear_line(tmp_path, scenario, message):
+def test_bad_input_gives_one_clear_line(tmp_path, capsys, scenario, message):
     import re
 
-    proc = run_cli(tmp_path, scenario)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
+    from icpg.cli import main
+
+    # in this process (the command's own entry point, as `icpg` calls it): a subprocess per case
+    # would add seconds of start-up each; test_nan_in_the_file_is_refused runs the real command
+    path = tmp_path / "scenario.json"
+    path.write_text(json.dumps(scenario))
+    try:
+        code = main(["simulate", str(path), "-o", str(tmp_path / "out.csv")])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("icpg simulate: error: ")
     assert re.search(message, lines[0]), lines[0]
 

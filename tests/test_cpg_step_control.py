@@ -29,6 +29,7 @@ def run(dt: float):
     return osc, samples
 
 
+@pytest.mark.slow
 def test_high_harmonic_gait_at_1ms_has_no_acceleration_spikes_and_converges():
     osc, samples = run(1e-3)
     ddy = samples[:, 13:19]

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import response_schema_conformance, status_code_conformance
 
-from tests.server_support import ServerThread
+from tests.server_support import REPO, ServerThread
 
 
 @pytest.fixture(scope="module")
@@ -29,23 +29,10 @@ def fuzz_server(tmp_path_factory):
     srv.stop()
 
 
-def _load_schema() -> schemathesis.BaseSchema:
-    """The OpenAPI document the service serves at /openapi.json, built from the same app
-    (schemathesis needs it at collection time, before any server runs)."""
-    from server.app import create_app
-    from server.config import Settings
-    from server.controller import Controller
-    from server.therapy.service import TherapyService
-
-    controller = Controller(Settings(console=False, history_path=":memory:" ))
-    try:
-        app = create_app(controller, TherapyService(controller))
-        return schemathesis.openapi.from_dict(app.openapi())
-    finally:
-        controller.stop()
-
-
-schema = _load_schema()
+#: the REST contract as committed (scripts/openapi_snapshot.py); a test below checks that the live
+#: service serves exactly it, so loading it here costs the collection no app build
+SNAPSHOT = json.loads((REPO / "docs" / "openapi.json").read_text(encoding="utf-8"))
+schema = schemathesis.openapi.from_dict(SNAPSHOT)
 
 
 @pytest.fixture(scope="module")
@@ -67,19 +54,24 @@ def assert_inside_limits(http: httpx.Client, lim: dict) -> None:
     assert np.all(np.abs(dq) < lim["max_velocity"]), state
 
 
+def test_the_live_server_serves_the_fuzzed_schema(http):
+    assert http.get("/openapi.json").json() == SNAPSHOT, \
+        "docs/openapi.json is not the served schema: run scripts/openapi_snapshot.py --write"
+
+
+def test_the_fuzzed_endpoints_are_every_endpoint_the_service_serves():
+    served = {(method.upper(), path) for path, ops in SNAPSHOT["paths"].items() for method in ops}
+    assert set(ENDPOINTS) - UNKNOWN == served
+
+
 @schema.parametrize()
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+@settings(suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                  HealthCheck.function_scoped_fixture])
 def test_every_operation_from_the_schema(case, fuzz_server, http, limits):
     case.call_and_validate(base_url=fuzz_server.base_url,
                            checks=[not_a_server_error, response_schema_conformance,
                                    status_code_conformance])
     assert_inside_limits(http, limits)
-
-
-def test_the_live_server_serves_the_fuzzed_schema(http):
-    assert http.get("/openapi.json").json() == schema.raw_schema
 
 
 def test_after_the_fuzzing_the_loop_is_alive_and_inside_the_limits(http, limits):
@@ -89,9 +81,23 @@ def test_after_the_fuzzing_the_loop_is_alive_and_inside_the_limits(http, limits)
 
 # ------------------------------------------------------------------ raw bytes and random JSON
 
-#: every path and method the service serves (from its schema), plus unknown ones
-ENDPOINTS = sorted({(method.upper(), path) for path, ops in schema.raw_schema["paths"].items()
-                    for method in ops} | {("POST", "/api/nothing"), ("PATCH", "/api/command")})
+#: a path and a method the service does not serve
+UNKNOWN = {("POST", "/api/nothing"), ("PATCH", "/api/command")}
+#: every path and method the service serves (a test checks this against its schema), plus UNKNOWN
+ENDPOINTS = sorted({
+    ("DELETE", "/api/patients/{patient_id}"), ("DELETE", "/api/program"), ("GET", "/api/health"),
+    ("GET", "/api/history"), ("GET", "/api/motions"), ("GET", "/api/patients"),
+    ("GET", "/api/patients/{patient_id}"), ("GET", "/api/patients/{patient_id}/exercises"),
+    ("GET", "/api/patients/{patient_id}/figures/{name}"), ("GET", "/api/patients/{patient_id}/report"),
+    ("GET", "/api/program"), ("GET", "/api/recording.csv"), ("GET", "/api/robot"),
+    ("GET", "/api/sessions"), ("GET", "/api/sessions/{session_id}"),
+    ("GET", "/api/sessions/{session_id}/figures/{name}"),
+    ("GET", "/api/sessions/{session_id}/recording.csv"), ("GET", "/api/sessions/{session_id}/report"),
+    ("GET", "/api/state"), ("POST", "/api/command"), ("POST", "/api/exercises"),
+    ("POST", "/api/exercises/preview"), ("POST", "/api/hold"), ("POST", "/api/patients"),
+    ("POST", "/api/program"), ("POST", "/api/resume"), ("POST", "/api/sessions"),
+    ("POST", "/api/sessions/{session_id}/end"), ("POST", "/api/sessions/{session_id}/sets"),
+    ("PUT", "/api/mode"), ("PUT", "/api/patients/{patient_id}")} | UNKNOWN)
 
 _chars = st.one_of(st.characters(), st.characters(categories=["Cs"]), st.sampled_from("\x00\"\\"))
 # (st.text would drop the lone surrogates: a list of characters joined keeps them)
@@ -148,20 +154,20 @@ _READS = [e for e in ENDPOINTS if e[0] == "GET"]
 
 @pytest.mark.parametrize("endpoint", _WRITES, ids=[f"{m} {p}" for m, p in _WRITES])
 @given(body=_bodies, content_type=_content_types, origin=_origins)
-@settings(max_examples=30, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 def test_random_bytes_and_json_to_every_state_changing_endpoint_are_never_a_5xx(
         fuzz_server, endpoint, body, content_type, origin):
     _post_random(fuzz_server, endpoint, body, content_type, origin)
 
 
-@pytest.mark.parametrize("endpoint", _READS, ids=[f"{m} {p}" for m, p in _READS])
 @given(body=_bodies, content_type=_content_types, origin=_origins)
-@settings(max_examples=5, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-def test_random_bytes_and_json_to_every_read_are_never_a_5xx(fuzz_server, endpoint, body,
-                                                             content_type, origin):
-    _post_random(fuzz_server, endpoint, body, content_type, origin)
+@settings(suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+def test_random_bytes_and_json_to_every_read_are_never_a_5xx(fuzz_server, body, content_type,
+                                                             origin):
+    # each drawn request goes to every read: the reads are cheap, and one test keeps the
+    # number of draws the profile's
+    for endpoint in _READS:
+        _post_random(fuzz_server, endpoint, body, content_type, origin)
 
 
 def test_after_the_raw_fuzzing_the_history_pages_and_the_database_is_sound(http, fuzz_server):

@@ -1,6 +1,6 @@
 """The house rules a reviewer would otherwise check by hand: small modules (no package file over
 400 lines) and typed seams (at most 10 `typing.Any` in `server/` and `web/`, each on a line that
-says why)."""
+says why); and the number of Hypothesis examples set by the profiles, not by each test."""
 
 from __future__ import annotations
 
@@ -54,3 +54,24 @@ def test_the_counters_see_what_they_claim(tmp_path):
     src.write_text("from typing import Any\nimport typing\nx: Any = 1\ny: 'Any' = 2\n"
                    "def f(a: typing.Any) -> list[Any]: ...\n")
     assert any_uses(src) == [3, 4, 5, 5]
+
+
+def example_counts(path: Path) -> list[int]:
+    """Line numbers where a call passes `max_examples=`: a test that picks its own number of
+    Hypothesis examples escapes the profiles (tests/conftest.py) that CI and `make test-fast` set."""
+    tree = ast.parse(path.read_text(), str(path))
+    return sorted(node.lineno for node in ast.walk(tree) if isinstance(node, ast.Call)
+                  for keyword in node.keywords if keyword.arg == "max_examples")
+
+
+def test_the_number_of_examples_is_the_profiles():
+    own = {str(p.relative_to(REPO)): lines for p in sorted((REPO / "tests").glob("*.py"))
+           if p.name != "conftest.py" and (lines := example_counts(p))}
+    assert not own, f"set the number of examples in a profile (tests/conftest.py), not here: {own}"
+
+
+def test_the_example_counter_sees_what_it_claims(tmp_path):
+    src = tmp_path / "t.py"
+    src.write_text("from hypothesis import settings\n@settings(deadline=None)\ndef a(): ...\n"
+                   "@settings(max_examples=3)\ndef b(): ...\n")
+    assert example_counts(src) == [4]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, strategies as st
 
 from motions.ik import IKError, solve_loop, solve_pose
 from motions.paths import CirclePath, LinePath
@@ -35,7 +35,6 @@ def test_redundancy_resolution_is_a_function_of_the_target():
     assert np.allclose(a, b, atol=1e-8)
 
 
-@settings(max_examples=8, deadline=None)
 @given(
     centre=st.tuples(st.floats(0.5, 0.65), st.floats(-0.1, 0.1), st.floats(0.4, 0.6)),
     radius=st.floats(0.02, 0.1),

@@ -88,6 +88,7 @@ def _same_record(a, b, path=""):
         assert a == b, path
 
 
+@pytest.mark.slow
 def test_builder_is_deterministic_and_committed_library_is_up_to_date(tmp_path):
     """Rebuilding twice gives the same bytes; the committed files are what the specs give (to 1e-9,
     so another machine's last-digit floating-point differences do not matter)."""

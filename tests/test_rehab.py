@@ -51,6 +51,7 @@ def test_measured_tracks_reference(short_run):
     assert tr["measured vs reference: max end-effector distance (mm)"] < 5.0
 
 
+@pytest.mark.slow
 def test_checks_can_fail():
     """A window right after the switch to the vertical circle is not settled: the check says so."""
     early = Timeline(SHORT_TIMELINE.events, 41.0, (CheckWindow(40.2, 41.0, "vertical_circle"),),
@@ -71,6 +72,7 @@ def test_distance_to_path_is_exact_for_a_circle(short_run):
     assert np.allclose(distance_to_path(pts, entry), exact, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_csv_and_figures(short_run, tmp_path):
     path = tmp_path / "rehab.csv"
     write_csv(short_run, str(path))
@@ -91,6 +93,7 @@ def test_csv_and_figures(short_run, tmp_path):
         assert os.path.getsize(p) > 10_000 and open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_cli_writes_outputs_and_dispatches(tmp_path, capsys):
     out = tmp_path / "out"
     assert scenarios.main(["rehab", "-o", str(out), "--timeline", "short", "-q", "--no-figures"]) == 0
@@ -100,6 +103,7 @@ def test_cli_writes_outputs_and_dispatches(tmp_path, capsys):
     assert scenarios.main(["sprint"]) == 2
 
 
+@pytest.mark.slow
 def test_paper_timeline_meets_the_issue_checks():
     """The full 120 s run (about 3 s of CPU; no figures)."""
     report = check_rehab(run_rehab(PAPER_TIMELINE))

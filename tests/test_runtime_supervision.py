@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import select
 import signal
 import time
 
@@ -18,6 +19,9 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from tests.server_support import ServerProcess
+
+# each test starts `icpg serve` processes and kills them: CI runs these, `make test-fast` does not
+pytestmark = pytest.mark.slow
 
 
 def shm_path(health: dict) -> str:
@@ -80,8 +84,14 @@ def test_kill_9_of_the_runtime_degrades_at_once_then_a_fresh_runtime_holds_the_p
         streams = asyncio.create_task(_stream_until_closed(
             f"{srv.ws_url}/ws/reference?rate=100", 5, 30.0))
         await asyncio.sleep(0.5)
+        # a peer in this process notices the death the way the API's watchdog does (a process
+        # handle that becomes readable): how long the host itself took to tell anyone
+        pidfd = os.pidfd_open(pid)
         killed_at = time.monotonic()
         os.kill(pid, signal.SIGKILL)
+        select.select([pidfd], [], [], 10.0)
+        seen_at = time.monotonic()
+        os.close(pidfd)
         async with httpx.AsyncClient() as client:
             while True:
                 h = (await client.get(f"{api}/api/health")).json()
@@ -91,10 +101,13 @@ def test_kill_9_of_the_runtime_degrades_at_once_then_a_fresh_runtime_holds_the_p
                     break
                 await asyncio.sleep(0.005)
             refused = await client.post(f"{api}/api/hold")
-        return degraded_after, refused, await streams
+        return degraded_after, seen_at - killed_at, refused, await streams
 
-    degraded_after, refused, streams = asyncio.run(scenario())
-    assert 0 <= degraded_after < 0.1, f"degraded after {degraded_after * 1e3:.0f} ms"
+    degraded_after, peer_after, refused, streams = asyncio.run(scenario())
+    # at once: within 100 ms of the moment the host let a watcher know (on a quiet host the
+    # peer sees it within a millisecond)
+    assert 0 <= degraded_after < peer_after + 0.1, \
+        f"degraded after {degraded_after * 1e3:.0f} ms (a peer saw it after {peer_after * 1e3:.0f} ms)"
     assert refused.status_code == 503 and "runtime" in refused.json()["detail"]
     for stream in streams:                           # every stream: told, then closed
         assert stream["code"] == 1012 and stream["statuses"][-1] == "dead"

@@ -26,6 +26,7 @@ def port_is_free(port: int) -> bool:
     return True
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_history_survives_a_graceful_restart(tmp_path, sig):
     history = tmp_path / "session.sqlite3"
@@ -54,6 +55,7 @@ def test_history_survives_a_graceful_restart(tmp_path, sig):
     assert "unknown motion" in items[2]["message"]
 
 
+@pytest.mark.slow
 def test_flags_beat_environment_which_beats_defaults(tmp_path):
     env = {"ICPG_LOOP_RATE": "500", "ICPG_HISTORY_PATH": str(tmp_path / "h.sqlite3"),
            "ICPG_GAMMA": "0"}
@@ -88,6 +90,7 @@ def test_bad_settings_exit_2_with_one_clear_line(tmp_path, args, message):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_a_busy_port_is_a_clear_error(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
         busy.bind(("127.0.0.1", 0))
@@ -101,6 +104,7 @@ def test_a_busy_port_is_a_clear_error(tmp_path):
     assert f"cannot listen on 127.0.0.1:{port}" in proc.stderr
 
 
+@pytest.mark.slow
 def test_the_console_starts_beside_the_api_and_stops_with_it(tmp_path):
     console_port = free_port()
     srv = ServerProcess("--history", str(tmp_path / "h.sqlite3"), "--console",
@@ -122,6 +126,7 @@ def test_the_console_starts_beside_the_api_and_stops_with_it(tmp_path):
         assert port_is_free(console_port)
 
 
+@pytest.mark.slow
 def test_sigterm_with_open_stream_clients_still_exits_cleanly(tmp_path):
     import time
 

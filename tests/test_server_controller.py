@@ -230,6 +230,7 @@ def test_the_recording_comes_from_the_runtime_at_the_recording_rate(ctl):
     assert len(t) >= 5 and np.all(np.diff(cells) >= 1)     # at most one row per 10 ms cell
 
 
+@pytest.mark.slow
 def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint(tmp_path):
     ctl = Controller(Settings(history_path=tmp_path / "h.sqlite3", console=False))
     ctl.start()
@@ -272,6 +273,7 @@ def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint
         ctl.stop()
 
 
+@pytest.mark.slow
 def test_an_added_motion_is_playable_and_survives_a_runtime_restart(tmp_path):
     import cpg
 

@@ -23,6 +23,10 @@ from tests.console_support import wait_for
 from tests.pg_support import PostgresCluster, require_pg_bindir
 from tests.server_support import ServerProcess, ServerThread
 
+# real processes killed mid-set, a PostgreSQL stopped, a full disk: CI runs these, `make test-fast`
+# does not
+pytestmark = pytest.mark.slow
+
 DEG = np.pi / 180
 
 

@@ -120,7 +120,7 @@ def test_any_string_or_size_is_stored_cleaned_and_cut(backend):
     assert isinstance(item["previous"], dict)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(text=st.text(st.characters(codec=None, exclude_categories=()), max_size=40),
        value=st.recursive(st.none() | st.booleans() | st.floats() | st.integers() |
                           st.text(st.characters(exclude_categories=()), max_size=10),

@@ -203,6 +203,7 @@ print("released", flush=True)
 """
 
 
+@pytest.mark.slow
 def test_eight_second_write_lock_and_kill_9_lose_no_acknowledged_row(tmp_path):
     path = tmp_path / "h.sqlite3"
     writer = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], cwd=REPO, env=child_env(),

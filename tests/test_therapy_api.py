@@ -224,6 +224,7 @@ def test_patients_crud_and_bad_input_gets_422_naming_the_field_and_changes_nothi
 
 
 # ------------------------------------------------------------------------------- narrow limits
+@pytest.mark.slow
 def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exercises(api, server, robot):
     limits = narrow_limits()
     lower, upper = np.array(limits["lower"]), np.array(limits["upper"])
@@ -402,6 +403,7 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
 
 
 # ------------------------------------------------------------------------------- tilted circle
+@pytest.mark.slow
 def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, robot):
     pid = api.post("/api/patients", json={"code": "P-wide", "limits": wide_limits(robot)}).json()["id"]
     sid = api.post("/api/sessions", json={"patient": pid}).json()["id"]
@@ -462,6 +464,7 @@ def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, r
 
 
 # ------------------------------------------------------------------------------- restart
+@pytest.mark.slow
 def test_after_a_restart_a_session_adds_the_patients_saved_exercises_again(server, api, tmp_path):
     """Runs last: stops the module's server and starts a new one on the same database."""
     pid = next(p["id"] for p in api.get("/api/patients").json() if p["code"] == "P-narrow")

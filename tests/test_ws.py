@@ -15,17 +15,14 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.server_support import ServerThread
 
 FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq", "status",
           "lyapunov", "station"}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = ServerThread(history_path=tmp_path_factory.mktemp("ws") / "h.sqlite3").start()
-    yield srv
-    srv.stop()
+def server(shared_service):
+    return shared_service
 
 
 @pytest.fixture(scope="module")
@@ -109,11 +106,17 @@ def test_position_and_velocity_are_continuous_across_a_switch(server, periodic, 
         target = periodic[-1]
         httpx.post(f"{base}/api/command",
                    json={"motion": target["name"], "period": target["t_min"] * 1.05})
-        for _ in range(300):
+        # read on until 100 frames after the switch: frames streamed before the command was
+        # applied may still be queued in the socket, however long the host took to apply it
+        after = None
+        while after is None or len(frames) < after + 100:
             frames.append(json.loads(ws.recv(timeout=2.0)))
+            if after is None and frames[-1]["motion"] == target["name"]:
+                after = len(frames)
+            assert len(frames) < 20_000, "the switch never reached the stream"
     names = [f["motion"] for f in frames]
     switch = names.index(target["name"])
-    assert 0 < switch < len(frames) - 100
+    assert 100 <= switch < len(frames) - 99
     seq = np.array([f["seq"] for f in frames])
     q, dq, ddq = (np.array([f[k] for f in frames]) for k in ("q", "dq", "ddq"))
     span = np.diff(seq)[:, None] * dt                        # s between consecutive frames
@@ -171,6 +174,9 @@ def test_a_client_that_never_reads_stalls_neither_the_loop_nor_the_others(server
     silent = [_silent_client("127.0.0.1", port, 1000) for _ in range(3)]
     try:
         time.sleep(1.0)          # long enough to fill their socket buffers many times over
+        # the loop's clock is read through two requests: bracket each with the wall clock, so
+        # the comparison holds however long a loaded host takes to answer them
+        outer0 = time.monotonic()
         before = httpx.get(f"{server.base_url}/api/state").json()
         t0 = time.monotonic()
         got: list[int] = []
@@ -188,11 +194,14 @@ def test_a_client_that_never_reads_stalls_neither_the_loop_nor_the_others(server
             t.join()
         elapsed = time.monotonic() - t0
         after = httpx.get(f"{server.base_url}/api/state").json()
+        outer = time.monotonic() - outer0
         # 2 readers, 100 Hz, 2 s: a stalled reader would get (almost) nothing. The margin is for
         # a loaded 2-core machine where this test process shares the GIL with the server.
         assert len(got) >= 0.7 * 2 * 100 * 2.0
         assert max(worst_gap) < 250                           # never a 0.25 s hole
-        assert after["time"] - before["time"] == pytest.approx(elapsed, rel=0.1, abs=0.1)
+        # the loop kept time (not stalled by the silent clients): its clock advanced by the wall
+        # time between the two reads, which lies between `elapsed` and `outer`
+        assert 0.9 * elapsed - 0.1 <= after["time"] - before["time"] <= 1.1 * outer + 0.1
         assert httpx.get(f"{server.base_url}/api/health").json()["stream_clients"] >= 3
     finally:
         for sock in silent:

@@ -30,6 +30,9 @@ from websockets.exceptions import ConnectionClosed
 
 from tests.server_support import REPO, ServerThread
 
+# waves of clients leaving every way, each waited out: CI runs these, `make test-fast` does not
+pytestmark = pytest.mark.slow
+
 #: most stream clients the test server admits (ICPG_MAX_STREAM_CLIENTS)
 CAP = 20
 #: the test server's ICPG_STREAM_STALL_TIMEOUT_S, s
@@ -267,6 +270,7 @@ def test_clients_that_stop_reading_and_keep_the_socket_open_are_let_go(server):
     _a_full_wave_is_admitted(server)
 
 
+@pytest.mark.slow
 def test_a_slow_reader_is_not_dropped(server):
     """A client that reads, however slowly, keeps its stream (the stall timeout counts time
     without any progress, not time behind)."""
