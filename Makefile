@@ -10,6 +10,8 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: serve test test-fast venv bench container-smoke wheelhouse clean
 
+WORKERS ?= 2
+
 # Python may cache compiled modules (__pycache__, ignored by git) even where the environment says
 # not to: without the cache every test process, every `icpg serve` and every runtime process
 # compiles the project (and pytest re-rewrites ~400 plugin modules) from source, about 10 s a run
@@ -26,15 +28,17 @@ venv: $(STAMP)
 serve: $(STAMP)
 	$(VENV)/bin/icpg serve $(ARGS)
 
-# the whole suite, one test at a time (what CI runs: the timing-sensitive tests -- browser, stream
-# rates, a runtime's death noticed within 100 ms -- are sound only on a host they do not share)
+# the whole suite (what CI runs), in two parts: everything but the browser and the container on
+# WORKERS pytest-xdist workers (whole files to a worker: a file's server starts once), then the
+# browser and container tests one at a time (software WebGL and an image build, which a shared
+# host would slow past their waits). Exit 5 of the second part (none selected: PYTEST_ARGS
+# named a file without them) is not a failure.
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "not browser and not container" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "browser or container" $(PYTEST_ARGS); rc=$$?; test $$rc -eq 0 -o $$rc -eq 5
 
-# the developer's loop: everything but the container build, the fresh clone/venv installs and
-# the browser (CI runs those too, in `make test`), on WORKERS pytest-xdist workers (whole files
-# to a worker, so a file's module-scoped server starts once)
-WORKERS ?= 2
+# the developer's loop: everything but the slow tests, the container build, the fresh clone/venv
+# installs and the browser (CI runs those too, in `make test`), with fewer Hypothesis examples
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile --hypothesis-profile=fast \
 	  -m "not slow and not browser and not container" $(PYTEST_ARGS)

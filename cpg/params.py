@@ -95,7 +95,8 @@ class JointLimits:
                     f"{self.max_velocity[j]:g}"
                 )
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, list[float]]:
+        """{"lower", "upper" (rad), "max_velocity" (rad/s)}: n numbers each, as JSON keeps them."""
         return {"lower": self.lower.tolist(), "upper": self.upper.tolist(), "max_velocity": self.max_velocity.tolist()}
 
 

@@ -6,7 +6,6 @@ table in docs/deployment.md lists exactly these fields.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Literal
 
@@ -40,10 +39,10 @@ class Settings(BaseSettings):
         None, description="play this motion at once at start (for demos and CI); default: none, "
                           "the arm stays still until an operator plays something")
     period: float | None = Field(
-        None, gt=0, description="period of --start-moving in s; default: the motion's nominal "
+        None, gt=0, allow_inf_nan=False, description="period of --start-moving in s; default: the motion's nominal "
                                 "period")
     gamma: float | None = Field(
-        None, ge=0, description="phase gain at start (0 = AS, >0 = AOS); default: the robot's gains")
+        None, ge=0, allow_inf_nan=False, description="phase gain at start (0 = AS, >0 = AOS); default: the robot's gains")
     max_gamma: float = Field(100.0, gt=0, description="largest gamma a client may set")
     max_period: float = Field(600.0, gt=0, description="longest period a client may set, s")
     loop_rate: float = Field(1000.0, ge=10, le=10000, description="CPG loop rate, Hz (dt = 1/rate)")
@@ -156,13 +155,6 @@ class Settings(BaseSettings):
     def _token_not_empty(cls, value: str | None) -> str | None:
         if value is not None and not value.strip():
             raise ValueError("must not be empty: unset ICPG_TOKEN to run without a token")
-        return value
-
-    @field_validator("period", "gamma")
-    @classmethod
-    def _finite(cls, value: float | None) -> float | None:
-        if value is not None and not math.isfinite(value):
-            raise ValueError("must be a finite number")
         return value
 
     @property

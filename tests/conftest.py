@@ -44,3 +44,16 @@ def shared_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator["Server
     service = ServerThread(history_path=tmp_path_factory.mktemp("shared") / "history.sqlite3")
     yield service.start()
     service.stop()
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with slow tests first, those with the longest `timeout` mark (the fresh clone, the
+    container) ahead of the rest, the order within a file kept: on several workers the longest
+    files then start at once instead of last, so no worker waits alone at the end."""
+    slow_files: dict[object, float] = {}
+    for item in items:
+        if item.get_closest_marker("slow"):
+            mark = item.get_closest_marker("timeout")
+            limit = float(mark.args[0]) if mark is not None and mark.args else 0.0
+            slow_files[item.path] = max(slow_files.get(item.path, 0.0), limit)
+    items.sort(key=lambda item: (item.path not in slow_files, -slow_files.get(item.path, 0.0)))

@@ -14,6 +14,7 @@ import httpx
 import numpy as np
 import pytest
 
+import cpg
 from tests.console_support import wait_for
 from web import words
 from web.scene import closed_path_segments, dashed_segments
@@ -256,7 +257,7 @@ def test_report_paths_need_the_login_and_existing_ids(running: tuple) -> None:
     ctl, service, console = running
     base = console.url.rstrip("/")
     wait_for(lambda: service.started, 10.0, "therapy service started")
-    patient = service.create_patient("P-7", "", _PatientLimits.of(ctl.robot_limits),
+    patient = service.create_patient("P-7", "", _patient_limits(ctl.robot_limits),
                                      client="test")
     login = httpx.get(f"{base}/icpg/login", headers={"Authorization": f"Bearer {TOKEN}",
                                                      "X-Icpg-Name": "unit"}, timeout=5.0)
@@ -302,7 +303,7 @@ def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None
     waiting = hub(not_yet).read()
     assert not waiting.started and waiting.patients == () and waiting.waiting_s >= 0
     wait_for(lambda: service.started, 10.0, "therapy service started")
-    created = service.create_patient("P-9", "notes", _PatientLimits.of(ctl.robot_limits),
+    created = service.create_patient("P-9", "notes", _patient_limits(ctl.robot_limits),
                                      client="test")
     view = hub(service).read()
     assert view.started and not view.error and view.session is None
@@ -319,13 +320,6 @@ def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None
     assert hub(service).read(picked=set()).last_session == {}
 
 
-class _PatientLimits:
-    """Limits as the service takes them (any object with .lower/.upper/.max_velocity)."""
-
-    def __init__(self, lower: list[float], upper: list[float], max_velocity: list[float]) -> None:
-        self.lower, self.upper, self.max_velocity = lower, upper, max_velocity
-
-    @classmethod
-    def of(cls, robot: object) -> "_PatientLimits":
-        return cls([float(v) + 0.1 for v in robot.lower], [float(v) - 0.1 for v in robot.upper],
-                   [float(v) for v in robot.max_velocity])
+def _patient_limits(robot: cpg.JointLimits) -> cpg.JointLimits:
+    """The robot's limits 0.1 rad narrower at each end (what the console's form gives)."""
+    return cpg.JointLimits(robot.lower + 0.1, robot.upper - 0.1, robot.max_velocity)

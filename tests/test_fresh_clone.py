@@ -39,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.server_support import assert_healthy_but_for_the_host
+
 REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1500)]
@@ -265,7 +267,7 @@ def test_fresh_clone_make_test_then_make_serve(fresh_clone: Path, tmp_path: Path
         timings["make serve until /api/health answers"] = time.monotonic() - start
         assert health is not None, (f"make serve did not answer /api/health ({last}); "
                                     f"log:\n{log_path.read_text()[-3000:]}")
-        assert health["status"] == "ok", health
+        assert_healthy_but_for_the_host(health)
         status, page = _get(f"http://127.0.0.1:{console_port}/")
         assert status == 200 and b"<html" in page.lower()
     finally:

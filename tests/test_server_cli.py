@@ -12,7 +12,7 @@ import sys
 import httpx
 import pytest
 
-from tests.server_support import REPO, ServerProcess, free_port
+from tests.server_support import REPO, ServerProcess, assert_healthy_but_for_the_host, free_port
 
 
 def port_is_free(port: int) -> bool:
@@ -112,7 +112,7 @@ def test_the_console_starts_beside_the_api_and_stops_with_it(tmp_path):
     srv.start()
     try:
         health = httpx.get(f"{srv.base_url}/api/health").json()
-        assert health["status"] == "ok", health["reasons"]
+        assert_healthy_but_for_the_host(health)
         console_up = httpx.get(f"http://127.0.0.1:{console_port}/", timeout=10).status_code == 200
     finally:
         rc = srv.stop()

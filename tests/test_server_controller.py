@@ -236,7 +236,7 @@ def test_a_patients_limits_bound_every_frame_and_refuse_motions_naming_the_joint
     ctl.start()
     try:
         robot = ctl.robot_limits
-        with pytest.raises(CommandError, match="outside the robot's"):
+        with pytest.raises(CommandError, match="below the robot's"):
             ctl.set_limits((robot.lower - 0.1).tolist(), robot.upper.tolist(),
                            robot.max_velocity.tolist(), client="test")
         with pytest.raises(CommandError, match="max_velocity"):

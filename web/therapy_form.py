@@ -1,8 +1,9 @@
 """The therapy panel's forms read as a therapist types them: degrees, centimetres, seconds.
 
 Pure functions, no GUI. What they return is what the therapy service takes
-(`server.therapy.service.TherapyService`): a patient's limits in rad and rad/s
-(`PatientLimits`), an exercise form as the body of `motions.exercises.parse_exercise` in m.
+(`server.therapy.service.TherapyService`): a patient's limits in rad and rad/s as
+`cpg.JointLimits` (the service checks them against the robot's, `server.limits`), an exercise
+form as the body of `motions.exercises.parse_exercise` in m.
 A value that cannot be read raises `FormError` naming the field in the form's words; nothing is
 rounded or clamped, except the top speed, which a joint whose own top speed is lower keeps
 (`limits_from_form`).
@@ -16,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import cpg
 from web import words
 
 if TYPE_CHECKING:
@@ -46,16 +48,6 @@ class FormError(ValueError):
         super().__init__(f"{field}: {message}")
         self.field = field
         self.message = f"{field}: {message}"
-
-
-@dataclass(frozen=True)
-class PatientLimits:
-    """A patient's limits as the service takes them: per joint `lower`, `upper` (rad) and
-    `max_velocity` (rad/s), n values each."""
-
-    lower: list[float]
-    upper: list[float]
-    max_velocity: list[float]
 
 
 def parse_number(text: str, field: str, unit: str = "") -> float:
@@ -105,7 +97,7 @@ def robot_range_text(lower_rad: float, upper_rad: float) -> str:
 
 
 def limits_from_form(ranges: Sequence[str], speed_text: str, robot_limits: JointLimits,
-                     joint_labels: Sequence[str]) -> PatientLimits:
+                     joint_labels: Sequence[str]) -> JointLimits:
     """A patient's limits from the form: one "low to high" range (deg) per joint and one top
     speed (deg/s) for every joint, capped at each joint's own top speed.
 
@@ -133,7 +125,7 @@ def limits_from_form(ranges: Sequence[str], speed_text: str, robot_limits: Joint
     if not speed > 0:
         raise FormError(words.SPEED_LABEL, f"must be above 0 deg/s, got {words.degrees_text(speed)}")
     velocity = [min(math.radians(speed), float(v)) for v in robot_limits.max_velocity]
-    return PatientLimits(lower=lower, upper=upper, max_velocity=velocity)
+    return cpg.JointLimits(lower, upper, velocity)
 
 
 def limits_text(limits: dict[str, Sequence[float]]) -> tuple[list[str], str]:

@@ -17,7 +17,8 @@ import numpy as np
 
 from server.records import MotionInfo
 from server.runtime.commands import MotionData
-from server.validation import MIN_RANGE, MIN_SPEED_LIMIT, CommandError, LibraryMotion, Validator
+from server.limits import check_limits
+from server.validation import CommandError, LibraryMotion, Validator
 
 if TYPE_CHECKING:
     from cpg import FourierMotion, JointLimits
@@ -26,7 +27,7 @@ if TYPE_CHECKING:
     from server.runtime.supervisor import RuntimeSupervisor
     from server.therapy.recovery import SavedMotion
 
-__all__ = ["MotionCatalogue", "check_limits"]
+__all__ = ["MotionCatalogue"]
 
 
 class MotionCatalogue:
@@ -119,7 +120,7 @@ class MotionCatalogue:
             supervisor.added_motions = tuple(self.added)
 
     def check_limits(self, lower: object, upper: object, max_velocity: object) -> JointLimits:
-        """(lower, upper, max_velocity) checked against the robot's (see `check_limits`)."""
+        """(lower, upper, max_velocity) checked against the robot's (`server.limits`)."""
         return check_limits(self.robot_limits, list(self.robot.joint_names), lower, upper,
                             max_velocity)
 
@@ -150,44 +151,3 @@ class MotionCatalogue:
         lim = self.limits
         return {"lower": lim.lower.tolist(), "upper": lim.upper.tolist(),
                 "max_velocity": lim.max_velocity.tolist()}
-
-
-def check_limits(robot: JointLimits, joint_names: Sequence[str], lower: object, upper: object,
-                 max_velocity: object) -> JointLimits:
-    """(lower, upper, max_velocity), per joint in rad and rad/s, as `cpg.JointLimits` once each
-    is n finite numbers inside the robot's bounds, lower below upper by at least MIN_RANGE and
-    the speed at least MIN_SPEED_LIMIT; a 422 naming the key (and the joint) otherwise."""
-    import cpg
-
-    n = robot.n
-    arrays = {}
-    for key, value in (("lower", lower), ("upper", upper), ("max_velocity", max_velocity)):
-        try:
-            array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise CommandError(422, f"limits.{key} must be a list of {n} numbers",
-                               {"key": f"limits.{key}"}) from None
-        if array.shape != (n,) or not np.isfinite(array).all():
-            raise CommandError(422, f"limits.{key} must be a list of {n} finite numbers, "
-                                    f"got shape {array.shape}", {"key": f"limits.{key}"})
-        arrays[key] = array
-    for j in range(n):
-        lo, hi, v = arrays["lower"][j], arrays["upper"][j], arrays["max_velocity"][j]
-        joint = joint_names[j] if j < len(joint_names) else f"joint {j + 1}"
-        if lo < robot.lower[j] or hi > robot.upper[j]:
-            raise CommandError(422, f"limits of {joint} ({lo:g}, {hi:g}) rad are outside the "
-                                    f"robot's ({robot.lower[j]:g}, {robot.upper[j]:g}) rad",
-                               {"key": "limits", "joint": joint})
-        if not lo < hi:
-            raise CommandError(422, f"limits of {joint}: lower {lo:g} must be below upper "
-                                    f"{hi:g} rad", {"key": "limits.lower", "joint": joint})
-        if not MIN_SPEED_LIMIT <= v <= robot.max_velocity[j]:
-            raise CommandError(422, f"max_velocity of {joint} must be in "
-                                    f"[{MIN_SPEED_LIMIT:g}, {robot.max_velocity[j]:g}] rad/s "
-                                    f"(the robot's at most), got {v:g}",
-                               {"key": "limits.max_velocity", "joint": joint})
-        if hi - lo < MIN_RANGE:
-            raise CommandError(422, f"limits of {joint} ({lo:g}, {hi:g}) rad: the range must "
-                                    f"be at least {MIN_RANGE:g} rad wide",
-                               {"key": "limits", "joint": joint})
-    return cpg.JointLimits(arrays["lower"], arrays["upper"], arrays["max_velocity"])

@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+import cpg
 from server.storage import StorageError
 from server.storage.therapy import Conflict
 from server.therapy.context import RequestBody, TherapyContext, one_line
-from server.therapy.limits import joint_limits
 from server.therapy.views import ExerciseBuilt, SkippedExercise
 from server.validation import CommandError
 
@@ -60,7 +60,7 @@ class Exercises:
                                         "another name", {"key": "name"})
         except CommandError as exc:
             raise ctx.refuse("exercise", client, exc, request) from None
-        limits = joint_limits(patient.limits)
+        limits = cpg.JointLimits(**patient.limits)
         try:
             build = build_in_worker(spec, limits, timeout=BUILD_TIMEOUT_S)
         except ExerciseRefused as refusal:

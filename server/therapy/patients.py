@@ -1,7 +1,7 @@
 """Patients: create, read, change and delete them (`server.storage.therapy.PatientStore`).
 
 A patient is a pseudonymous code, free notes and their joint limits (rad, rad/s), checked here
-against the robot's (`server.therapy.limits.check_limits`). New limits of the patient whose
+against the robot's (`server.limits.check_limits`). New limits of the patient whose
 session runs apply at once (`Controller.set_limits`). Every refusal is a CommandError recorded
 in the history; a database failure is the StorageError the app answers with 503.
 """
@@ -12,7 +12,7 @@ import shutil
 
 from server.storage.therapy import Conflict, ExerciseRecord, PatientRecord
 from server.therapy.context import RequestBody, TherapyContext
-from server.therapy.limits import LimitsLike, check_limits
+from server.limits import LimitsLike, check_limits_of
 from server.therapy.views import (PatientDeleted, PatientView, SavedExercise, exercise_brief,
                                   patient_view)
 from server.validation import CommandError
@@ -31,8 +31,9 @@ class Patients:
         return patient_view(p, exercises, self.ctx.running_session_of(p.id))
 
     def _check_limits(self, limits: LimitsLike) -> dict[str, list[float]]:
+        """`limits` checked (`server.limits`), as the patient's record keeps them."""
         c = self.ctx.controller
-        return check_limits(limits, c.robot_limits, list(c.robot.joint_names))
+        return check_limits_of(limits, c.robot_limits, c.robot.joint_names).to_dict()
 
     def list_all(self) -> list[PatientView]:
         exercises = self.ctx.patients.exercises()
@@ -71,7 +72,7 @@ class Patients:
             k for k, v in (("code", code), ("notes", notes), ("limits", limits)) if v is not None]}
         with ctx.lock:
             ctx.patient(patient_id)
-            checked: dict[str, list[float]] | None = None
+            checked: dict[str, list[float]] | None = None      # as the record keeps them
             try:
                 if limits is not None:
                     checked = self._check_limits(limits)

@@ -12,10 +12,11 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
+import cpg
+
 from server.storage import StorageError
 from server.storage.therapy import SessionRecord
 from server.therapy.context import FAILED, REPORTED, TherapyContext, one_line
-from server.therapy.limits import joint_limits
 from server.therapy.segments import exercise_segments
 
 if TYPE_CHECKING:
@@ -69,7 +70,7 @@ class Reports:
             label = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(s.started))
             segments = exercise_segments(rec, ctx.patients, ctx.controller.library)
             report = render_session_report(
-                rec, segments, joint_limits(s.limits), robot, str(folder / "figures"),
+                rec, segments, cpg.JointLimits(**s.limits), robot, str(folder / "figures"),
                 title=f"Session {session_id}", patient=patient.code if patient else "",
                 label=label, csv_href="recording.csv", img_prefix="figures/",
                 robot_limits=robot.limits, events=self._session_events(s), started=s.started)

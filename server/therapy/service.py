@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING
 from server.records import JSONObject
 from server.therapy.context import TherapyContext
 from server.therapy.exercises import Exercises
-from server.therapy.limits import LimitsLike
+from server.limits import LimitsLike
 from server.therapy.pages import Pages
 from server.therapy.patients import Patients
 from server.therapy.reports import Reports
