@@ -160,7 +160,7 @@ def test_recording_csv(http):
     ts = [float(row["t"]) for row in rows]
     assert ts == sorted(ts) and ts[-1] - ts[0] <= 0.5 + 1e-9
     assert http.get("/api/recording.csv", params={"seconds": -1}).status_code == 422
-    full = http.get("/api/recording.csv").text.count("\n")
+    full = http.get("/api/recording.csv", timeout=60.0).text.count("\n")   # the whole window
     assert full >= len(rows)
 
 

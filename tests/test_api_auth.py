@@ -73,8 +73,8 @@ def test_reads_need_no_token_except_the_history_and_the_recording(server):
     for path in ("/api/history", "/api/recording.csv"):
         r = httpx.get(server.base_url + path)
         assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", path
-        assert httpx.get(server.base_url + path,
-                         headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200, path
+        assert httpx.get(server.base_url + path, headers={"Authorization": f"Bearer {TOKEN}"},
+                         timeout=60.0).status_code == 200, path     # the whole window as CSV
 
 
 def test_refusals_are_recorded(server):

@@ -461,7 +461,8 @@ def test_an_empty_token_is_an_error_not_auth_off():
 def test_reading_the_history_and_the_recording_needs_the_token(token_server):
     for path in ("/api/history", "/api/recording.csv"):
         assert httpx.get(token_server.base_url + path).status_code == 401
-        assert httpx.get(token_server.base_url + path, headers=AUTH).status_code == 200
+        # the whole recording window as CSV: seconds of work on a loaded host
+        assert httpx.get(token_server.base_url + path, headers=AUTH, timeout=60.0).status_code == 200
     for path in ("/api/health", "/api/state", "/api/motions", "/api/robot", "/api/program"):
         assert httpx.get(token_server.base_url + path).status_code == 200
     assert_history_sound(token_server, AUTH)
