@@ -7,14 +7,9 @@ failure found while exploring is kept in .hypothesis/ and replayed first on the 
 """
 
 import os
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
 
 import pytest
 from hypothesis import settings
-
-if TYPE_CHECKING:
-    from tests.server_support import ServerThread
 
 #: examples per property in the whole suite (what CI runs) and in the developer's tier
 #: (`make test-fast` passes `--hypothesis-profile=fast`): the same properties, fewer draws
@@ -32,18 +27,6 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 # (`--start-moving horizontal_circle`, inherited by every `icpg serve` subprocess too). The tests
 # of the default (tests/test_station*.py) pass `start_moving=None` or clear the variable.
 os.environ.setdefault("ICPG_START_MOVING", "horizontal_circle")
-
-
-@pytest.fixture(scope="session")
-def shared_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator["ServerThread"]:
-    """One service (default settings, its own history) for the test files that need nothing
-    else of it: started once per test process instead of once per file. A file whose tests
-    need other settings (a token, limits, a cap) starts its own."""
-    from tests.server_support import ServerThread
-
-    service = ServerThread(history_path=tmp_path_factory.mktemp("shared") / "history.sqlite3")
-    yield service.start()
-    service.stop()
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -9,12 +9,14 @@ import math
 import httpx
 import pytest
 
-from tests.server_support import assert_healthy_but_for_the_host
+from tests.server_support import ServerThread, assert_healthy_but_for_the_host
 
 
 @pytest.fixture(scope="module")
-def server(shared_service):
-    return shared_service
+def server(tmp_path_factory):
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("api") / "history.sqlite3").start()
+    yield srv
+    srv.stop()
 
 
 @pytest.fixture()

@@ -15,14 +15,17 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from tests.server_support import ServerThread
 
 FIELDS = {"seq", "t", "phase", "motion", "period", "q", "dq", "ddq", "ee", "mq", "mdq", "status",
           "lyapunov", "station"}
 
 
 @pytest.fixture(scope="module")
-def server(shared_service):
-    return shared_service
+def server(tmp_path_factory):
+    srv = ServerThread(history_path=tmp_path_factory.mktemp("ws") / "h.sqlite3").start()
+    yield srv
+    srv.stop()
 
 
 @pytest.fixture(scope="module")
