@@ -11,7 +11,6 @@ environment) a missing Chromium fails the tests instead.
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from collections.abc import Iterator
 
@@ -19,7 +18,7 @@ import pytest
 import websockets
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, REPO, ConsoleService,
+from tests.console_support import (ARTIFACTS, CHROMIUM, ConsoleService,
                                    chromium_browser,
                                    changed_fraction, count_colour, pixel_std, wait_for)
 from web import words
@@ -403,8 +402,6 @@ def test_scene_words_and_screenshot(tab_a: playwright_sync.Page, service: Consol
     time.sleep(1.0)
     tab_a.screenshot(path=str(ARTIFACTS / "console-800.png"))
     tab_a.set_viewport_size({"width": 1280, "height": 800})
-    if os.environ.get("ICPG_UPDATE_FIGURES"):
-        shutil.copy(ARTIFACTS / "console.png", REPO / "docs" / "figures" / "console.png")
 
 
 def test_losing_the_server_shows_a_banner(tab_a: playwright_sync.Page,

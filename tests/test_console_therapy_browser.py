@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
 import time
 from collections.abc import Iterator
 
@@ -22,7 +23,7 @@ import httpx
 import pytest
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, ConsoleService,
+from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
                                    count_colour, wait_for)
 from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIEW_RGB
@@ -229,6 +230,8 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     expect(page.get_by_text("Playing circle 7 cm", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
     time.sleep(1.5)
     page.screenshot(path=str(ARTIFACTS / "console-therapy-session.png"))
+    if os.environ.get("ICPG_UPDATE_FIGURES"):     # the README's picture: a session running
+        shutil.copy(ARTIFACTS / "console-therapy-session.png", REPO / "docs" / "figures" / "console.png")
     stage("playing")
     # then as sets: one set of one repetition, no rest
     page.get_by_text(words.SETS_FOLDER, exact=True).click()
