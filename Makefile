@@ -1,14 +1,15 @@
 # Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing
 # (or when pyproject.toml changed since the last install): a plain `pip install -e '.[test,bench]'`.
 #   make serve ARGS='--port 9000'                  flags for `icpg serve`
-#   make test-fast                                   the developer's loop (no podman, clone, browser)
+#   make test-fast                                   the developer's loop (no slow, browser, installs)
+#   make test-install                                the container, fresh clone and fresh venv checks
 #   make test PYTEST_ARGS=tests/test_api.py           one file
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: serve test test-fast venv bench container-smoke wheelhouse clean
+.PHONY: serve test test-install test-fast venv bench container-smoke wheelhouse clean
 
 WORKERS ?= 2
 
@@ -28,20 +29,24 @@ venv: $(STAMP)
 serve: $(STAMP)
 	$(VENV)/bin/icpg serve $(ARGS)
 
-# the whole suite (what CI runs), in two parts: everything but the browser and the container on
-# WORKERS pytest-xdist workers (whole files to a worker: a file's server starts once), then the
-# browser and container tests one at a time (software WebGL and an image build, which a shared
-# host would slow past their waits). Exit 5 of the second part (none selected: PYTEST_ARGS
-# named a file without them) is not a failure.
+# the suite on WORKERS pytest-xdist workers (whole files to a worker: a file's server starts
+# once; the files with the longest tests first), browser tests included: everything but the
+# three checks that install the product from nothing (`make test-install`). CI runs both.
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "not browser and not container" $(PYTEST_ARGS)
-	$(PY) -m pytest -q -m "browser or container" $(PYTEST_ARGS); rc=$$?; test $$rc -eq 0 -o $$rc -eq 5
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "not install" $(PYTEST_ARGS)
 
-# the developer's loop: everything but the slow tests, the container build, the fresh clone/venv
-# installs and the browser (CI runs those too, in `make test`), with fewer Hypothesis examples
+# the product installed from nothing: the container image built and run with podman, a fresh
+# clone's `make test` + `make serve`, `pip install .` in a fresh venv and the console shown from
+# it. One at a time (each is an install that uses both cores). Exit 5 (none selected:
+# PYTEST_ARGS named a file without them) is not a failure.
+test-install: $(STAMP)
+	$(PY) -m pytest -q -m install $(PYTEST_ARGS); rc=$$?; test $$rc -eq 0 -o $$rc -eq 5
+
+# the developer's loop: everything but the slow tests, the browser and the installs (CI runs
+# those too), with fewer Hypothesis examples
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile --hypothesis-profile=fast \
-	  -m "not slow and not browser and not container" $(PYTEST_ARGS)
+	  -m "not slow and not browser and not install" $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

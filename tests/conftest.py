@@ -30,12 +30,12 @@ os.environ.setdefault("ICPG_START_MOVING", "horizontal_circle")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Files with slow tests first, those with the longest `timeout` mark (the fresh clone, the
-    container) ahead of the rest, the order within a file kept: on several workers the longest
-    files then start at once instead of last, so no worker waits alone at the end."""
+    """Files with slow or browser tests first, those with the longest `timeout` mark ahead of the
+    rest, the order within a file kept: on several workers the longest files then start at once
+    instead of last, so no worker waits alone at the end."""
     slow_files: dict[object, float] = {}
     for item in items:
-        if item.get_closest_marker("slow"):
+        if item.get_closest_marker("slow") or item.get_closest_marker("browser"):
             mark = item.get_closest_marker("timeout")
             limit = float(mark.args[0]) if mark is not None and mark.args else 0.0
             slow_files[item.path] = max(slow_files.get(item.path, 0.0), limit)

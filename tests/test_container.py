@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 container_smoke = importlib.import_module("container_smoke")
 
-pytestmark = [pytest.mark.container, pytest.mark.slow, pytest.mark.timeout(1800)]
+pytestmark = [pytest.mark.container, pytest.mark.install, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 def test_image_builds_air_gapped_runs_and_answers_from_the_host(capsys: pytest.CaptureFixture) -> None:

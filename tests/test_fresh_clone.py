@@ -43,7 +43,7 @@ from tests.server_support import assert_healthy_but_for_the_host
 
 REPO = Path(__file__).resolve().parents[1]
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1500)]
+pytestmark = [pytest.mark.install, pytest.mark.slow, pytest.mark.timeout(1500)]
 
 
 def _free_port() -> int:

@@ -210,3 +210,16 @@ def test_nothing_needs_yourdfpy_or_a_second_requirements_list() -> None:
     importing = [str(p.relative_to(REPO)) for p in sources
                  if re.search(r"^\s*(import|from)\s+yourdfpy\b", p.read_text(), re.M)]
     assert not importing, f"modules importing yourdfpy: {importing}"
+
+
+def test_ci_runs_both_tiers_and_the_tiers_split_the_suite() -> None:
+    """No check is dropped between the tiers: `make test` selects every test but the `install`
+    ones, `make test-install` exactly those, and `.ci/run` runs both, the suite first."""
+    makefile = (REPO / "Makefile").read_text()
+    rule = {name: body for name, body in re.findall(r"^([\w-]+): \$\(STAMP\)\n((?:\t.*\n)+)",
+                                                    makefile, re.M)}
+    assert '-m "not install"' in rule["test"], rule["test"]
+    assert "-m install" in rule["test-install"], rule["test-install"]
+    ci = (REPO / ".ci" / "run").read_text()
+    calls = re.findall(r"^run_tier ([\w-]+)$", ci, re.M)
+    assert calls == ["test", "test-install"], calls

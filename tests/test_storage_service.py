@@ -222,8 +222,16 @@ def test_postgresql_killed_mid_burst_refuses_then_recovers_losing_nothing(pg_clu
         down = len(burst.acked)
         pg_cluster.start()
         burst.wait_acks(down + 10)
-        health = httpx.get(f"{server.base_url}/api/health", timeout=10).json()
-        assert not any("history" in r for r in health["reasons"]), health["reasons"]
+        # a failed probe is cleared only by the next probe (once a second while failing, so a
+        # full disk whose reused WAL still takes records does not flip the status): health
+        # follows the recovered writes within a few probe intervals
+        deadline = time.monotonic() + 10
+        while True:
+            reasons = httpx.get(f"{server.base_url}/api/health", timeout=10).json()["reasons"]
+            if not any("history" in r for r in reasons) or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        assert not any("history" in r for r in reasons), reasons
     finally:
         burst.stop()
         if pg_cluster.pid is None:
