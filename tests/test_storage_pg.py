@@ -81,11 +81,11 @@ def test_a_station_file_moves_into_the_clinic_database(pg_cluster, tmp_path, cap
     local.record_refusal(Event(kind="auth", accepted=False, client="x", status_code=401))
     with local._engine.begin() as conn:        # a patient and a session that refers to it
         patient = conn.execute(insert(PatientRow).values(
-            station="robot-3", code="P-0042", notes="", limits="{}", last_exercise="",
+            station="robot-3", code="P-0042", notes="", limits={}, last_exercise={},
             created=1.0, updated=1.0)).inserted_primary_key[0]
         conn.execute(insert(TherapySessionRow).values(
             patient_id=patient, station="robot-3", state="finished", started=2.0, ended=3.0,
-            limits="{}", recording="", rows=0, lost=0))
+            limits={}, recording="", rows=0, lost=0))
     local.close()
     export = tmp_path / "station.json"
     assert main(["--history", str(sqlite_path), "export", "-o", str(export)]) == 0
@@ -134,3 +134,58 @@ def test_stations_starting_together_upgrade_one_database_once(pg_cluster):
     finally:
         for history in opened:
             history.close()
+
+
+def test_the_json_columns_become_postgresqls_json_with_every_stored_value_kept(pg_cluster):
+    """Revision 0004 on a database written by 0003 (JSON as TEXT): every JSON column becomes
+    `json`, and what the store reads back is what was written, NULL metrics included."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    from server.storage import migrate
+    from server.storage.therapy import PatientStore, SessionStore
+
+    url = pg_cluster.create_database("json_columns")
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            command.upgrade(migrate.alembic_config(conn, station="old"), "0003")
+            conn.execute(text(
+                "INSERT INTO events (ts, station, kind, accepted, status_code, client, message, "
+                "request, changed, previous, new) VALUES (1, 'old', 'command', true, 200, 'c', "
+                "'m', :request, :changed, :previous, :new)"),
+                {"request": '{"text":"Ärztin ✓","n":[1,2.5,null]}', "changed": '["period"]',
+                 "previous": '{"period":8.0}', "new": '{"period":6.5}'})
+            pid = conn.execute(text(
+                "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
+                "updated) VALUES ('old', 'P-1', '', :limits, '{}', 1, 1) RETURNING id"),
+                {"limits": '{"lower":[-1.5]}'}).scalar_one()
+            conn.execute(text(
+                "INSERT INTO therapy_sessions (patient_id, station, state, started, limits, "
+                "recording, rows, lost, metrics) VALUES (:pid, 'old', 'running', 2, :limits, "
+                "'', 0, 0, NULL)"), {"pid": pid, "limits": '{"lower":[-1.5]}'})
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision()
+        with engine.connect() as conn:
+            types = dict(conn.execute(text(
+                "SELECT table_name || '.' || column_name, data_type FROM information_schema.columns "
+                "WHERE column_name IN ('request', 'changed', 'previous', 'new', 'limits', "
+                "'last_exercise', 'spec', 'record', 'path', 'metrics', 'summary')")).all())
+    finally:
+        engine.dispose()
+    assert len(types) == 12 and set(types.values()) == {"json"}, types
+    history = History.from_settings(Settings(console=False, database_url=url, station="new",
+                                             history_retention_days=0))
+    try:
+        [item] = [i for i in history.page(limit=10, all_stations=True)["items"] if i["station"] == "old"]
+        assert item["request"] == {"text": "Ärztin ✓", "n": [1, 2.5, None]}
+        assert (item["changed"], item["previous"], item["new"]) == (
+            ["period"], {"period": 8.0}, {"period": 6.5})
+        patients, sessions = PatientStore(history), SessionStore(history)
+        assert patients.get(pid).limits == {"lower": [-1.5]}
+        [session] = sessions.list()
+        assert session.limits == {"lower": [-1.5]} and session.metrics is None
+        sessions.update(session.id, metrics={"repetitions": 5}, summary=None)
+        assert sessions.get(session.id).metrics == {"repetitions": 5}
+        assert sessions.get(session.id).summary is None
+    finally:
+        history.close()

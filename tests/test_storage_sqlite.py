@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from server.config import Settings
-from server.storage import History, StorageError
+from server.storage import Event, History, StorageError
 from server.storage.events import clean_value
 from server.storage.migrate import head_revision
 from tests.server_support import REPO
@@ -369,3 +369,36 @@ def test_a_database_from_a_newer_icpg_is_refused_naming_it(tmp_path):
     with pytest.raises(StorageError) as err:
         _open(path)
     assert str(path) in str(err.value) and "'9999'" in str(err.value) and "newer" in str(err.value)
+
+
+def test_json_columns_keep_their_text_and_a_hand_edited_cell_still_pages(tmp_path):
+    """On SQLite a JSON column is TEXT holding the JSON as written (a JSON number stays the text
+    `5`, not an INTEGER, so it reads back as written); a cell edited into something that is not
+    JSON pages as {"unreadable": ...} instead of breaking the page."""
+    path = tmp_path / "h.sqlite3"
+    history = History.from_settings(Settings(console=False, history_path=path,
+                                             history_retention_days=0))
+    try:
+        first = history.record(Event(kind="command", accepted=True, client="c", message="m",
+                                     request=5, status_code=200))
+        second = history.record(Event(kind="command", accepted=True, client="c", message="m",
+                                      request={"period": 6.5}, status_code=200))
+    finally:
+        history.close()
+    conn = sqlite3.connect(path)
+    try:
+        assert conn.execute("SELECT typeof(request), request FROM events WHERE id = ?",
+                            (first,)).fetchone() == ("text", "5")
+        conn.execute("UPDATE events SET new = '{not json' WHERE id = ?", (second,))
+        conn.commit()
+    finally:
+        conn.close()
+    history = History.from_settings(Settings(console=False, history_path=path,
+                                             history_retention_days=0))
+    try:
+        items = {i["id"]: i for i in history.page(limit=10)["items"]}
+        assert items[first]["request"] == 5
+        assert items[second]["request"] == {"period": 6.5}
+        assert items[second]["new"] == {"unreadable": "{not json"}
+    finally:
+        history.close()

@@ -19,6 +19,7 @@ from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.pool import ConnectionPoolEntry
 
 from server.storage.events import clean_text
+from server.storage.models import dump_json_text
 
 
 class StorageError(Exception):
@@ -135,5 +136,6 @@ def server_engine(url: URL, options: StoreOptions) -> Engine:
             "tcp_user_timeout": timeout_ms,
             "application_name": f"icpg {options.station}"[:63],
         }
+    # the JSON columns' text (models.JsonColumn): compact, and a NaN refused instead of written
     return create_engine(url, connect_args=connect_args, pool_pre_ping=True,
-                         pool_timeout=options.timeout_s)
+                         pool_timeout=options.timeout_s, json_serializer=dump_json_text)

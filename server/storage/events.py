@@ -2,7 +2,7 @@
 
 A stored row can never break a page: every string is cleaned (lone UTF-16 surrogates and NUL
 become U+FFFD, the replacement character) and cut to a documented length, and every JSON column
-is serialised from cleaned values and cut to `MAX_JSON_CHARS` characters. The same cleaning runs
+holds cleaned values whose JSON text is at most `MAX_JSON_CHARS` characters. The same cleaning runs
 again when a row is read, so rows written by older code (the pre-Alembic `server/history.py`
 stored a lone surrogate escaped in JSON, which made every page holding it answer 500) page too.
 
@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, TypedDict
 
 from pydantic import JsonValue
+
+from server.storage.models import dump_json_text
 
 if TYPE_CHECKING:
     from sqlalchemy.engine import RowMapping
@@ -106,45 +108,38 @@ def clean_value(value: object, depth: int = 0) -> JsonValue:
     return clean_text(value)
 
 
-def dump_json(value: object, *, shape: type = object, limit: int = MAX_JSON_CHARS) -> str:
-    """Serialise `value` cleaned, at most `limit` characters, keeping its JSON type for
-    `shape` list or dict (see the module docstring for the markers)."""
+def bounded_json(value: object, *, shape: type = object, limit: int = MAX_JSON_CHARS) -> JsonValue:
+    """`value` cleaned, as a JSON value whose text is at most `limit` characters, keeping its
+    JSON type for `shape` list or dict (see the module docstring for the markers)."""
     cleaned = clean_value(value)
     if shape is list and not isinstance(cleaned, list):
         cleaned = [] if cleaned is None else [cleaned]
     if shape is dict and not isinstance(cleaned, dict):
         cleaned = {} if cleaned is None else {"value": cleaned}
-    text = json.dumps(cleaned, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+    text = dump_json_text(cleaned)
     if len(text) <= limit:
-        return text
+        return cleaned
     if isinstance(cleaned, list):
         kept: list[JsonValue] = []
         size = 2
         for item in cleaned:
-            piece = json.dumps(clean_text(item if isinstance(item, str) else
-                                          json.dumps(item, ensure_ascii=False), MAX_ITEM_CHARS),
-                               ensure_ascii=False)
-            if size + len(piece) + 1 + 16 > limit:
+            piece = clean_text(item if isinstance(item, str) else dump_json_text(item), MAX_ITEM_CHARS)
+            piece_chars = len(json.dumps(piece, ensure_ascii=False))
+            if size + piece_chars + 1 + 16 > limit:
                 break
-            kept.append(json.loads(piece))
-            size += len(piece) + 1
+            kept.append(piece)
+            size += piece_chars + 1
         kept.append(f"... {len(cleaned) - len(kept)} more")
-        return json.dumps(kept, ensure_ascii=False, separators=(",", ":"))
-    marker = {"truncated": True, "chars": len(text), "head": text[:HEAD_CHARS]}
-    return json.dumps(marker, ensure_ascii=False, separators=(",", ":"))
+        return kept
+    return {"truncated": True, "chars": len(text), "head": text[:HEAD_CHARS]}
 
 
-def load_json(text: str | None, *, shape: type = object) -> JsonValue:
-    """Parse a stored JSON column back, cleaned; a value that does not parse (or has the wrong
-    type for `shape`) comes back as {"unreadable": "<its first 200 characters>"} (or [])."""
-    try:
-        value = clean_value(json.loads(text)) if text is not None else None
-    except (TypeError, ValueError, RecursionError):
-        if shape is list:
-            return []
-        return {"unreadable": clean_text(text or "", 200)}
+def stored_json(value: JsonValue, *, shape: type = object) -> JsonValue:
+    """A JSON column's value as read, cleaned again (rows of older code), with the JSON type of
+    `shape` list or dict: a value of another type comes back as [] (list) or {"value": ...}."""
+    value = clean_value(value)
     if shape is list and not isinstance(value, list):
-        return [] if value is None else [value]
+        return [] if value is None or isinstance(value, dict) else [value]
     if shape is dict and not isinstance(value, dict):
         return {} if value is None else {"value": value}
     return value
@@ -183,10 +178,10 @@ def row_item(row: RowMapping) -> HistoryItem:
     return {"id": int(row["id"]), "ts": float(row["ts"]), "station": clean_text(row["station"]),
             "kind": clean_text(row["kind"]), "accepted": bool(row["accepted"]),
             "status_code": int(row["status_code"]), "client": clean_text(row["client"]),
-            "message": clean_text(row["message"]), "request": load_json(row["request"]),
+            "message": clean_text(row["message"]), "request": stored_json(row["request"]),
             "changed": [c if isinstance(c, str) else str(c)
-                        for c in load_json(row["changed"], shape=list)],
-            "previous": load_json(row["previous"], shape=dict),
-            "new": load_json(row["new"], shape=dict),
+                        for c in stored_json(row["changed"], shape=list)],
+            "previous": stored_json(row["previous"], shape=dict),
+            "new": stored_json(row["new"], shape=dict),
             "seq": None if row["seq"] is None else int(row["seq"]),
             "t": None if row["t"] is None else float(row["t"])}

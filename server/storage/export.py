@@ -2,8 +2,9 @@
 
 JSON: one object `{"format": "icpg-export", "revision": "<alembic revision>", "exported_at":
 <unix s>, "tables": {"<table>": [{column: value, ...}, ...], ...}}`, rows in primary-key order,
-values as stored (the JSON columns of `events` stay JSON text).
-CSV: one `<table>.csv` per table in a folder, a header row of column names.
+the JSON columns (request, limits, metrics, ...) as JSON values, the same from SQLite and PostgreSQL.
+CSV: one `<table>.csv` per table in a folder, a header row of column names, a JSON column's
+value as its JSON text.
 
 `import_json` adds the rows of an export to a database at the same revision (every table of
 the schema, new ids, same order, references remapped): it restores an export, or moves a
@@ -22,11 +23,18 @@ from typing import IO
 from sqlalchemy import Connection, Engine, MetaData, Table, insert, select
 
 from server.storage import migrate
-from server.storage.models import Base
+from server.storage.events import clean_value
+from server.storage.models import Base, JsonColumn, dump_json_text
 
 def _tables(conn: Connection) -> MetaData:
+    """Every table in the database; those of the schema with the models' column types (so a
+    JSON column reads as its values on SQLite too), any other (alembic_version) as reflected."""
     meta = MetaData()
     meta.reflect(conn)
+    for table in Base.metadata.sorted_tables:
+        if table.name in meta.tables:
+            meta.remove(meta.tables[table.name])
+            table.to_metadata(meta)
     return meta
 
 
@@ -50,12 +58,20 @@ def export_json(engine: Engine, out: IO[str]) -> dict[str, int]:
             out.write(("," if t_index else "") + "\n" + json.dumps(table.name) + ": [")
             n = 0
             for row in _rows(conn, table):
-                out.write(("," if n else "") + "\n" + json.dumps(row, ensure_ascii=False, default=str))
+                # ASCII: a lone surrogate that older code stored (escaped) stays an escape, as stored
+                out.write(("," if n else "") + "\n" + json.dumps(row, default=str))
                 n += 1
             out.write("\n]")
             counts[table.name] = n
         out.write("\n}}\n")
     return counts
+
+
+def _csv_cell(value: object, json_column: bool) -> object:
+    """NULL as an empty cell, a JSON column's value as its JSON text."""
+    if value is None:
+        return ""
+    return dump_json_text(clean_value(value)) if json_column else value
 
 
 def export_csv(engine: Engine, folder: Path) -> dict[str, int]:
@@ -67,10 +83,11 @@ def export_csv(engine: Engine, folder: Path) -> dict[str, int]:
             with open(folder / f"{table.name}.csv", "w", newline="", encoding="utf-8") as fh:
                 writer = csv.writer(fh)
                 columns = [c.name for c in table.columns]
+                json_columns = {c.name for c in table.columns if isinstance(c.type, JsonColumn)}
                 writer.writerow(columns)
                 n = 0
                 for row in _rows(conn, table):
-                    writer.writerow(["" if row[c] is None else row[c] for c in columns])
+                    writer.writerow([_csv_cell(row[c], c in json_columns) for c in columns])
                     n += 1
             counts[table.name] = n
     return counts

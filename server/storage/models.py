@@ -1,19 +1,67 @@
 """The tables, as SQLAlchemy 2 typed models. Alembic migrations (server/storage/migrations/)
 create and change them; these classes describe the newest revision and are what the store
-queries. JSON columns are TEXT holding JSON written by `server.storage.events.dump_json`, the
-same on SQLite and PostgreSQL.
+queries. JSON columns (`JsonColumn`) take and give JSON values (dicts, lists, numbers, strings):
+PostgreSQL's `json` type, TEXT holding the JSON on SQLite.
 """
 
 from __future__ import annotations
 
-from sqlalchemy import Boolean, Float, ForeignKey, Index, Integer, String, Text
+import json
+
+from pydantic import JsonValue
+from sqlalchemy import Boolean, Dialect, Float, ForeignKey, Index, Integer, String, Text
+from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator, TypeEngine
 
 
 #: one column value as SQLAlchemy takes it in an insert or update
-ColumnValue = str | int | float | bool | None
+ColumnValue = JsonValue
 #: column name -> value: what one row's insert or update sets
 RowValues = dict[str, ColumnValue]
+
+
+def dump_json_text(value: JsonValue) -> str:
+    """The JSON text every JSON column stores: compact, UTF-8 as is, no NaN or infinity (a
+    non-finite float raises ValueError: `json` would write `NaN`, which is not JSON)."""
+    return json.dumps(value, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
+class JsonColumn(TypeDecorator[JsonValue]):
+    """A column of JSON values. PostgreSQL: its `json` type (the database checks the text;
+    written by the engine's serializer, `dump_json_text`). SQLite: TEXT holding the JSON, written
+    and parsed here; a column declared `JSON` would get NUMERIC affinity there, which turns the
+    text `5` into an integer. Python None is JSON `null`, or SQL NULL where `none_as_null` (the
+    nullable columns: not reported yet). A stored text that does not parse (an SQLite file edited
+    by hand) reads as {"unreadable": "<its first 200 characters>"}, so one bad cell cannot break
+    a page."""
+
+    impl = Text
+    cache_ok = True
+
+    def __init__(self, none_as_null: bool = False) -> None:
+        super().__init__()
+        self.none_as_null = none_as_null
+        # without this SQLAlchemy writes a Python None as SQL NULL before asking the type
+        self.should_evaluate_none = not none_as_null
+
+    def load_dialect_impl(self, dialect: Dialect) -> TypeEngine[JsonValue]:
+        if dialect.name == "postgresql":
+            return dialect.type_descriptor(postgresql.JSON(none_as_null=self.none_as_null))
+        return dialect.type_descriptor(Text())
+
+    def process_bind_param(self, value: JsonValue, dialect: Dialect) -> JsonValue:
+        if dialect.name == "postgresql" or (value is None and self.none_as_null):
+            return value
+        return dump_json_text(value)
+
+    def process_result_value(self, value: JsonValue, dialect: Dialect) -> JsonValue:
+        if dialect.name == "postgresql" or not isinstance(value, str):
+            return value
+        try:
+            return json.loads(value)
+        except ValueError:
+            return {"unreadable": value[:200]}
 
 
 class Base(DeclarativeBase):
@@ -24,7 +72,7 @@ class EventRow(Base):
     """One accepted command or refusal (table `events`).
 
     ts: unix time, s; station: which `icpg serve` wrote it (ICPG_STATION); accepted: 1/0;
-    status_code: HTTP-style; request/changed/previous/new: JSON text; seq/t: the loop tick and
+    status_code: HTTP-style; request/changed/previous/new: JSON values; seq/t: the loop tick and
     loop time (s) at which an accepted command took effect (NULL until known, and for refusals).
     """
 
@@ -38,10 +86,10 @@ class EventRow(Base):
     status_code: Mapped[int] = mapped_column(Integer, nullable=False)
     client: Mapped[str] = mapped_column(Text, nullable=False)
     message: Mapped[str] = mapped_column(Text, nullable=False)
-    request: Mapped[str] = mapped_column(Text, nullable=False)
-    changed: Mapped[str] = mapped_column(Text, nullable=False)
-    previous: Mapped[str] = mapped_column(Text, nullable=False)
-    new: Mapped[str] = mapped_column(Text, nullable=False)
+    request: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    changed: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    previous: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    new: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
     seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
     t: Mapped[float | None] = mapped_column(Float, nullable=True)
 
@@ -85,8 +133,8 @@ class PatientRow(Base):
     station: Mapped[str] = mapped_column(String(128), nullable=False)
     code: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
     notes: Mapped[str] = mapped_column(Text, nullable=False)
-    limits: Mapped[str] = mapped_column(Text, nullable=False)
-    last_exercise: Mapped[str] = mapped_column(Text, nullable=False)
+    limits: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    last_exercise: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
     created: Mapped[float] = mapped_column(Float, nullable=False)
     updated: Mapped[float] = mapped_column(Float, nullable=False)
 
@@ -106,9 +154,9 @@ class PatientExerciseRow(Base):
     station: Mapped[str] = mapped_column(String(128), nullable=False)
     name: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
     description: Mapped[str] = mapped_column(Text, nullable=False)
-    spec: Mapped[str] = mapped_column(Text, nullable=False)
-    record: Mapped[str] = mapped_column(Text, nullable=False)
-    path: Mapped[str] = mapped_column(Text, nullable=False)
+    spec: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    record: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
+    path: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
     t_min: Mapped[float] = mapped_column(Float, nullable=False)
     fit_error_mm: Mapped[float] = mapped_column(Float, nullable=False)
     created: Mapped[float] = mapped_column(Float, nullable=False)
@@ -132,12 +180,12 @@ class TherapySessionRow(Base):
     state: Mapped[str] = mapped_column(String(16), nullable=False)
     started: Mapped[float] = mapped_column(Float, nullable=False)
     ended: Mapped[float | None] = mapped_column(Float, nullable=True)
-    limits: Mapped[str] = mapped_column(Text, nullable=False)
+    limits: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
     recording: Mapped[str] = mapped_column(Text, nullable=False)
     rows: Mapped[int] = mapped_column(Integer, nullable=False)
     lost: Mapped[int] = mapped_column(Integer, nullable=False)
-    metrics: Mapped[str | None] = mapped_column(Text, nullable=True)
-    summary: Mapped[str | None] = mapped_column(Text, nullable=True)
+    metrics: Mapped[JsonValue] = mapped_column(JsonColumn(none_as_null=True), nullable=True)
+    summary: Mapped[JsonValue] = mapped_column(JsonColumn(none_as_null=True), nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
 
     __table_args__ = (Index("therapy_sessions_patient", "patient_id", "id"),

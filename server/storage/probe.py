@@ -64,8 +64,8 @@ def write_probe_row(conn: Connection, station: str) -> None:
     row_id = probe_id(station)
     conn.execute(insert(EventRow).values(
         id=row_id, ts=time.time(), station=station, kind="probe", accepted=False,
-        status_code=0, client="", message="", request="{}", changed="[]", previous="{}",
-        new="{}"))
+        status_code=0, client="", message="", request={}, changed=[], previous={},
+        new={}))
     conn.execute(delete(EventRow).where(EventRow.id == row_id))
 
 

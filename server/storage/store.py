@@ -48,7 +48,7 @@ from server.storage import migrate, probe, retention
 from server.storage.database import (StorageError, StoreOptions, database_target, options_from_settings,
                                      parse_url, server_engine, short_error, sqlite_engine, where_of)
 from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event, HistoryItem,
-                                   HistoryPage, clean_text, dump_json, row_item)
+                                   HistoryPage, clean_text, bounded_json, row_item)
 from server.storage.lock import FileLock, LockedError
 from server.storage.marks import Mark, MarkWriter
 from server.storage.models import EventRow, RefusalWindow, RowValues
@@ -200,9 +200,9 @@ class History:
         if message is not None:
             values["message"] = clean_text(message, MAX_MESSAGE_CHARS)
         if new is not None:
-            values["new"] = dump_json(new, shape=dict)
+            values["new"] = bounded_json(new, shape=dict)
         if changed is not None:
-            values["changed"] = dump_json([str(c) for c in changed], shape=list)
+            values["changed"] = bounded_json([str(c) for c in changed], shape=list)
         self._marks.put(Mark(int(row_id), values, "applied"))
 
     def mark_refused(self, row_id: int, status_code: int, message: str) -> None:
@@ -343,11 +343,11 @@ class History:
                 "status_code": int(event.status_code),
                 "client": clean_text(event.client, MAX_CLIENT_CHARS),
                 "message": clean_text(event.message, MAX_MESSAGE_CHARS),
-                "request": dump_json(event.request),
-                "changed": dump_json([str(c) for c in event.changed] if isinstance(
+                "request": bounded_json(event.request),
+                "changed": bounded_json([str(c) for c in event.changed] if isinstance(
                     event.changed, (list, tuple)) else event.changed, shape=list),
-                "previous": dump_json(event.previous, shape=dict),
-                "new": dump_json(event.new, shape=dict)}
+                "previous": bounded_json(event.previous, shape=dict),
+                "new": bounded_json(event.new, shape=dict)}
 
     def _describe(self, exc: BaseException) -> str:
         text = short_error(exc)

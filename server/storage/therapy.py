@@ -13,7 +13,6 @@ exercise name is a `Conflict`.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -37,17 +36,11 @@ class Conflict(Exception):
     """A unique value (patient code, exercise name) is taken."""
 
 
-def _dump(value: object) -> str:
-    return json.dumps(value, allow_nan=False, separators=(",", ":"))
-
-
-def _load(text: str | None, default: JsonValue = None) -> JsonValue:
-    if text is None:
+def _load(value: JsonValue, default: JsonValue = None) -> JsonValue:
+    """A JSON column's value, or `default` for NULL or a cell that did not parse."""
+    if value is None or (isinstance(value, dict) and set(value) == {"unreadable"}):
         return default
-    try:
-        return json.loads(text)
-    except ValueError:
-        return default
+    return value
 
 
 @dataclass(frozen=True)
@@ -117,8 +110,8 @@ class PatientStore(_Store):
     def create(self, *, code: str, notes: str, limits: dict[str, list[float]]) -> int:
         """A new patient; returns its id. Raises Conflict when the code is taken."""
         now = time.time()
-        values = {"station": self.station, "code": code, "notes": notes, "limits": _dump(limits),
-                  "last_exercise": "{}", "created": now, "updated": now}
+        values = {"station": self.station, "code": code, "notes": notes, "limits": limits,
+                  "last_exercise": {}, "created": now, "updated": now}
         try:
             with self._engine.begin() as conn:
                 return int(conn.execute(insert(PatientRow).values(**values)).inserted_primary_key[0])
@@ -148,9 +141,7 @@ class PatientStore(_Store):
     def update(self, patient_id: int, **values: object) -> bool:
         """Change code, notes, limits and/or last_exercise; False when there is no such patient.
         Raises Conflict when the new code is taken."""
-        stored = {k: (_dump(v) if k in ("limits", "last_exercise") else v)
-                  for k, v in values.items()}
-        stored["updated"] = time.time()
+        stored = dict(values, updated=time.time())
         try:
             with self._engine.begin() as conn:
                 result = conn.execute(update(PatientRow).where(PatientRow.id == patient_id)
@@ -192,11 +183,11 @@ class PatientStore(_Store):
             with self._engine.begin() as conn:
                 row = conn.execute(insert(PatientExerciseRow).values(
                     patient_id=patient_id, station=self.station, name=name,
-                    description=description, spec=_dump(spec), record=_dump(record),
-                    path=_dump(path), t_min=float(t_min), fit_error_mm=float(fit_error_mm),
+                    description=description, spec=spec, record=record,
+                    path=path, t_min=float(t_min), fit_error_mm=float(fit_error_mm),
                     created=now)).inserted_primary_key[0]
                 conn.execute(update(PatientRow).where(PatientRow.id == patient_id)
-                             .values(last_exercise=_dump(spec), updated=now))
+                             .values(last_exercise=spec, updated=now))
                 return int(row)
         except IntegrityError:
             raise Conflict(f"an exercise named {name!r} exists already; choose another name") from None
@@ -234,18 +225,16 @@ class SessionStore(_Store):
             with self._engine.begin() as conn:
                 return int(conn.execute(insert(TherapySessionRow).values(
                     patient_id=patient_id, station=self.station, state="running",
-                    started=float(started), ended=None, limits=_dump(limits), recording="",
+                    started=float(started), ended=None, limits=limits, recording="",
                     rows=0, lost=0)).inserted_primary_key[0])
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, "store the session") from None
 
     def update(self, session_id: int, **values: object) -> None:
-        stored = {k: (_dump(v) if k in ("metrics", "summary", "limits") and v is not None else v)
-                  for k, v in values.items()}
         try:
             with self._engine.begin() as conn:
                 conn.execute(update(TherapySessionRow).where(TherapySessionRow.id == session_id)
-                             .values(**stored))
+                             .values(**values))
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, "update the session") from None
 
