@@ -224,6 +224,24 @@ def test_patients_crud_and_bad_input_gets_422_naming_the_field_and_changes_nothi
 
 
 # ------------------------------------------------------------------------------- narrow limits
+def test_an_empty_session_has_a_report_and_the_patients_progress_page_opens(api, robot):
+    """A session ended before any exercise: its report and the patient's progress page render
+    (200, the missing measures as "-"), also beside a second session, instead of a 500."""
+    pid = api.post("/api/patients", json={"code": "P-empty", "limits": wide_limits(robot)}).json()["id"]
+    for _ in range(2):
+        sid = api.post("/api/sessions", json={"patient": pid}).json()["id"]
+        assert api.post(f"/api/sessions/{sid}/end").status_code == 200
+        session = wait_report(api, sid)
+        assert session["state"] == "reported", session
+        r = api.get(f"/api/sessions/{sid}/report")
+        assert r.status_code == 200 and "nan" not in r.text.lower(), r.text[:500]
+        page = api.get(f"/api/patients/{pid}/report")
+        assert page.status_code == 200, page.text[:500]
+        assert "<td>-</td>" in page.text and "nan" not in page.text.lower()
+    assert page.text.count("<tr><td>") == 2
+    assert api.delete(f"/api/patients/{pid}").status_code == 200
+
+
 @pytest.mark.slow
 def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exercises(api, server, robot):
     limits = narrow_limits()

@@ -110,16 +110,17 @@ class SessionSummary:
         label: x-axis label (e.g. the date). duration_s: s. repetitions: all exercises'.
         rom_share_mean: mean over joints of the share of the allowed range used (0..1).
         path_error_mean_mm, path_error_max_mm: mm. peak_speed_cm_s: cm/s. sparc: median of the
-        exercises' (None when none has one).
+        exercises' (None when none has one). A measure is NaN (None once stored: JSON has no
+        NaN) for a session without an exercise.
     """
 
     label: str
     duration_s: float
     repetitions: int
-    rom_share_mean: float
-    path_error_mean_mm: float
-    path_error_max_mm: float
-    peak_speed_cm_s: float
+    rom_share_mean: float | None
+    path_error_mean_mm: float | None
+    path_error_max_mm: float | None
+    peak_speed_cm_s: float | None
     sparc: float | None
 
     def to_dict(self) -> dict[str, JSONValue]:

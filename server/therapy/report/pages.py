@@ -62,6 +62,14 @@ def _joint_numbers(mask: np.ndarray) -> list[int]:
     return [int(j) + 1 for j in np.flatnonzero(mask)]
 
 
+def _measure(value: float | None, fmt: str) -> str:
+    """A measure printed with the %-format `fmt`, or "-" when there is none (a session without
+    an exercise has no path error, speed or range to show)."""
+    if value is None or not math.isfinite(float(value)):
+        return "-"
+    return fmt % float(value)
+
+
 def _mean(values: np.ndarray) -> float:
     """The mean of an array (a range of motion's shares, averaged over the joints)."""
     return float(np.mean(values))
@@ -73,7 +81,7 @@ def _environment() -> Environment:
     env = Environment(loader=PackageLoader("server.therapy", "templates"), autoescape=True,
                       undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters.update(duration=_fmt_duration, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
-                       mean=_mean)
+                       mean=_mean, measure=_measure)
     env.tests["finite"] = math.isfinite
     return env
 
