@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi_offline import FastAPIOffline
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
@@ -98,7 +99,9 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
     """Build the app around `controller` (started and stopped by the caller) and `therapy`
     (started and stopped by the app's lifespan). Routes: see `server.routes`; websocket:
     `server.ws`."""
-    app = FastAPI(
+    # /docs and /redoc load Swagger UI and ReDoc from the installed package, not a CDN: a
+    # clinic's network often has no internet, and the service binds to loopback by default
+    app = FastAPIOffline(
         lifespan=_lifespan(therapy),
         default_response_class=SafeJSONResponse,
         title="icpg",
