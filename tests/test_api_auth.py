@@ -118,3 +118,24 @@ def test_cors_allows_only_the_configured_origins(server):
                           headers={"Origin": "http://evil.example", **preflight})
     assert ok.headers.get("access-control-allow-origin") == CORS_ORIGIN
     assert "access-control-allow-origin" not in other.headers
+
+
+def test_the_openapi_declares_the_token_on_exactly_the_routes_that_refuse_without_it(server):
+    """The bearer scheme in /openapi.json is the truth: every operation that declares it answers
+    401 to an anonymous call (the body is never looked at first), every other answers something
+    else. Path parameters get 1, bodies nothing."""
+    schema = httpx.get(f"{server.base_url}/openapi.json").json()
+    assert schema["components"]["securitySchemes"]["token"] == {
+        "type": "http", "scheme": "bearer", "description": schema["components"][
+            "securitySchemes"]["token"]["description"]}
+    declared, refused = set(), set()
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            if operation.get("security") == [{"token": []}]:
+                declared.add((method, path))
+            url = server.base_url + path.replace("{patient_id}", "1").replace(
+                "{session_id}", "1").replace("{name}", "trend.png")
+            if httpx.request(method.upper(), url, timeout=30).status_code == 401:
+                refused.add((method, path))
+    assert declared == refused, (sorted(declared - refused), sorted(refused - declared))
+    assert ("post", "/api/command") in declared and ("get", "/api/state") not in declared

@@ -5,7 +5,8 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.controller import CommandError, Controller
 
@@ -63,4 +64,18 @@ def require_token(request: Request, controller: ControllerDep, client: ClientDep
     raise CommandError(401, message, {})
 
 
-AuthDep = Depends(require_token)
+#: declares the bearer scheme in the OpenAPI (so /docs has an "Authorize" button and clients
+#: see which routes need the token); the check itself is `require_token`'s, as before
+bearer_scheme = HTTPBearer(
+    auto_error=False, scheme_name="token",
+    description="ICPG_TOKEN, when the service has one: `Authorization: Bearer <token>`")
+
+
+def require_token_of_route(request: Request, controller: ControllerDep, client: ClientDep,
+                           _credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                                   Security(bearer_scheme)]) -> None:
+    """`require_token` as a route dependency that also declares the bearer scheme."""
+    require_token(request, controller, client)
+
+
+AuthDep = Depends(require_token_of_route)
