@@ -48,8 +48,12 @@ def _refusal(description: str) -> dict[str, object]:
     return {"model": schemas.Error, "description": description}
 
 
-#: what the guards of `server.security` answer before any route runs (OpenAPI)
+#: what the guards of `server.security` answer before any route runs (OpenAPI), and the 422
+#: of a request the route could not read (FastAPI's own 422 schema replaced: see
+#: `_validation_error`)
 _GUARD_READ: dict[int | str, dict[str, object]] = {
+    422: {"model": schemas.InvalidRequest,
+          "description": "the request could not be read: the first error in words, every error listed"},
     400: _refusal("the Host header names no host this server serves (ICPG_ALLOWED_HOSTS)"),
     413: _refusal("request body over ICPG_MAX_BODY_BYTES"),
     431: _refusal("request target and headers too large"),
@@ -147,6 +151,14 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = _clean_errors(exc.errors())
+        first = errors[0] if errors else {}
+        loc = first.get("loc") or []
+        # the field as the caller names it: without FastAPI's "body"/"query"/"path" prefix
+        parts = loc[1:] if isinstance(loc, list) and len(loc) > 1 and loc[0] in (
+            "body", "query", "path", "header") else (loc if isinstance(loc, list) else [])
+        field = ".".join(str(p) for p in parts) or "body"
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        line = safe_text(f"{field}: {first.get('msg', 'invalid request')}{more}")
         if request.method in STATE_CHANGING:
             # the body is parsed before the route's dependencies run: check the token first,
             # so a caller without it learns nothing about the body
@@ -154,13 +166,10 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
                 require_token(request, controller, client_id(request))
             except CommandError as auth_error:
                 return await _command_error(request, auth_error)
-            first = errors[0] if errors else {}
-            where = ".".join(str(p) for p in first.get("loc", []))
-            controller.refuse(
-                kind_of_path(request.url.path), client=client_id(request),
-                status_code=422, message=safe_text(f"{where}: {first.get('msg', 'invalid request')}"),
-                request={"errors": errors})
-        return SafeJSONResponse({"detail": errors}, status_code=422)
+            controller.refuse(kind_of_path(request.url.path), client=client_id(request),
+                              status_code=422, message=line, request={"errors": errors})
+        # the shape of every other refusal: one line in `detail`, the facts beside it
+        return SafeJSONResponse({"detail": line, "field": field, "errors": errors}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -177,7 +186,24 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
     app.include_router(commands.read_router, responses=_GUARD_READ)
     app.include_router(therapy_routes.router, responses=_GUARD_WRITE)
     app.include_router(ws_router)
+    app.openapi = _errors_as_json(app.openapi)      # FastAPI's documented way to extend it
     return app
+
+
+def _errors_as_json(build: Callable[[], dict[str, JSONValue]]) -> Callable[[], dict[str, JSONValue]]:
+    """The OpenAPI from `build` (FastAPI's, cached), with every 4xx/5xx answer of a route whose
+    success is HTML or CSV described as what it is: JSON (the refusals are JSON everywhere;
+    FastAPI files an answer's model under the route's own media type)."""
+    def openapi() -> dict[str, JSONValue]:
+        schema = build()
+        for operations in schema["paths"].values():
+            for operation in operations.values():
+                for code, answer in operation.get("responses", {}).items():
+                    content = answer.get("content", {})
+                    if code[0] in "45" and content and "application/json" not in content:
+                        answer["content"] = {"application/json": next(iter(content.values()))}
+        return schema
+    return openapi
 
 
 def bind_socket(host: str, port: int, send_buffer_bytes: int) -> socket.socket:

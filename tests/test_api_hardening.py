@@ -181,7 +181,7 @@ def test_echoed_values_are_cut_to_a_documented_size(server):
     r = httpx.put(f"{server.base_url}/api/mode", content=json.dumps({"gamma": "g" * 100_000}),
                   headers={"content-type": "application/json"})
     assert r.status_code == 422
-    echoed = r.json()["detail"][0]["input"]
+    echoed = r.json()["errors"][0]["input"]
     assert len(echoed) < ECHO_CHARS + 40 and "more characters" in echoed
     assert len(r.content) < 4096
     item = httpx.get(f"{server.base_url}/api/history", params={"limit": 1}).json()["items"][0]

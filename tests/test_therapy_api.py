@@ -562,3 +562,39 @@ def test_patient_and_session_stores_on_postgresql(pg_cluster):  # noqa: F811 - t
     finally:
         one.close()
         two.close()
+
+
+def test_every_422_has_the_shape_of_the_services_own_refusals(api, robot):
+    """A request the routes cannot read answers like every other refusal: one line in `detail`
+    naming the field and what is allowed, the field in `field`, pydantic's errors in `errors`
+    (body, query and the exercise form alike), as the OpenAPI's InvalidRequest says."""
+    patient = api.post("/api/patients", json={"code": "P-422", "limits": wide_limits(robot)}).json()["id"]
+    cases = [
+        (api.put("/api/mode", json={"gamma": "fast"}), "gamma"),
+        (api.post("/api/exercises/preview", json={"patient": patient, "name": "big", "shape": "circle", "radius": 10,
+                                                  "centre": CENTRE, "plane": "horizontal",
+                                                  "period": 8}), "radius"),
+        (api.get("/api/history", params={"limit": "many"}), "limit"),
+        (api.post("/api/sessions/1/sets", json={"sets": [{"exercise": "x", "repetitions": 0}]}),
+         "sets.0.repetitions"),
+    ]
+    for r, field in cases:
+        assert r.status_code == 422, r.text
+        body = r.json()
+        assert isinstance(body["detail"], str) and body["detail"].startswith(f"{field}: "), body
+        assert body["field"] == field and body["errors"], body
+        assert {"type", "loc", "msg"} <= set(body["errors"][0])
+    # the OpenAPI: a route's 422 is a refusal (Error: `detail` a string, facts beside it) or,
+    # where the route names none of its own, the InvalidRequest above
+    schema = api.get("/openapi.json").json()
+    components = schema["components"]["schemas"]
+    assert components["Error"]["properties"]["detail"]["type"] == "string"
+    assert {"field", "errors"} <= set(components["InvalidRequest"]["required"])
+    assert "HTTPValidationError" not in components
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            answer = operation["responses"].get("422")
+            if answer is not None:
+                ref = answer["content"]["application/json"]["schema"]["$ref"]
+                assert ref.rsplit("/", 1)[1] in ("Error", "InvalidRequest"), (method, path, ref)
+    assert api.delete(f"/api/patients/{patient}").status_code == 200

@@ -63,9 +63,28 @@ class ProgramRequest(_Request):
 
 
 class Error(BaseModel):
-    detail: JSONValue = Field(description="one line saying what was wrong and what is allowed "
-                                          "(a list of errors for malformed bodies)")
+    """Every refusal: one line in `detail`, and the facts beside it (which key, what is allowed,
+    which joint), named per refusal."""
+
+    detail: str = Field(description="one line saying what was wrong and what is allowed")
     model_config = ConfigDict(extra="allow")
+
+
+class FieldError(BaseModel):
+    """One of a malformed request's errors, as pydantic reports it."""
+
+    type: str = Field(description="pydantic's error type, e.g. less_than_equal, missing")
+    loc: list[JSONValue] = Field(description="where: body/query/path, then the field's path")
+    msg: str
+    input: JSONValue = Field(None, description="what was sent there (long values cut)")
+
+
+class InvalidRequest(Error):
+    """A request the routes could not read (422): the first error in words in `detail`, the
+    field it names in `field`, and every error (at most 5) in `errors`."""
+
+    field: str = Field(description="the first error's field, dotted (`radius`, `sets.0.period`)")
+    errors: list[FieldError]
 
 
 class RuntimeHealth(BaseModel):
