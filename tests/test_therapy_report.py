@@ -187,3 +187,23 @@ def test_the_report_lists_what_happened_and_counts_the_faults(session, tmp_path)
     assert "1 fault during the session" in page
     quiet = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path)).html
     assert "No command, refusal or fault was recorded" in quiet and "fault during" not in quiet
+
+
+def test_a_long_table_is_cut_but_never_hides_a_fault(session, tmp_path):
+    """Past MAX_EVENT_ROWS rows the table keeps its first rows and every later fault, and says
+    how many rows it left out (none of them a fault)."""
+    from server.therapy.report.pages import MAX_EVENT_ROWS
+
+    rec, segments, _, _ = session
+    t0 = 1_800_000_000.0
+    events = [SessionEvent(t0 + 0.1 * k, "command", True, "rest 127.0.0.1:6000", f"period {k}")
+              for k in range(MAX_EVENT_ROWS + 200)]
+    events.insert(MAX_EVENT_ROWS + 150, SessionEvent(t0 + 47.0, "runtime_died", False, "runtime",
+                                                     "the runtime process died (signal 9)"))
+    page = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path), events=events,
+                                 started=t0).html
+    table = page.split("What happened", 1)[1]
+    assert "the runtime process died (signal 9)" in table
+    assert table.count("<tr") == 1 + MAX_EVENT_ROWS + 1          # the heading, the first rows, the fault
+    assert f"{MAX_EVENT_ROWS + 1} of {len(events)} rows shown" in table
+    assert "200 more (none of them a fault)" in table

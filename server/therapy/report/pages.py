@@ -97,8 +97,11 @@ def session_page(sm: SessionMetrics, figures: Sequence[Mapping[str, str]], event
     csv_href: the link to the recording CSV.
     """
     t0 = started if started is not None else (events[0].ts if events else 0.0)
+    # a long session's table is cut, never its faults: the faults card points at them
+    rows = list(events[:MAX_EVENT_ROWS]) + [e for e in events[MAX_EVENT_ROWS:] if e.is_fault]
     return _environment().get_template("session_report.html").render(
-        sm=sm, figures=figures, events=list(events), faults=sum(e.is_fault for e in events), t0=t0,
+        sm=sm, figures=figures, events=list(events), rows=rows,
+        faults=sum(e.is_fault for e in events), t0=t0,
         max_rows=MAX_EVENT_ROWS, title=title, patient=patient, label=label, csv_href=csv_href,
         img_prefix=img_prefix)
 
