@@ -233,13 +233,49 @@ def test_an_empty_session_has_a_report_and_the_patients_progress_page_opens(api,
         assert api.post(f"/api/sessions/{sid}/end").status_code == 200
         session = wait_report(api, sid)
         assert session["state"] == "reported", session
-        r = api.get(f"/api/sessions/{sid}/report")
+        r = api.get(f"/api/sessions/{sid}/report", params={"inline": "false"})
         assert r.status_code == 200 and "nan" not in r.text.lower(), r.text[:500]
-        page = api.get(f"/api/patients/{pid}/report")
+        page = api.get(f"/api/patients/{pid}/report", params={"inline": "false"})
         assert page.status_code == 200, page.text[:500]
         assert "<td>-</td>" in page.text and "nan" not in page.text.lower()
     assert page.text.count("<tr><td>") == 2
     assert api.delete(f"/api/patients/{pid}").status_code == 200
+
+
+def test_every_422_has_the_shape_of_the_services_own_refusals(api, robot):
+    """A request the routes cannot read answers like every other refusal: one line in `detail`
+    naming the field and what is allowed, the field in `field`, pydantic's errors in `errors`
+    (body, query and the exercise form alike), as the OpenAPI's InvalidRequest says."""
+    patient = api.post("/api/patients", json={"code": "P-422", "limits": wide_limits(robot)}).json()["id"]
+    cases = [
+        (api.put("/api/mode", json={"gamma": "fast"}), "gamma"),
+        (api.post("/api/exercises/preview", json={"patient": patient, "name": "big", "shape": "circle", "radius": 10,
+                                                  "centre": CENTRE, "plane": "horizontal",
+                                                  "period": 8}), "radius"),
+        (api.get("/api/history", params={"limit": "many"}), "limit"),
+        (api.post("/api/sessions/1/sets", json={"sets": [{"exercise": "x", "repetitions": 0}]}),
+         "sets.0.repetitions"),
+    ]
+    for r, field in cases:
+        assert r.status_code == 422, r.text
+        body = r.json()
+        assert isinstance(body["detail"], str) and body["detail"].startswith(f"{field}: "), body
+        assert body["field"] == field and body["errors"], body
+        assert {"type", "loc", "msg"} <= set(body["errors"][0])
+    # the OpenAPI: a route's 422 is a refusal (Error: `detail` a string, facts beside it) or,
+    # where the route names none of its own, the InvalidRequest above
+    schema = api.get("/openapi.json").json()
+    components = schema["components"]["schemas"]
+    assert components["Error"]["properties"]["detail"]["type"] == "string"
+    assert {"field", "errors"} <= set(components["InvalidRequest"]["required"])
+    assert "HTTPValidationError" not in components
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            answer = operation["responses"].get("422")
+            if answer is not None:
+                ref = answer["content"]["application/json"]["schema"]["$ref"]
+                assert ref.rsplit("/", 1)[1] in ("Error", "InvalidRequest"), (method, path, ref)
+    assert api.delete(f"/api/patients/{patient}").status_code == 200
 
 
 @pytest.mark.slow
@@ -398,9 +434,11 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     print("session report: " + ", ".join(f"{e['motion']} {e['repetitions']} repetitions "
                                          f"({e['cycles']:.3f} cycles)" for e in exercises))
 
-    page = api.get(f"/api/sessions/{sid}/report")
+    page = api.get(f"/api/sessions/{sid}/report", params={"inline": "false"})
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     assert "P-narrow" in page.text and "reach_up" in page.text
+    assert "img-src 'self' data:" in page.headers["content-security-policy"]
+    assert page.headers["x-content-type-options"] == "nosniff"
     sources = re.findall(r'<img src="([^"]+)"', page.text)
     assert len(sources) == 3 * len(exercises) and all(s.startswith("figures/") for s in sources)
     for src in sources:
@@ -411,12 +449,15 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     # what happened: the commands and the program's steps, and no fault
     assert "What happened" in page.text and "program step" in page.text and "refused" in page.text
     assert re.search(r'<div class="v">0</div><div class="k">faults</div>', page.text)
-    inline = api.get(f"/api/sessions/{sid}/report", params={"inline": "true"}).text
-    assert inline.count('src="data:image/png;base64,') == len(sources)
+    # by default the figures are in the page: `curl .../report > report.html` keeps them
+    saved = api.get(f"/api/sessions/{sid}/report")
+    assert saved.text.count('src="data:image/png;base64,') == len(sources)
+    assert "default-src 'none'; img-src data:;" in saved.headers["content-security-policy"]
     for bad in ("..%2Fh.sqlite3", "nope.png", "ex1_path.txt"):
         assert api.get(f"/api/sessions/{sid}/figures/{bad}").status_code == 404
-    trend = api.get(f"/api/patients/{pid}/report")
+    trend = api.get(f"/api/patients/{pid}/report", params={"inline": "false"})
     assert trend.status_code == 200 and f"../../sessions/{sid}/report" in trend.text
+    assert api.get(f"/api/patients/{pid}/report").text.count('src="data:image/png;base64,') == 1
     png_ok(api.get(f"/api/patients/{pid}/figures/trend.png").content)
 
 
@@ -563,38 +604,3 @@ def test_patient_and_session_stores_on_postgresql(pg_cluster):  # noqa: F811 - t
         one.close()
         two.close()
 
-
-def test_every_422_has_the_shape_of_the_services_own_refusals(api, robot):
-    """A request the routes cannot read answers like every other refusal: one line in `detail`
-    naming the field and what is allowed, the field in `field`, pydantic's errors in `errors`
-    (body, query and the exercise form alike), as the OpenAPI's InvalidRequest says."""
-    patient = api.post("/api/patients", json={"code": "P-422", "limits": wide_limits(robot)}).json()["id"]
-    cases = [
-        (api.put("/api/mode", json={"gamma": "fast"}), "gamma"),
-        (api.post("/api/exercises/preview", json={"patient": patient, "name": "big", "shape": "circle", "radius": 10,
-                                                  "centre": CENTRE, "plane": "horizontal",
-                                                  "period": 8}), "radius"),
-        (api.get("/api/history", params={"limit": "many"}), "limit"),
-        (api.post("/api/sessions/1/sets", json={"sets": [{"exercise": "x", "repetitions": 0}]}),
-         "sets.0.repetitions"),
-    ]
-    for r, field in cases:
-        assert r.status_code == 422, r.text
-        body = r.json()
-        assert isinstance(body["detail"], str) and body["detail"].startswith(f"{field}: "), body
-        assert body["field"] == field and body["errors"], body
-        assert {"type", "loc", "msg"} <= set(body["errors"][0])
-    # the OpenAPI: a route's 422 is a refusal (Error: `detail` a string, facts beside it) or,
-    # where the route names none of its own, the InvalidRequest above
-    schema = api.get("/openapi.json").json()
-    components = schema["components"]["schemas"]
-    assert components["Error"]["properties"]["detail"]["type"] == "string"
-    assert {"field", "errors"} <= set(components["InvalidRequest"]["required"])
-    assert "HTTPValidationError" not in components
-    for path, operations in schema["paths"].items():
-        for method, operation in operations.items():
-            answer = operation["responses"].get("422")
-            if answer is not None:
-                ref = answer["content"]["application/json"]["schema"]["$ref"]
-                assert ref.rsplit("/", 1)[1] in ("Error", "InvalidRequest"), (method, path, ref)
-    assert api.delete(f"/api/patients/{patient}").status_code == 200

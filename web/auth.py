@@ -44,6 +44,8 @@ from websockets.asyncio.server import ServerConnection
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
+from server.therapy.pages import page_headers
+
 log = logging.getLogger(__name__)
 
 #: Most login sessions kept; the oldest is forgotten beyond this.
@@ -62,9 +64,6 @@ REPORT_PREFIX = "/icpg/report/"
 #: A report path: what (session, patient, recording) and the id, 1 to 12 digits.
 _REPORT_PATH = re.compile(r"^/icpg/report/(?:(session|patient)/([0-9]{1,12})|"
                           r"session/([0-9]{1,12})/(recording)\.csv)$")
-#: What a report page may load: its own inline style and data: images, nothing else.
-REPORT_CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; "
-              "frame-ancestors 'none'; form-action 'none'")
 
 #: What a refusal records of the request: {"path": the path without its query, "origin": the
 #: Origin header or None}.
@@ -297,9 +296,7 @@ class ConsoleGate:
             log.exception("console: report %s %d failed", kind, ident)
             return _response(503, b"the report could not be read; try again\n", "text/plain")
         response = _response(page.status, page.body, page.content_type)
-        response.headers["Content-Security-Policy"] = REPORT_CSP
-        response.headers["X-Content-Type-Options"] = "nosniff"
-        response.headers["Referrer-Policy"] = "no-referrer"
+        response.headers.update(page_headers(inline=True))   # the console's pages embed their figures
         if page.file_name:
             response.headers["Content-Disposition"] = f'attachment; filename="{page.file_name}"'
         return response

@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from server.records import ExerciseSet, JSONObject
 from server.routes import schemas
 from server.routes.deps import AuthDep, ClientDep
+from server.therapy.pages import page_headers
 from server.therapy.service import TherapyService, not_started
 from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
                                   SessionStarted, SessionView)
@@ -163,11 +164,13 @@ def patient_exercises(patient_id: Id, service: ServiceDep) -> list[SavedExercise
 
 @router.get("/patients/{patient_id}/report", response_class=HTMLResponse, responses={200: _HTML})
 def patient_report(patient_id: Id, service: ServiceDep,
-                   inline: Annotated[bool, Query(description="embed the figure in the page")] = False
+                   inline: Annotated[bool, Query(description="embed the figure in the page "
+                                                             "(false: link figures/trend.png)")] = True
                    ) -> HTMLResponse:
     """The patient's page: the trend over their reported sessions, one panel per measure, and
     a table linking each session's report."""
-    return HTMLResponse(service.patient_report(patient_id, inline=inline))
+    return HTMLResponse(service.patient_report(patient_id, inline=inline),
+                        headers=page_headers(inline=inline))
 
 
 @router.get("/patients/{patient_id}/figures/{name}", response_class=FileResponse,
@@ -289,13 +292,15 @@ def end_session(session_id: Id, service: ServiceDep, client: ClientDep) -> Sessi
             responses={200: _HTML, 202: {"description": "being made: a page that reloads itself",
                                          **_HTML}})
 def session_report(session_id: Id, service: ServiceDep,
-                   inline: Annotated[bool, Query(description="embed the figures in the page")] = False
+                   inline: Annotated[bool, Query(description="embed the figures in the page, so "
+                                                             "it can be saved whole (false: link "
+                                                             "figures/<file>)")] = True
                    ) -> HTMLResponse:
     """The session's report: per exercise the duration, repetitions, range of motion against
     the patient's limits, path error, peak speed and smoothness (SPARC), with PNG figures
     (`figures/<file>`, relative to this page) and a link to the recording."""
     status, page = service.report_html(session_id, inline=inline)
-    return HTMLResponse(page, status_code=status)
+    return HTMLResponse(page, status_code=status, headers=page_headers(inline=inline))
 
 
 @router.get("/sessions/{session_id}/figures/{name}", response_class=FileResponse,
