@@ -323,3 +323,31 @@ def test_hub_reads_the_records_and_waits_for_the_service(running: tuple) -> None
 def _patient_limits(robot: cpg.JointLimits) -> cpg.JointLimits:
     """The robot's limits 0.1 rad narrower at each end (what the console's form gives)."""
     return cpg.JointLimits(robot.lower + 0.1, robot.upper - 0.1, robot.max_velocity)
+
+
+def test_a_patient_deleted_while_its_page_is_drawn_is_404_and_leaves_no_figure(
+        running: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The delete lands between reading the patient and drawing the trend (the drawing makes the
+    figures folder again): the page answers 404, not 500, and no figure of the deleted patient
+    stays on disk."""
+    import server.therapy.report as report
+    from server.validation import CommandError
+
+    ctl, service, _ = running
+    pid = service.create_patient("P-gone", "", ctl.limits, client="test")["id"]
+    sid = service.start_session(pid, client="test")["id"]
+    service.end_session(sid, client="test")
+    wait_for(lambda: service.get_session(sid)["state"] == "reported", 60.0, "the report")
+    assert "P-gone" in service.patient_report(pid)
+    folder = ctl.data_dir / f"patient-{pid}"          # server.therapy.context.patient_dir
+    draw = report.render_patient_trend
+
+    def deleted_meanwhile(*args, **kwargs):  # noqa: ANN002, ANN003 - render_patient_trend's
+        service.delete_patient(pid, client="other tab")
+        return draw(*args, **kwargs)
+
+    monkeypatch.setattr(report, "render_patient_trend", deleted_meanwhile)
+    with pytest.raises(CommandError) as refused:
+        service.patient_report(pid)
+    assert refused.value.status_code == 404
+    assert not folder.exists()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import html
 import re
+import shutil
 import threading
 from pathlib import Path
 
@@ -97,14 +98,29 @@ class Pages:
         summaries = [SessionSummary.from_dict(s.summary) for s in done]
         links = [f"../../sessions/{s.id}/report" for s in done]
         folder = self.ctx.patient_dir(patient_id) / "figures"
-        with self._trend_lock:
-            trend = render_patient_trend(summaries, str(folder), patient=p.code,
-                                         report_links=links, img_prefix="figures/",
-                                         file_name="trend.png")
+        try:
+            with self._trend_lock:
+                trend = render_patient_trend(summaries, str(folder), patient=p.code,
+                                             report_links=links, img_prefix="figures/",
+                                             file_name="trend.png")
+        except OSError as exc:
+            self._still_there(patient_id)     # deleted while drawn: its folder went with it
+            raise CommandError(503, f"the patient's page could not be drawn: {exc}",
+                               {"key": "id"}) from None
+        self._still_there(patient_id)
         page = trend.html
         if inline:
             page = inline_figures(page, folder)
         return page
+
+    def _still_there(self, patient_id: int) -> None:
+        """404 when the patient was deleted while its page was drawn, and no figure of it is
+        left behind (the drawing may have made its folder again after the delete)."""
+        try:
+            self.ctx.patient(patient_id)
+        except CommandError:
+            shutil.rmtree(self.ctx.patient_dir(patient_id), ignore_errors=True)
+            raise
 
     def patient_figure(self, patient_id: int, name: str) -> Path:
         """The PNG file `name` of the patient's page (404 when there is none)."""
