@@ -44,7 +44,7 @@ from websockets.asyncio.server import ServerConnection
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from server.therapy.pages import page_headers
+from server.therapy.csp import page_headers
 
 log = logging.getLogger(__name__)
 

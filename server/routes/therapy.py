@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from server.records import ExerciseSet, JSONObject
 from server.routes import schemas
 from server.routes.deps import AuthDep, ClientDep
-from server.therapy.pages import page_headers
+from server.therapy.csp import page_headers
 from server.therapy.service import TherapyService, not_started
 from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
                                   SessionStarted, SessionView)

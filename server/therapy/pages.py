@@ -4,8 +4,8 @@ sessions (drawn on request by `server.therapy.report.render_patient_trend`).
 
 Pages embed their figures by default (`inline`): one response that a client sending the token
 in a header can save whole (`curl ... > report.html`), which the page's <img> requests could not
-fetch. Every page goes out with `page_headers`: a Content-Security-Policy that lets it load
-nothing but its own style and images, and `nosniff`.
+fetch. Every page goes out with `server.therapy.csp.page_headers`: a Content-Security-Policy
+that lets it load nothing but its own style, images and print button, and `nosniff`.
 """
 
 from __future__ import annotations
@@ -19,19 +19,6 @@ from pathlib import Path
 
 from server.therapy.context import FAILED, REPORTING, RUNNING, TherapyContext
 from server.validation import CommandError
-
-#: What a report page may load: its own inline style and data: images, nothing else (no script,
-#: no frame, no form); with linked figures also this server's images.
-REPORT_CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; "
-              "frame-ancestors 'none'; form-action 'none'")
-LINKED_REPORT_CSP = REPORT_CSP.replace("img-src data:", "img-src 'self' data:")
-
-
-def page_headers(*, inline: bool) -> dict[str, str]:
-    """The security headers of a report page (figures embedded when `inline`)."""
-    return {"Content-Security-Policy": REPORT_CSP if inline else LINKED_REPORT_CSP,
-            "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
-
 
 #: a figure's file name (what a figure route may serve from a figures folder)
 FIGURE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}\.png$")

@@ -17,6 +17,7 @@ import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 
 from server.therapy.report.measures import SessionMetrics, SessionSummary
+from server.therapy.csp import PRINT_SCRIPT
 
 #: history kinds that are faults of the service (shown in red and counted on the report)
 FAULT_KINDS = frozenset({"fault", "runtime_died"})
@@ -83,6 +84,7 @@ def _environment() -> Environment:
     env.filters.update(duration=_fmt_duration, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
                        mean=_mean, measure=_measure)
     env.tests["finite"] = math.isfinite
+    env.globals["print_script"] = PRINT_SCRIPT
     return env
 
 
