@@ -21,6 +21,7 @@ from typing import Any, Callable, Iterator
 
 import httpx
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "artifacts"
@@ -30,6 +31,13 @@ CHROMIUM_FLAGS = (
     "--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
     "--disable-quic", "--no-first-run", "--disable-background-networking",
     "--disable-component-update", "--disable-sync",
+)
+#: A browser test module's marks: `browser`, and skipped where Chromium is missing, except under
+#: CI (set by .ci/run), where that is a failure
+BROWSER_MARKS = (
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
+                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
 )
 #: The console logs this line with the port it really bound (web.console.Console.start).
 CONSOLE_URL_LINE = re.compile(r"therapist console on (http://\S+/)")

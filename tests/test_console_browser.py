@@ -10,7 +10,6 @@ environment) a missing Chromium fails the tests instead.
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 
@@ -18,16 +17,14 @@ import pytest
 import websockets
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, ConsoleService,
+from tests.console_support import (ARTIFACTS, BROWSER_MARKS, ConsoleService,
                                    chromium_browser,
                                    changed_fraction, count_colour, pixel_std, wait_for)
 from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIOUS_PATH_RGB
 
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
-                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    *BROWSER_MARKS,
     pytest.mark.timeout(180),
 ]
 

@@ -9,20 +9,17 @@ Skipped only when /usr/bin/chromium is absent; under CI a missing Chromium fails
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 
 import pytest
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import ARTIFACTS, CHROMIUM, ConsoleService, chromium_browser, wait_for
+from tests.console_support import ARTIFACTS, BROWSER_MARKS, ConsoleService, chromium_browser, wait_for
 from tests.test_console_browser import ask_for_control, blur, command, open_tab, take_control
 from web import words
 
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
-                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    *BROWSER_MARKS,
     pytest.mark.timeout(180),
 ]
 

@@ -23,15 +23,13 @@ import httpx
 import pytest
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
+from tests.console_support import (ARTIFACTS, BROWSER_MARKS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
                                    count_colour, wait_for)
 from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIEW_RGB
 
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
-                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    *BROWSER_MARKS,
     pytest.mark.timeout(240),
 ]
 

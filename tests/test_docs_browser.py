@@ -6,20 +6,17 @@ fetch going to the service itself. Skipped only when /usr/bin/chromium is absent
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
-from tests.console_support import CHROMIUM, chromium_browser
+from tests.console_support import BROWSER_MARKS, chromium_browser
 from tests.server_support import ServerThread
 
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
-                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    *BROWSER_MARKS,
     pytest.mark.timeout(120),
 ]
 

@@ -6,7 +6,6 @@ by its hash), with no CSP violation. Skipped only when /usr/bin/chromium is abse
 
 from __future__ import annotations
 
-import os
 import re
 import threading
 from collections.abc import Iterator
@@ -18,13 +17,11 @@ import pytest
 from server.therapy.csp import page_headers
 from server.therapy.pages import inline_figures
 from server.therapy.report import ExerciseSegment, read_recording, render_session_report
-from tests.console_support import CHROMIUM, chromium_browser
+from tests.console_support import BROWSER_MARKS, chromium_browser
 from tests.test_therapy_report import LIB, ROBOT, _patient, _session_csv
 
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists() and not os.environ.get("CI"),
-                       reason=f"{CHROMIUM} is not installed (apt-get install chromium)"),
+    *BROWSER_MARKS,
     pytest.mark.timeout(120),
 ]
 
