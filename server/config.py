@@ -6,6 +6,7 @@ table in docs/deployment.md lists exactly these fields.
 
 from __future__ import annotations
 
+import zoneinfo
 from pathlib import Path
 from typing import Literal
 
@@ -81,6 +82,9 @@ class Settings(BaseSettings):
     storage_timeout_s: float = Field(
         5.0, gt=0, le=60, description="longest wait of one history write (SQLite busy timeout, "
                                       "PostgreSQL connect/statement timeouts), s")
+    time_zone: str | None = Field(
+        None, max_length=64, description="time zone of the dates on reports, an IANA name such as "
+                                         "Europe/Rome; default: the host's local time zone")
     record_seconds: float = Field(300.0, gt=0, le=3600, description="length of /api/recording.csv, s")
     record_rate: float = Field(100.0, gt=0, le=10000, description="sample rate of the recording, Hz")
     timing_window_s: float = Field(
@@ -155,6 +159,18 @@ class Settings(BaseSettings):
     def _token_not_empty(cls, value: str | None) -> str | None:
         if value is not None and not value.strip():
             raise ValueError("must not be empty: unset ICPG_TOKEN to run without a token")
+        return value
+
+    @field_validator("time_zone")
+    @classmethod
+    def _known_time_zone(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        try:
+            zoneinfo.ZoneInfo(value)
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            raise ValueError(f"unknown time zone {value!r}: give an IANA name such as "
+                             "Europe/Rome, America/New_York or UTC") from None
         return value
 
     @property

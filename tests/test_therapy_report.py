@@ -207,3 +207,21 @@ def test_a_long_table_is_cut_but_never_hides_a_fault(session, tmp_path):
     assert table.count("<tr") == 1 + MAX_EVENT_ROWS + 1          # the heading, the first rows, the fault
     assert f"{MAX_EVENT_ROWS + 1} of {len(events)} rows shown" in table
     assert "200 more (none of them a fault)" in table
+
+
+def test_report_dates_are_in_the_clinics_time_zone_and_say_which():
+    """ICPG_TIME_ZONE (an IANA name) sets the zone of the dates on reports, the host's local
+    zone by default; the zone's abbreviation is printed; an unknown name is refused at start."""
+    from pydantic import ValidationError
+
+    from server.config import Settings
+    from server.therapy.report.pages import local_time
+
+    t = 1_800_000_000.0                                # 2027-01-15 08:00 UTC
+    assert local_time(t, "Europe/Rome") == "2027-01-15 09:00 CET"
+    assert local_time(t, "America/New_York") == "2027-01-15 03:00 EST"
+    assert local_time(t, "UTC") == "2027-01-15 08:00 UTC"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d \S+", local_time(t))
+    assert Settings(console=False, time_zone="Europe/Rome").time_zone == "Europe/Rome"
+    with pytest.raises(ValidationError, match="unknown time zone 'Mars/Olympus'.*Europe/Rome"):
+        Settings(console=False, time_zone="Mars/Olympus")

@@ -17,6 +17,7 @@ import cpg
 from server.storage import StorageError
 from server.storage.therapy import SessionRecord
 from server.therapy.context import FAILED, REPORTED, TherapyContext, one_line
+from server.therapy.report.pages import local_time
 from server.therapy.segments import exercise_segments
 
 if TYPE_CHECKING:
@@ -67,7 +68,7 @@ class Reports:
             if len(rec) < 2:
                 raise ValueError(f"the session recorded {len(rec)} sample(s); a report needs 2")
             robot = self._robot_for_reports()
-            label = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(s.started))
+            label = local_time(s.started, ctx.controller.settings.time_zone)
             segments = exercise_segments(rec, ctx.patients, ctx.controller.library)
             report = render_session_report(
                 rec, segments, cpg.JointLimits(**s.limits), robot, str(folder / "figures"),

@@ -8,8 +8,10 @@ a time in the session, who sent a command, the joints outside the patient's rang
 
 from __future__ import annotations
 
+import datetime
 import functools
 import math
+import zoneinfo
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -45,6 +47,15 @@ def _fmt_duration(seconds: float) -> str:
     """"12 s", or "3 min 05 s" from a minute on."""
     seconds = max(0.0, float(seconds))
     return f"{int(seconds // 60)} min {int(round(seconds % 60)):02d} s" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def local_time(unix_s: float, time_zone: str | None = None) -> str:
+    """A date and time as a report prints it, in `time_zone` (an IANA name; None: the host's
+    local zone) with the zone's abbreviation: "2026-12-16 09:30 CET"."""
+    zone = zoneinfo.ZoneInfo(time_zone) if time_zone else None
+    when = datetime.datetime.fromtimestamp(unix_s, zone) if zone else \
+        datetime.datetime.fromtimestamp(unix_s).astimezone()
+    return when.strftime("%Y-%m-%d %H:%M %Z")
 
 
 def _clock(seconds: float) -> str:
