@@ -225,3 +225,10 @@ def test_report_dates_are_in_the_clinics_time_zone_and_say_which():
     assert Settings(console=False, time_zone="Europe/Rome").time_zone == "Europe/Rome"
     with pytest.raises(ValidationError, match="unknown time zone 'Mars/Olympus'.*Europe/Rome"):
         Settings(console=False, time_zone="Mars/Olympus")
+
+
+def test_durations_read_as_m_ss():
+    from server.therapy.report.pages import duration_text
+
+    assert [duration_text(s) for s in (0, 12.4, 59.6, 185, 3723, -3)] == \
+        ["0:00", "0:12", "1:00", "3:05", "1:02:03", "0:00"]

@@ -160,8 +160,11 @@ class LivePanels:
     def show_status(self, view: StateView, path_m: float, console_rate_hz: float) -> None:
         """The status line (moving or STOPPED, in words) and the engineer panel (loop timing
         over the last `timing_window_s`, Lyapunov value, the console's own update rate)."""
-        resume = (f" **Resume** continues {words.display_name(view.motion)} at "
-                  f"{words.period_text(view.period, path_m)}." if view.resumable else "")
+        posture = view.period is None
+        resume = "" if not view.resumable else (
+            f" **Resume** goes back to the posture {words.display_name(view.motion)}." if posture
+            else f" **Resume** continues {words.display_name(view.motion)} at "
+                 f"{words.period_text(view.period, path_m)}.")
         if view.station == "still":
             status = ("**Still.** The arm holds its posture; nothing moves until you play an "
                       "exercise." + resume)
@@ -173,6 +176,9 @@ class LivePanels:
                       "back still, where it was.")
         elif view.held:
             status = "### &#x25A0; STOPPED\nThe arm holds its posture." + resume
+        elif posture:          # a posture has no period: the arm goes there and holds it
+            status = (f"**Moving to the posture** {words.display_name(view.motion)} · "
+                      f"{words.settled_text(view.converged)}")
         else:
             status = (f"**Moving:** {words.display_name(view.motion)} at "
                       f"{words.period_text(view.period, path_m)} · {words.mode_text(view.gamma)} · "

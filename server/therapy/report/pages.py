@@ -43,10 +43,12 @@ class SessionEvent:
         return self.kind in FAULT_KINDS
 
 
-def _fmt_duration(seconds: float) -> str:
-    """"12 s", or "3 min 05 s" from a minute on."""
-    seconds = max(0.0, float(seconds))
-    return f"{int(seconds // 60)} min {int(round(seconds % 60)):02d} s" if seconds >= 60 else f"{seconds:.0f} s"
+def duration_text(seconds: float) -> str:
+    """A duration as m:ss ("0:12", "3:05"), h:mm:ss from an hour on ("1:02:03")."""
+    whole = int(round(max(0.0, float(seconds))))
+    hours, rest = divmod(whole, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
 
 
 def local_time(unix_s: float, time_zone: str | None = None) -> str:
@@ -92,7 +94,7 @@ def _environment() -> Environment:
     """The templates' environment, built once: autoescaped, an unknown name an error."""
     env = Environment(loader=PackageLoader("server.therapy", "templates"), autoescape=True,
                       undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-    env.filters.update(duration=_fmt_duration, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
+    env.filters.update(duration=duration_text, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
                        mean=_mean, measure=_measure)
     env.tests["finite"] = math.isfinite
     env.globals["print_script"] = PRINT_SCRIPT
