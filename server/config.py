@@ -82,6 +82,8 @@ class Settings(BaseSettings):
     storage_timeout_s: float = Field(
         5.0, gt=0, le=60, description="longest wait of one history write (SQLite busy timeout, "
                                       "PostgreSQL connect/statement timeouts), s")
+    clinic: str = Field("", max_length=120,
+                        description="the clinic's name, printed on top of every session report")
     time_zone: str | None = Field(
         None, max_length=64, description="time zone of the dates on reports, an IANA name such as "
                                          "Europe/Rome; default: the host's local time zone")

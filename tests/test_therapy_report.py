@@ -232,3 +232,23 @@ def test_durations_read_as_m_ss():
 
     assert [duration_text(s) for s in (0, 12.4, 59.6, 185, 3723, -3)] == \
         ["0:00", "0:12", "1:00", "3:05", "1:02:03", "0:00"]
+
+
+def test_the_clinic_and_the_therapist_are_on_top_of_the_report(session, tmp_path):
+    """ICPG_CLINIC and who started the session (its accepted `session` row in the history) head
+    the page beside the patient's code."""
+    from server.therapy.reports import started_by
+
+    rec, segments, _, _ = session
+    t0 = 1_800_000_000.0
+    events = [SessionEvent(t0 - 5.0, "session", False, "http 10.0.0.9:5000", "refused"),
+              SessionEvent(t0, "session", True, "console Ann from 127.0.0.1:5000",
+                           "session 7 of patient 3 started"),
+              SessionEvent(t0 + 1.0, "command", True, "console Bob from 127.0.0.1:5001", "x")]
+    assert started_by(events) == "console Ann" and started_by(events[2:]) == ""
+    page = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path), patient="P-017",
+                                 label="2026-12-16", events=events, started=t0,
+                                 clinic="Clinica San Luca", therapist=started_by(events)).html
+    top = page.split("<h2", 1)[0]
+    assert '<p class="sub">Clinica San Luca</p>' in top
+    assert "patient P-017 · therapist console Ann · 2026-12-16" in top

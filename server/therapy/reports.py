@@ -70,11 +70,13 @@ class Reports:
             robot = self._robot_for_reports()
             label = local_time(s.started, ctx.controller.settings.time_zone)
             segments = exercise_segments(rec, ctx.patients, ctx.controller.library)
+            events = self._session_events(s)
             report = render_session_report(
                 rec, segments, cpg.JointLimits(**s.limits), robot, str(folder / "figures"),
                 title=f"Session {session_id}", patient=patient.code if patient else "",
                 label=label, csv_href="recording.csv", img_prefix="figures/",
-                robot_limits=robot.limits, events=self._session_events(s), started=s.started)
+                robot_limits=robot.limits, events=events, started=s.started,
+                clinic=ctx.controller.settings.clinic, therapist=started_by(events))
             (folder / "report.html").write_text(report.html, encoding="utf-8")
             ctx.sessions.update(session_id, state=REPORTED, metrics=report.metrics.to_dict(),
                                 summary=report.metrics.summary().to_dict())
@@ -99,4 +101,15 @@ class Reports:
                              client=i["client"], message=i["message"]) for i in items]
 
 
-__all__ = ["Reports"]
+def started_by(events: list[SessionEvent]) -> str:
+    """Who started the session, in the report's words ("console Ann"): the client of its first
+    accepted `session` row ("" when the history has none)."""
+    from server.therapy.report.pages import who_words
+
+    for e in events:
+        if e.kind == "session" and e.accepted and "started" in e.message:
+            return who_words(e.client)
+    return ""
+
+
+__all__ = ["Reports", "started_by"]

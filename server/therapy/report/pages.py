@@ -66,7 +66,7 @@ def _clock(seconds: float) -> str:
     return f"{int(seconds // 60)}:{seconds % 60:04.1f}"
 
 
-def _who_words(client: str) -> str:
+def who_words(client: str) -> str:
     """Who sent a command, without the address ("console Ann from 127.0.0.1:5000" -> "console Ann")."""
     return client.split(" from ")[0] if client else ""
 
@@ -94,7 +94,7 @@ def _environment() -> Environment:
     """The templates' environment, built once: autoescaped, an unknown name an error."""
     env = Environment(loader=PackageLoader("server.therapy", "templates"), autoescape=True,
                       undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-    env.filters.update(duration=duration_text, clock=_clock, who=_who_words, joint_numbers=_joint_numbers,
+    env.filters.update(duration=duration_text, clock=_clock, who=who_words, joint_numbers=_joint_numbers,
                        mean=_mean, measure=_measure)
     env.tests["finite"] = math.isfinite
     env.globals["print_script"] = PRINT_SCRIPT
@@ -103,7 +103,7 @@ def _environment() -> Environment:
 
 def session_page(sm: SessionMetrics, figures: Sequence[Mapping[str, str]], events: Sequence[SessionEvent], *,
                  title: str, patient: str, label: str, csv_href: str, img_prefix: str,
-                 started: float | None) -> str:
+                 started: float | None, clinic: str = "", therapist: str = "") -> str:
     """A session's report page (complete HTML, UTF-8 text).
 
     sm: the session's measures. figures: per exercise, the PNG file name of each figure kind
@@ -118,6 +118,7 @@ def session_page(sm: SessionMetrics, figures: Sequence[Mapping[str, str]], event
         sm=sm, figures=figures, events=list(events), rows=rows,
         faults=sum(e.is_fault for e in events), t0=t0,
         max_rows=MAX_EVENT_ROWS, title=title, patient=patient, label=label, csv_href=csv_href,
+        clinic=clinic, therapist=therapist,
         img_prefix=img_prefix)
 
 

@@ -42,7 +42,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
                           out_dir: str, *, title: str = "Session report", patient: str = "", label: str = "",
                           csv_href: str = "recording.csv", img_prefix: str = "",
                           robot_limits: JointLimits | None = None, events: Sequence[SessionEvent] = (),
-                          started: float | None = None) -> SessionReport:
+                          started: float | None = None, clinic: str = "",
+                          therapist: str = "") -> SessionReport:
     """Measures, figures and the HTML page of one session.
 
     Args:
@@ -50,6 +51,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         out_dir: folder the PNG files are written to (created if missing): ex<k>_joints.png,
             ex<k>_path.png, ex<k>_speed.png for exercise k = 1, 2, ...
         title, patient, label: page heading, the patient's code, the session's label (e.g. its date).
+        clinic, therapist: named on top of the page when given (ICPG_CLINIC; who started the
+            session).
         csv_href: the link to the recording CSV on the page. img_prefix: prepended to each PNG file
             name in the <img> tags (e.g. "figures/" or a URL path).
         robot_limits: the robot's cpg.JointLimits, drawn behind the patient's (None: not drawn).
@@ -81,7 +84,7 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         figures.append(plot_speed(ex, win.t, trace.speed[keep], M.cycles(win.phase, win.period),
                                   os.path.join(out_dir, files["speed"]), settle_s=seg.settle_s))
     page = session_page(sm, names, events, title=title, patient=patient, label=label, csv_href=csv_href,
-                        img_prefix=img_prefix, started=started)
+                        img_prefix=img_prefix, started=started, clinic=clinic, therapist=therapist)
     return SessionReport(sm, tuple(os.path.abspath(f) for f in figures), page)
 
 
