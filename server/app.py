@@ -152,11 +152,12 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = _clean_errors(exc.errors())
         first = errors[0] if errors else {}
-        loc = first.get("loc") or []
+        loc = first.get("loc")
+        loc = loc if isinstance(loc, list) else []
         # the field as the caller names it: without FastAPI's "body"/"query"/"path" prefix
-        parts = loc[1:] if isinstance(loc, list) and len(loc) > 1 and loc[0] in (
-            "body", "query", "path", "header") else (loc if isinstance(loc, list) else [])
-        field = ".".join(str(p) for p in parts) or "body"
+        if len(loc) > 1 and loc[0] in ("body", "query", "path", "header"):
+            loc = loc[1:]
+        field = ".".join(str(p) for p in loc) or "body"
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         line = safe_text(f"{field}: {first.get('msg', 'invalid request')}{more}")
         if request.method in STATE_CHANGING:

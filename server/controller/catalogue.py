@@ -148,6 +148,4 @@ class MotionCatalogue:
 
     def as_lists(self) -> dict[str, list[float]]:
         """The bounds in force as JSON: {"lower", "upper" (rad), "max_velocity" (rad/s)}."""
-        lim = self.limits
-        return {"lower": lim.lower.tolist(), "upper": lim.upper.tolist(),
-                "max_velocity": lim.max_velocity.tolist()}
+        return self.limits.to_dict()

@@ -181,8 +181,7 @@ class ReadModel:
         return {
             "name": self.robot.name, "joints": list(self.robot.joint_names), "n": lim.n,
             "ee_frame": self.robot.ee_frame,
-            "limits": {"lower": lim.lower.tolist(), "upper": lim.upper.tolist(),
-                       "max_velocity": lim.max_velocity.tolist()},
+            "limits": lim.to_dict(),
             "gains": {"B": B.tolist(), "K": K.tolist(), "D": D.tolist(),
                       "gamma": self.setpoint().gamma, "p": gains.p},
             "rest_posture": np.asarray(self.robot.rest_posture).tolist(),

@@ -17,7 +17,7 @@ import cpg
 from server.storage import StorageError
 from server.storage.therapy import SessionRecord
 from server.therapy.context import FAILED, REPORTED, TherapyContext, one_line
-from server.therapy.report.pages import local_time
+from server.therapy.report.pages import local_time, who_words
 from server.therapy.segments import exercise_segments
 
 if TYPE_CHECKING:
@@ -104,8 +104,6 @@ class Reports:
 def started_by(events: list[SessionEvent]) -> str:
     """Who started the session, in the report's words ("console Ann"): the client of its first
     accepted `session` row ("" when the history has none)."""
-    from server.therapy.report.pages import who_words
-
     for e in events:
         if e.kind == "session" and e.accepted and "started" in e.message:
             return who_words(e.client)

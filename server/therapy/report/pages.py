@@ -76,12 +76,12 @@ def _joint_numbers(mask: np.ndarray) -> list[int]:
     return [int(j) + 1 for j in np.flatnonzero(mask)]
 
 
-def _measure(value: float | None, fmt: str) -> str:
-    """A measure printed with the %-format `fmt`, or "-" when there is none (a session without
-    an exercise has no path error, speed or range to show)."""
+def _measure(value: float | None, fmt: str, scale: float = 1.0) -> str:
+    """A measure times `scale` printed with the %-format `fmt`, or "-" when there is none (a
+    session without an exercise has no path error, speed or range to show)."""
     if value is None or not math.isfinite(float(value)):
         return "-"
-    return fmt % float(value)
+    return fmt % (float(value) * scale)
 
 
 def _mean(values: np.ndarray) -> float:
