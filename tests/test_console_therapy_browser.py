@@ -154,7 +154,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
     refusal = page.locator("p", has_text="Not done: preview the exercise.")
     expect(refusal).to_be_visible(timeout=BUILD_TIMEOUT_MS)
-    expect(refusal).to_contain_text(re.compile(r"point \d+ of 256 .* needs joint 4 .* above its "
+    expect(refusal).to_contain_text(re.compile(r"the circle's \w+, at \([-\d., ]+\) cm, needs joint 4 .* above its "
                                                r"allowed upper limit -45.0 deg"))
     stage("refusal shown")
     page.get_by_label(words.SIZE_LABEL, exact=True).fill("7")

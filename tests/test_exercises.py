@@ -64,8 +64,10 @@ def test_unreachable_circle_is_refused_naming_the_point(radius, centre):
     assert err.point is not None and 0 <= err.point < spec.samples
     expected = spec_points(spec)[err.point]
     np.testing.assert_allclose(err.position, expected, atol=1e-12)
-    assert f"point {err.point}" in str(err) and "out of reach" in str(err)
-    assert f"{expected[0]:.3f}" in str(err)
+    # in cm and plain words: the part of the circle and where it is, no sample index
+    assert "the circle's " in str(err) and "out of the arm's reach" in str(err)
+    assert f"at ({round(100 * expected[0], 1):g}, " in str(err) and ") cm" in str(err) and " cm away" in str(err)
+    assert "point" not in str(err) and " m " not in str(err) and "mm" not in str(err)
 
 
 def spec_points(spec) -> np.ndarray:

@@ -7,7 +7,8 @@ tool orientation held (`motions.ik.solve_loop`, the robot's default tool orienta
 library's circles), fit it with the fewest Fourier harmonics that keep the end effector within
 the tolerance (`motions.fitting.fit_loop`), then check the fitted motion against the given
 limits (the robot's, or a patient's narrower ones). What cannot be done is refused with an
-`ExerciseRefused` naming the point (index and xyz) and the joint and limit.
+`ExerciseRefused` naming, in cm and plain words, the part of the shape ("the circle's top, at
+(60, 0, 57) cm") and the joint and limit; its fields carry the sample index and the xyz (m).
 
 Builds can take a second: `build_in_worker` / `submit_build` run them in a separate process
 (a lazily created one-worker `ProcessPoolExecutor`, spawn context), so neither a service's event

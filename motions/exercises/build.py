@@ -12,6 +12,7 @@ import numpy as np
 from cpg import FourierMotion, InfeasibleMotionError, JointLimits, PeriodTooShortError
 from motions.exercises.refusal import ExerciseRefused, _position_refusal, _whose
 from motions.exercises.spec import Exercise, FigureEightPath, describe, parse_exercise, task_path
+from motions.words import shape_point_text
 
 if TYPE_CHECKING:
     from motions.robots import Robot
@@ -116,8 +117,8 @@ def build_exercise(spec: Exercise | dict, limits: JointLimits | None = None,
         robot: a motions.robots.Robot (default: spec.robot, loaded once per process).
 
     Raises:
-        ExerciseRefused: a point out of reach, a joint outside its limit (point, xyz, joint and
-            limit named), the period at or below T_min (joint and T_min named), or no fit.
+        ExerciseRefused: a point out of reach, a joint outside its limit (the part of the shape and
+            where it is, in cm, the joint and the limit named; the sample index in `point`), the period at or below T_min (joint and T_min named), or no fit.
         pydantic.ValidationError: a dict that is not a valid spec.
     """
     from motions.fitting import fit_loop
@@ -141,8 +142,7 @@ def build_exercise(spec: Exercise | dict, limits: JointLimits | None = None,
     except IKError as exc:
         k = exc.point
         xyz = points[k] if k is not None else None
-        where = (f"point {k} of {len(points)} at ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m" if k is not None
-                 else "the path")
+        where = shape_point_text(spec.shape, xyz, spec.centre) if xyz is not None else "the path"
         if exc.joint is not None:
             # the robot's own limit: the IK posture is a function of the target, so re-solving this
             # point from rest gives the joint's value there
@@ -154,16 +154,17 @@ def build_exercise(spec: Exercise | dict, limits: JointLimits | None = None,
             if refusal is not None:
                 raise refusal from None
             j = robot.joint_names.index(exc.joint)
-            raise ExerciseRefused(f"exercise {spec.name!r}: {where} needs joint {j + 1} ({exc.joint}) outside its "
-                                  "limit", reason="position_limit", exercise=spec.name, point=k, position=xyz,
+            raise ExerciseRefused(f"exercise {spec.name!r}: {where}, needs joint {j + 1} ({exc.joint}) outside "
+                                  "its limit", reason="position_limit", exercise=spec.name, point=k, position=xyz,
                                   joint=exc.joint, joint_index=j) from None
         if exc.residual > 0:
             raise ExerciseRefused(
-                f"exercise {spec.name!r}: {where} is out of reach with the tool orientation held "
-                f"(the end effector stays {exc.residual * 1e3:.0f} mm away): make the shape smaller or move its "
-                "centre closer", reason="unreachable", exercise=spec.name, point=k, position=xyz) from None
-        raise ExerciseRefused(f"exercise {spec.name!r}: {exc}", reason="not_closed", exercise=spec.name,
-                              point=k, position=xyz) from None
+                f"exercise {spec.name!r}: {where}, is out of the arm's reach with the hand held as the exercises "
+                f"hold it (it stays {exc.residual * 100:.1f} cm away): make the shape smaller or move its centre "
+                "closer", reason="unreachable", exercise=spec.name, point=k, position=xyz) from None
+        raise ExerciseRefused(f"exercise {spec.name!r}: the arm's joints do not come back to where they started "
+                              f"after one repetition (near {where}): change the size or the centre a little",
+                              reason="not_closed", exercise=spec.name, point=k, position=xyz) from None
 
     refusal = _position_refusal(spec, robot, qs, points, limits)
     if refusal is not None:
@@ -182,9 +183,10 @@ def build_exercise(spec: Exercise | dict, limits: JointLimits | None = None,
         j = exc.joint
         limit = "upper" if exc.value >= exc.bound else "lower"
         xyz = points[k]
+        where = shape_point_text(spec.shape, xyz, spec.centre)
         raise ExerciseRefused(
-            f"exercise {spec.name!r}: near point {k} of {len(points)} at ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m "
-            f"joint {j + 1} ({robot.joint_names[j]}) reaches {math.degrees(exc.value):.1f} deg, "
+            f"exercise {spec.name!r}: near {where}, joint {j + 1} ({robot.joint_names[j]}) reaches "
+            f"{math.degrees(exc.value):.1f} deg, "
             f"{'above' if limit == 'upper' else 'below'} {_whose(robot, limit, j, exc.bound)} {limit} limit "
             f"{math.degrees(exc.bound):.1f} deg",
             reason="position_limit", exercise=spec.name, point=k, position=xyz, joint=robot.joint_names[j],

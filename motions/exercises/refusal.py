@@ -12,6 +12,7 @@ import numpy as np
 
 from cpg import JointLimits
 from motions.exercises.spec import Exercise
+from motions.words import shape_point_text
 
 if TYPE_CHECKING:
     from motions.robots import Robot
@@ -89,8 +90,7 @@ def _position_refusal(spec: Exercise, robot: Robot, qs: np.ndarray, points: np.n
     limit, bound = ("lower", lower[j]) if below else ("upper", upper[j])
     xyz = points[k]
     return ExerciseRefused(
-        f"exercise {spec.name!r}: point {k} of {len(points)} at ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m "
-        f"needs joint {j + 1} ({robot.joint_names[j]}) at {math.degrees(qs[r, j]):.1f} deg, "
+        f"exercise {spec.name!r}: {shape_point_text(spec.shape, xyz, spec.centre)}, needs joint {j + 1} ({robot.joint_names[j]}) at {math.degrees(qs[r, j]):.1f} deg, "
         f"{'below' if below else 'above'} {_whose(robot, limit, j, bound)} {limit} limit {math.degrees(bound):.1f} deg",
         reason="position_limit", exercise=spec.name, point=k, position=xyz, joint=robot.joint_names[j],
         joint_index=j, limit=limit, bound=bound, value=qs[r, j],
