@@ -189,3 +189,46 @@ def test_the_json_columns_become_postgresqls_json_with_every_stored_value_kept(p
         assert sessions.get(session.id).summary is None
     finally:
         history.close()
+
+
+def test_0005_adds_the_patients_reach_as_json_and_keeps_every_patient(pg_cluster):
+    """Revision 0005 on a database written by 0004: patients.reach is PostgreSQL's `json`, NULL
+    for a patient stored before (who keeps their joint ranges); a reach saved after reads back
+    as written."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    from server.storage import migrate
+    from server.storage.therapy import PatientStore
+
+    url = pg_cluster.create_database("patient_reach")
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            command.upgrade(migrate.alembic_config(conn, station="old"), "0004")
+            conn.execute(text(
+                "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
+                "updated) VALUES ('old', 'P-1', '', :limits, '{}', 1, 1)"),
+                {"limits": '{"lower":[-1.5]}'})
+        assert migrate.upgrade(engine, station="new").after == "0005"
+        with engine.connect() as conn:
+            kind = conn.execute(text(
+                "SELECT data_type, is_nullable FROM information_schema.columns "
+                "WHERE table_name = 'patients' AND column_name = 'reach'")).one()
+            stored = conn.execute(text("SELECT reach IS NULL FROM patients")).scalar_one()
+    finally:
+        engine.dispose()
+    assert tuple(kind) == ("json", "YES") and stored is True
+    history = History.from_settings(Settings(console=False, database_url=url, station="new",
+                                             history_retention_days=0))
+    try:
+        patients = PatientStore(history)
+        [old] = patients.list()
+        assert old.reach is None and old.limits == {"lower": [-1.5]}
+        reach = {"start_cm": [50, 0, 40], "forward_cm": 15, "back_cm": 5, "left_cm": 10,
+                 "right_cm": 10, "up_cm": 12, "down_cm": 5, "top_speed_cm_s": 20}
+        pid = patients.create(code="P-2", notes="", limits=old.limits, reach=reach)
+        assert patients.get(pid).reach == reach
+        assert patients.update(pid, reach=None) and patients.get(pid).reach is None
+    finally:
+        history.close()

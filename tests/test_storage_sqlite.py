@@ -402,3 +402,57 @@ def test_json_columns_keep_their_text_and_a_hand_edited_cell_still_pages(tmp_pat
         assert items[second]["new"] == {"unreadable": "{not json"}
     finally:
         history.close()
+
+
+REACH = {"start_cm": [50, 0, 40], "forward_cm": 15, "back_cm": 5, "left_cm": 10, "right_cm": 10,
+         "up_cm": 12, "down_cm": 5, "top_speed_cm_s": 20}
+
+
+def test_0005_adds_the_patients_reach_keeping_every_patient_and_downgrades(tmp_path):
+    """Revision 0005 on a file written by 0004: patients.reach is added (TEXT, NULL for every
+    patient stored before, who keeps their joint ranges); a reach saved after reads back as
+    written; downgrading to 0004 drops the column and keeps the patients."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    from server.storage import migrate
+    from server.storage.therapy import PatientStore
+
+    path = tmp_path / "h.sqlite3"
+    engine = create_engine(f"sqlite:///{path}")
+    try:
+        with engine.begin() as conn:
+            command.upgrade(migrate.alembic_config(conn, station="old"), "0004")
+            conn.execute(text(
+                "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
+                "updated) VALUES ('old', 'P-1', 'n', :limits, '{}', 1, 1)"),
+                {"limits": '{"lower":[-1.5],"upper":[1.5],"max_velocity":[0.5]}'})
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() == "0005"
+    finally:
+        engine.dispose()
+    conn = sqlite3.connect(path)
+    try:
+        columns = {r[1]: r[2] for r in conn.execute("PRAGMA table_info(patients)")}
+        assert columns["reach"] == "TEXT"
+        assert conn.execute("SELECT reach FROM patients").fetchall() == [(None,)]
+    finally:
+        conn.close()
+    history = _open(path)
+    try:
+        patients = PatientStore(history)
+        [old] = patients.list()
+        assert old.reach is None and old.limits["lower"] == [-1.5] and old.notes == "n"
+        pid = patients.create(code="P-2", notes="", limits=old.limits, reach=REACH)
+        assert patients.get(pid).reach == REACH
+        assert patients.update(pid, reach=None) and patients.get(pid).reach is None
+        assert patients.update(pid, reach=REACH) and patients.get(pid).reach == REACH
+    finally:
+        history.close()
+    engine = create_engine(f"sqlite:///{path}")
+    try:
+        with engine.begin() as conn:
+            command.downgrade(migrate.alembic_config(conn, station="new"), "0004")
+            assert "reach" not in {r[1] for r in conn.execute(text("PRAGMA table_info(patients)"))}
+            assert conn.execute(text("SELECT count(*) FROM patients")).scalar_one() == 2
+    finally:
+        engine.dispose()

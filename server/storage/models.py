@@ -124,8 +124,10 @@ class RefusalWindow(Base):
 class PatientRow(Base):
     """A patient (table `patients`): pseudonymous, a `code` and free `notes`, nothing else
     personal. limits: JSON {"lower", "upper", "max_velocity"} per joint (rad, rad/s, inside the
-    robot's); last_exercise: JSON, the exercise parameters last used ({} when none);
-    created/updated: unix s; station: which `icpg serve` created it."""
+    robot's); reach: JSON, the region the hand may go and its top speed in cm and cm/s
+    (`server.therapy.reach.Reach`), NULL for a patient given joint ranges only; last_exercise:
+    JSON, the exercise parameters last used ({} when none); created/updated: unix s; station:
+    which `icpg serve` created it."""
 
     __tablename__ = "patients"
 
@@ -137,6 +139,7 @@ class PatientRow(Base):
     last_exercise: Mapped[JsonValue] = mapped_column(JsonColumn, nullable=False)
     created: Mapped[float] = mapped_column(Float, nullable=False)
     updated: Mapped[float] = mapped_column(Float, nullable=False)
+    reach: Mapped[JsonValue] = mapped_column(JsonColumn(none_as_null=True), nullable=True)
 
 
 class PatientExerciseRow(Base):

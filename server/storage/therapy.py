@@ -46,7 +46,9 @@ def _load(value: JsonValue, default: JsonValue = None) -> JsonValue:
 @dataclass(frozen=True)
 class PatientRecord:
     """A stored patient. limits: {"lower", "upper", "max_velocity"} (n,) lists, rad and rad/s;
-    last_exercise: the exercise parameters last used ({} when none); created/updated: unix s."""
+    last_exercise: the exercise parameters last used ({} when none); created/updated: unix s;
+    reach: the region and top hand speed the limits were derived from (cm, cm/s: the JSON of
+    `server.therapy.reach.Reach`), None when the patient was given joint ranges only."""
 
     id: int
     code: str
@@ -56,6 +58,7 @@ class PatientRecord:
     station: str
     created: float
     updated: float
+    reach: dict[str, JsonValue] | None = None
 
 
 @dataclass(frozen=True)
@@ -107,11 +110,13 @@ class _Store:
 class PatientStore(_Store):
     """Patients and the exercises saved to them."""
 
-    def create(self, *, code: str, notes: str, limits: dict[str, list[float]]) -> int:
-        """A new patient; returns its id. Raises Conflict when the code is taken."""
+    def create(self, *, code: str, notes: str, limits: dict[str, list[float]],
+               reach: dict[str, JsonValue] | None = None) -> int:
+        """A new patient (`reach`: None for joint ranges only); returns its id. Raises Conflict
+        when the code is taken."""
         now = time.time()
         values = {"station": self.station, "code": code, "notes": notes, "limits": limits,
-                  "last_exercise": {}, "created": now, "updated": now}
+                  "reach": reach, "last_exercise": {}, "created": now, "updated": now}
         try:
             with self._engine.begin() as conn:
                 return int(conn.execute(insert(PatientRow).values(**values)).inserted_primary_key[0])
@@ -139,7 +144,8 @@ class PatientStore(_Store):
         return [_patient(r._mapping) for r in rows]
 
     def update(self, patient_id: int, **values: object) -> bool:
-        """Change code, notes, limits and/or last_exercise; False when there is no such patient.
+        """Change code, notes, limits, reach (None: no reach) and/or last_exercise; False when
+        there is no such patient.
         Raises Conflict when the new code is taken."""
         stored = dict(values, updated=time.time())
         try:
@@ -270,7 +276,7 @@ def _patient(row: RowMapping) -> PatientRecord:
     return PatientRecord(id=int(row["id"]), code=row["code"], notes=row["notes"],
                          limits=_load(row["limits"], {}), last_exercise=_load(row["last_exercise"], {}),
                          station=row["station"], created=float(row["created"]),
-                         updated=float(row["updated"]))
+                         updated=float(row["updated"]), reach=_load(row["reach"]))
 
 
 def _exercise(row: RowMapping) -> ExerciseRecord:
