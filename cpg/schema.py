@@ -67,11 +67,17 @@ MDQ = Field("mdq", "joints", "rad/s")        # measured velocity
 STATUS = Field("status", "text")             # ok | held | fault | stale | dead
 LYAPUNOV = Field("lyapunov", "scalar")       # the oscillator's Lyapunov value (0 on the cycle)
 STATION = Field("station", "text")           # still | moving | stopped | settling | fault
+SETTLED = Field("settled", "scalar")         # 1 once the output is on the motion's cycle, 0 joining it
+PROGRAM = Field("program", "scalar")         # the program being played (its command id; 0 none)
+SET = Field("set", "scalar")                 # its set being played, from 1 (0: none, a rest)
+REPS = Field("reps", "scalar")               # repetitions of that set so far, counted once settled
 
 #: a frame of the stream, in the order of its JSON object's keys
 FRAME = (SEQ, T, PHASE, MOTION, PERIOD, Q, DQ, DDQ, EE, MQ, MDQ, STATUS, LYAPUNOV, STATION)
 #: a row of the service's recording, in the order of its CSV columns
-RECORDING = (T, PHASE, MOTION, PERIOD, Q, DQ, DDQ, EE, MQ, MDQ)
+RECORDING = (T, PHASE, MOTION, PERIOD, Q, DQ, DDQ, EE, MQ, MDQ, SETTLED, PROGRAM, SET, REPS)
+#: recording fields a file may lack (written by an older version): read as OPTIONAL_DEFAULTS
+OPTIONAL_DEFAULTS = {SETTLED.name: 1.0, PROGRAM.name: 0.0, SET.name: 0.0, REPS.name: float("nan")}
 
 #: the names of a frame's fields (JSON keys, in order) and of those held as arrays
 FRAME_KEYS = tuple(f.name for f in FRAME)

@@ -70,6 +70,9 @@ class ProgramEntryResolved(BaseModel):
         default=None, description="due once the entry before has played this many cycles")
     after_s: float | None = Field(
         default=None, description="due this many s of program time after the entry before")
+    set_index: int | None = Field(
+        default=None, description="the set (from 0) of a program of sets this entry plays; "
+                                  "null for a rest or a timeline's entry")
 
 
 class ExerciseSet(BaseModel):

@@ -66,13 +66,15 @@ class ResolvedEntry:
     """A validated program entry (of a timeline or a program of sets): `motion` at `period` (s or
     None), or a rest (`motion` None: the arm holds the posture it reached), due at `t` s of
     program time, or `after_cycles` cycles / `after_s` s after the entry before it (the runtime's
-    rules: `server.runtime.commands.ProgramEntry`)."""
+    rules: `server.runtime.commands.ProgramEntry`); `set_index`: the set (from 0) it plays, for
+    a program of sets."""
 
     t: float
     motion: LibraryMotion | None
     period: float | None
     after_cycles: float | None = None
     after_s: float | None = None
+    set_index: int | None = None
 
 
 def check_owner(info: LibraryMotion, patient: int | None) -> None:

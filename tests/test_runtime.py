@@ -273,7 +273,7 @@ def test_the_recording_can_be_drained_incrementally_without_losing_rows(rt):
 
 def test_a_program_of_sets_counts_repetitions_by_phase_rests_and_a_stop_does_not_count(rt):
     """Entries due after a number of cycles of the set before (phase, counted only while the
-    program runs) or some seconds after it; motion HOLD_ID is a rest that holds the posture."""
+    program runs and the output is on the cycle: settled) or some seconds after it; motion HOLD_ID is a rest that holds the posture."""
     a, b = (rt.id(n) for n in periodic(rt)[:2])
     rt.tick()
     rt.send(StartProgram(id=rt.next_id(), entries=(
@@ -295,7 +295,8 @@ def test_a_program_of_sets_counts_repetitions_by_phase_rests_and_a_stop_does_not
             held_for += 1
         step = snap.frame.phase - last_phase
         if snap.program_state == "running" and snap.frame.motion == periodic(rt)[0] \
-                and 0 <= step < 4.0:           # as the report counts: a jump is no movement
+                and snap.settled and 0 <= step < 4.0:
+            # as the report counts: once on the cycle (settled); a jump is no movement
             played += step
         last_phase = snap.frame.phase
         if snap.program_index >= 2:

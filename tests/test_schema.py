@@ -37,7 +37,8 @@ def test_a_frame_is_the_same_json_as_ever():
 def test_the_recording_headers():
     assert schema.header(schema.RECORDING, ["a", "b"]) == [
         "t", "phase", "motion", "period", "q_a", "q_b", "dq_a", "dq_b", "ddq_a", "ddq_b",
-        "ee_x", "ee_y", "ee_z", "mq_a", "mq_b", "mdq_a", "mdq_b"]
+        "ee_x", "ee_y", "ee_z", "mq_a", "mq_b", "mdq_a", "mdq_b", "settled", "program", "set",
+        "reps"]
     assert schema.header((schema.T, schema.Q, schema.EE), ["1", "2"], sep="") == [
         "t", "q1", "q2", "ee_x", "ee_y", "ee_z"]
     cols = schema.table((schema.T, schema.MOTION, schema.Q), {"t": [0.0, 0.5], "motion": ["a", "b"],

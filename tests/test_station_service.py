@@ -22,6 +22,7 @@ from websockets.sync.client import connect
 from tests.console_support import wait_for
 from tests.pg_support import PostgresCluster, require_pg_bindir
 from tests.server_support import ServerProcess, ServerThread
+from server.runtime.apply import SETTLE_MAX_PERIODS
 
 # real processes killed mid-set, a PostgreSQL stopped, a full disk: CI runs these, `make test-fast`
 # does not
@@ -110,7 +111,10 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
 
         # 4. kill -9 of the API (its runtime follows) in the middle of set 3, and start again
         # the rest after set 2 is applied: set 3 comes next (entries: set, rest, set, rest, ...)
-        wait_for(lambda: state(http)["program"]["next_index"] >= 4, 4 * period, "set 3")
+        # each set: its repetitions once settled, and at most SETTLE_MAX_PERIODS of settling
+        # after each start (a Resume re-settles)
+        per_set = (2 + 2 * SETTLE_MAX_PERIODS) * period + 1.0
+        wait_for(lambda: state(http)["program"]["next_index"] >= 4, 2 * per_set, "set 3")
         time.sleep(0.8 * period)
         before = state(http)
         runtime = http.get("/api/health").json()["runtime"]
@@ -127,7 +131,7 @@ def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(t
         session = http.get(f"/api/sessions/{sid}").json()
         assert session["state"] == "running" and session["rows"] > 0
         assert http.post("/api/resume").status_code == 200
-        wait_for(lambda: state(http)["program"]["state"] == "finished", 8 * period + 30,
+        wait_for(lambda: state(http)["program"]["state"] == "finished", 2 * per_set + 30,
                  "the end of the sets")
         assert state(http)["station"] == "still"
         assert http.post(f"/api/sessions/{sid}/end").status_code == 200

@@ -412,23 +412,33 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     for (name, seg), ex in zip(played, exercises[-2:]):
         q = np.array([[float(r[c]) for c in qcols] for r in seg])
         assert np.all(q > lower) and np.all(q < upper), name
-        # from the sample before the set's first: the phase the CPG travels while it joins the
-        # motion counts, as the runtime counts a set's repetitions
+        # the phase travelled with the hand on the path (the recording's settled rows): joining
+        # the motion counts nothing, as the runtime counts a set's repetitions
         before = rows[rows.index(seg[0]) - 1]
+        column = {c: np.array([float(r[header.index(c)]) for r in seg])
+                  for c in ("period", "t", "settled", "set", "reps")}
         phase = np.array([float(r[header.index("phase")]) for r in [before, *seg]])
-        per = np.array([float(r[header.index("period")]) for r in seg])
-        t = np.array([float(r[header.index("t")]) for r in seg])
+        per, t = column["period"], column["t"]
         step = np.diff(phase)
         moving = (step >= 0) & (step < per / 2)          # a resume re-anchors the phase: not travel
-        travelled = float(np.sum(step[moving] / per[moving]))
+        on_path = moving & (column["settled"] > 0.5)
+        travelled = float(np.sum(step[on_path] / per[on_path]))
         assert ex["cycles"] == pytest.approx(travelled, abs=0.02), (name, ex)
-        # whole cycles, the last counted when it ends within one 10 ms sample of the recording,
-        # plus one sample for each step where the phase re-anchored (what moved inside it is lost)
-        slack = 1.01 + int(np.sum(~moving))
-        assert ex["repetitions"] == math.floor(travelled + slack * 0.01 / float(per[-1]) + 1e-9), (name, ex)
+        assert ex["settling_s"] > 0, ex                  # it joined the motion first
+        if column["set"][-1] > 0:
+            # a set: the runtime's own count, its last value within a recording interval of it
+            assert ex["repetitions"] == math.floor(column["reps"][-1] + 1.5 * 0.01 / per[-1]
+                                                   + 1e-9), (name, ex)
+        else:
+            # by hand: whole cycles, the last counted when it ends within one 10 ms sample, plus
+            # one sample for each step where the phase re-anchored
+            slack = 1.01 + int(np.sum(~moving))
+            assert ex["repetitions"] == math.floor(travelled + slack * 0.01 / float(per[-1])
+                                                   + 1e-9), (name, ex)
         assert ex["repetitions"] >= 1
-        # and the phase ran at rate 1: repetitions = elapsed time / period, within one
-        assert abs(ex["cycles"] - (t[-1] - t[0]) / float(np.median(per))) < 1.0
+        # and the phase ran at rate 1: cycles = time on the path / period, within one
+        on_path_s = float(np.sum(column["settled"] > 0.5)) * 0.01
+        assert abs(ex["cycles"] - on_path_s / float(np.median(per))) < 1.0, (name, ex)
     assert exercises[-1]["repetitions"] == 2 and exercises[-1]["cycles"] == pytest.approx(2.0, abs=0.01)
     assert session["summary"]["repetitions"] == sum(e["repetitions"] for e in exercises)
     print("session report: " + ", ".join(f"{e['motion']} {e['repetitions']} repetitions "

@@ -168,6 +168,10 @@ def _plane_words(spec: CircleExercise | FigureEightExercise) -> str:
     return f"in the {spec.plane} plane"
 
 
+#: how `describe` names the period, after the shape (a report names the period on its own)
+PERIOD_WORDS = ", one repetition every"
+
+
 def describe(spec: Exercise) -> str:
     """One line in plain words, e.g. "circle of radius 7 cm in a plane tilted 30 deg around (60, 0, 50) cm, 8 s"."""
     c = ", ".join(f"{100 * v:g}" for v in spec.centre)
@@ -179,4 +183,4 @@ def describe(spec: Exercise) -> str:
         what = f"line of {100 * spec.length:g} cm along ({', '.join(f'{v:.2f}' for v in d)}), there and back"
     else:
         what = f"figure-eight {100 * spec.size:g} cm wide {_plane_words(spec)}"
-    return f"{what} around ({c}) cm, one repetition every {spec.period:g} s"
+    return f"{what} around ({c}) cm{PERIOD_WORDS} {spec.period:g} s"

@@ -46,11 +46,13 @@ def compile_entries(entries: Iterable[ResolvedEntry]) -> Compiled:
     """Both forms of checked entries (see `Compiled`)."""
     resolved = tuple(entries)
     commands = tuple(ProgramEntry(t=e.t, motion=HOLD_ID if e.motion is None else e.motion.id,
-                                  period=e.period, after_cycles=e.after_cycles, after_s=e.after_s)
+                                  period=e.period, after_cycles=e.after_cycles, after_s=e.after_s,
+                                  set_index=e.set_index)
                      for e in resolved)
     records = tuple(ProgramEntryResolved(t=e.t, motion=REST_MOTION if e.motion is None
                                          else e.motion.name, period=e.period,
-                                         after_cycles=e.after_cycles, after_s=e.after_s)
+                                         after_cycles=e.after_cycles, after_s=e.after_s,
+                                         set_index=e.set_index)
                     for e in resolved)
     return Compiled(commands, records)
 
@@ -101,7 +103,8 @@ def sets(validator: Validator, exercise_sets: Sequence[ExerciseSet], rest_s: flo
             entries.append(ResolvedEntry(t=planned, motion=None, period=None, **trigger))
             trigger = {"after_s": rest_s}
             planned += rest_s
-        entries.append(ResolvedEntry(t=planned, motion=info, period=period, **trigger))
+        entries.append(ResolvedEntry(t=planned, motion=info, period=period, set_index=k,
+                                     **trigger))
         if one.repetitions is not None:
             trigger = {"after_cycles": float(one.repetitions)}
             planned += one.repetitions * period

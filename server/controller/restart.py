@@ -138,7 +138,8 @@ class Recovery:
             program = ProgramProgress(entries=commands, next_index=snapshot.program_index,
                                       elapsed=snapshot.program_elapsed,
                                       mark_elapsed=snapshot.program_mark,
-                                      cycles=snapshot.program_cycles)
+                                      cycles=snapshot.program_cycles,
+                                      program_id=snapshot.program_id)
         if snapshot.station == StationState.STILL and not snapshot.recovered:
             resume = None                             # it was still: nothing to continue
         dt = self.settings.dt
@@ -164,11 +165,12 @@ class Recovery:
             program = recovery.SavedProgram(
                 entries=[recovery.SavedEntry(t=e.t, motion=REST_MOTION if e.motion == HOLD_ID
                                              else names[e.motion], period=e.period,
-                                             after_cycles=e.after_cycles, after_s=e.after_s)
+                                             after_cycles=e.after_cycles, after_s=e.after_s,
+                                             set_index=e.set_index)
                          for e in commands],
                 next_index=snapshot.program_index, elapsed=snapshot.program_elapsed,
                 mark_elapsed=snapshot.program_mark, cycles=snapshot.program_cycles,
-                client=read.program_client)
+                client=read.program_client, program_id=snapshot.program_id)
         resume = self.initial_after(snapshot).resume
         motions = catalogue.motions
         return recovery.RecoveryPoint(
@@ -212,12 +214,13 @@ class Recovery:
             read.program = compile_entries(
                 ResolvedEntry(t=e.t, motion=None if e.motion == REST_MOTION
                               else motions[e.motion], period=e.period,
-                              after_cycles=e.after_cycles, after_s=e.after_s)
+                              after_cycles=e.after_cycles, after_s=e.after_s,
+                              set_index=e.set_index)
                 for e in p.entries)
             read.program_client = p.client
             program = ProgramProgress(entries=read.program.commands, next_index=p.next_index,
                                       elapsed=p.elapsed, mark_elapsed=p.mark_elapsed,
-                                      cycles=p.cycles)
+                                      cycles=p.cycles, program_id=p.program_id)
         # time went on while the service was down: so do seq and CPG time, never back
         down_s = max(0.0, time.time() - point.wall)
         read.initial = InitialState(

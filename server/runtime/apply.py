@@ -24,6 +24,11 @@ if TYPE_CHECKING:
 #: posture and every joint moves slower than LIMITS_STILL of its new speed limit.
 LIMITS_MARGIN = 0.02
 LIMITS_STILL = 0.05
+#: Settling: after a switch the output joins the new motion's cycle; it is settled (repetitions
+#: count, the report measures it) once the Lyapunov value is below the converged threshold, or
+#: at the latest after SETTLE_MAX_PERIODS periods of the motion (SETTLE_MAX_S s for a posture)
+SETTLE_MAX_PERIODS = 3.0
+SETTLE_MAX_S = 10.0
 #: the station event each command is (None: not a station event)
 STATION_EVENTS: dict[type, Event | None] = {
     SwitchMotion: Event.PLAY, StartProgram: Event.PROGRAM, Hold: Event.STOP,
@@ -107,7 +112,7 @@ class CommandApplier:
                 old = self.program
                 if old is not None and old.state in ("running", "paused"):
                     old.state = "cancelled"
-                self.program = Program(entries=command.entries)
+                self.program = Program(entries=command.entries, program_id=command.id)
                 if previous.held:       # an explicit start ends a hold at the first entry
                     self.resume_to = None
                 self.station = State.MOVING
@@ -133,16 +138,37 @@ class CommandApplier:
             self._fault(f"command {type(command).__name__} failed: {exc!r}")
             self._ack(command, False, f"the CPG refused the change: {exc}", previous, 422)
 
+    def _set_motion(self, motion: Motion, period: float | None, *, phase_on_switch: str,
+                    blend: float) -> None:
+        """Every switch of the oscillator's motion: the output is settling until it has joined
+        the new cycle (`_follow_settling`)."""
+        self.osc.set_motion(motion, period, phase_on_switch=phase_on_switch, blend=blend)
+        self._unsettle()
+
+    def _unsettle(self) -> None:
+        self.settled = False
+        self._settle_from = float(self.osc.t)
+
+    def _follow_settling(self) -> None:
+        """After a step: settled once on the cycle, or once settling has lasted its longest."""
+        if self.settled:
+            return
+        period = self.setpoint.period
+        longest = SETTLE_MAX_PERIODS * period if period else SETTLE_MAX_S
+        if self.lyapunov < self.settings.converged_threshold \
+                or float(self.osc.t) - self._settle_from >= longest:
+            self.settled = True
+
     def _rest(self) -> None:
         """Hold the posture reached (a program's rest between sets; smooth like a Stop)."""
         posture = self._cpg.ConstantMotion(self.y.copy(), name="rest")
-        self.osc.set_motion(posture, None, phase_on_switch="keep",
+        self._set_motion(posture, None, phase_on_switch="keep",
                             blend=self.settings.switch_blend_s)
 
     def _play(self, motion_id: int, period: float | None, *, same_phase: bool) -> None:
         blend = self.settings.switch_blend_s
         phase = "keep" if same_phase else self.settings.phase_on_switch
-        self.osc.set_motion(self.motions[motion_id], period, phase_on_switch=phase, blend=blend)
+        self._set_motion(self.motions[motion_id], period, phase_on_switch=phase, blend=blend)
 
     def _switch(self, command: SwitchMotion, previous: Setpoint) -> None:
         name = self.motion_names[command.motion]
@@ -178,7 +204,7 @@ class CommandApplier:
             return f"already {station.value}"
         if posture is None:
             posture = self.hold_posture()
-        self.osc.set_motion(posture, None, phase_on_switch="keep",
+        self._set_motion(posture, None, phase_on_switch="keep",
                             blend=self.settings.switch_blend_s)
         previous = self.setpoint
         pending = self._pending_limits
@@ -200,7 +226,7 @@ class CommandApplier:
     def _resume(self, command: Resume, previous: Setpoint) -> None:
         pending = self._pending_limits
         if pending is not None and pending.paused:     # settle on into the new bounds
-            self.osc.set_motion(self._cpg.ConstantMotion(pending.posture, name="hold"), None,
+            self._set_motion(self._cpg.ConstantMotion(pending.posture, name="hold"), None,
                                 phase_on_switch="keep", blend=self.settings.switch_blend_s)
             self._pending_limits = replace(pending, paused=False)
             self.station = State.SETTLING
@@ -235,7 +261,7 @@ class CommandApplier:
         posture = np.clip(self.y, lower + margin, upper - margin)
         self._cancel_program("new limits")
         hold = self._cpg.ConstantMotion(posture, name="hold")
-        self.osc.set_motion(hold, None, phase_on_switch="keep",
+        self._set_motion(hold, None, phase_on_switch="keep",
                             blend=self.settings.switch_blend_s)
         self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=previous.gamma, held=True)
         self.resume_to = None
@@ -265,6 +291,7 @@ class CommandApplier:
         self.osc = cpg.BoundedOscillator(limits, self.osc.gains, hold, period=None, dt=self.dt,
                                          position=y, velocity=dy, phase=float(self.osc.phase),
                                          t=t0)
+        self._unsettle()
         self.limits = limits
         self.limits_id = pending.command.limits_id
         self._pending_limits = None

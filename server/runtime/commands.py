@@ -81,13 +81,15 @@ class ProgramEntry:
     played that many cycles of its motion (its phase advanced by after_cycles x its period,
     counted only while the program runs); or, when `after_s` is set, that many s of program
     time after the entry before it was applied. `motion` = HOLD_ID is a rest: the arm holds the
-    posture it has reached (a program step, not a Stop: the program goes on)."""
+    posture it has reached (a program step, not a Stop: the program goes on). `set_index`: the
+    set (from 0) of a program of sets the entry plays; None for a rest or a timeline's entry."""
 
     t: float
     motion: int
     period: float | None
     after_cycles: float | None = None
     after_s: float | None = None
+    set_index: int | None = None
 
 
 @dataclass(frozen=True)
@@ -217,13 +219,14 @@ class Ready:
 class ProgramProgress:
     """A program interrupted by a crash, to continue after Resume: its entries, the next one,
     program time elapsed (s), program time the current entry was applied at (s), and the cycles
-    the current entry has played."""
+    the current entry has played (once settled), and the program's command id."""
 
     entries: tuple[ProgramEntry, ...]
     next_index: int
     elapsed: float
     mark_elapsed: float
     cycles: float
+    program_id: int = 0
 
 
 @dataclass(frozen=True)

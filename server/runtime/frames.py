@@ -9,8 +9,8 @@ import time
 import numpy as np
 
 from server.runtime.shared import (FLAG_CONVERGED, FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
-                                   FLAG_PROGRAM, FLAG_RECOVERED, HOLD_ID, PROGRAM_STATES, REST_ID,
-                                   Header)
+                                   FLAG_PROGRAM, FLAG_RECOVERED, FLAG_SETTLED, HOLD_ID,
+                                   PROGRAM_STATES, REST_ID, Header)
 from server.station import STATES
 
 
@@ -36,6 +36,8 @@ class FrameWriter:
             flags |= FLAG_CONVERGED
         if self._pending_limits is not None:
             flags |= FLAG_LIMITS_PENDING
+        if self.settled:
+            flags |= FLAG_SETTLED
         t, phase = float(osc.t), float(osc.phase)
         period = math.nan if setpoint.period is None else setpoint.period
         row = shared.begin_frame(self.seq)
@@ -58,6 +60,7 @@ class FrameWriter:
         row[L.STATION] = STATES.index(self.station)
         row[L.PROGRAM_MARK] = program.mark_elapsed if program is not None else 0.0
         row[L.PROGRAM_CYCLES] = program.cycles if program is not None else 0.0
+        row[L.PROGRAM_ID] = program.program_id if program is not None else 0
         row[L.q] = self.y
         row[L.dq] = self.dy
         row[L.ddq] = self.ddy
@@ -73,6 +76,8 @@ class FrameWriter:
             self._record(t, phase, REST_ID if resting else row[L.MOTION], period, ee)
 
     def _record(self, t: float, phase: float, motion: float, period: float, ee: np.ndarray) -> None:
+        program = self.program
+        set_index = None if program is None else program.current_set()
         R, shared = self.shared.rec_layout, self.shared
         header = shared.header
         count = int(header[Header.REC_COUNT])
@@ -80,4 +85,9 @@ class FrameWriter:
         rec[R.T], rec[R.PHASE], rec[R.MOTION], rec[R.PERIOD] = t, phase, motion, period
         rec[R.q], rec[R.dq], rec[R.ddq] = self.y, self.dy, self.ddy
         rec[R.ee], rec[R.mq], rec[R.mdq] = ee, self.mq, self.mdq
+        rec[R.SETTLED] = 1.0 if self.settled else 0.0
+        if set_index is None:
+            rec[R.PROGRAM], rec[R.SET], rec[R.REPS] = 0.0, 0.0, 0.0
+        else:
+            rec[R.PROGRAM], rec[R.SET], rec[R.REPS] = program.program_id, set_index + 1, program.cycles
         header[Header.REC_COUNT] = count + 1

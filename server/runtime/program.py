@@ -22,10 +22,19 @@ class Program:
     elapsed: float = 0.0
     state: str = "running"          # running | paused | finished | cancelled
     #: program time at which the last entry was applied (s), and the cycles its motion has
-    #: played since (counted while running, from the phase)
+    #: played since (counted while running and settled, from the phase)
     mark_elapsed: float = 0.0
     cycles: float = 0.0
     last_phase: float | None = None
+    #: the command id that started it (what the recording and the history name it by)
+    program_id: int = 0
+
+    def current_set(self) -> int | None:
+        """The set (from 0) of the entry being played while the program runs or is paused;
+        None for a rest, a timeline's entry, or before the first and after the last entry."""
+        if self.state not in ("running", "paused") or self.next_index == 0:
+            return None
+        return self.entries[self.next_index - 1].set_index
 
     def due(self, entry: ProgramEntry) -> bool:
         """Whether `entry` (the next one) is due now."""
@@ -52,9 +61,10 @@ class ProgramPlayer:
             return
         program.elapsed += steps * self.dt
         period = self.setpoint.period
-        if last is not None and period and self.setpoint.motion != HOLD_ID \
+        if last is not None and period and self.setpoint.motion != HOLD_ID and self.settled \
                 and 0.0 <= phase - last < 0.5 * period:
-            # as the report counts repetitions: a jump of the phase at a switch is no movement
+            # a repetition counts once the arm is on the exercise's cycle (settled), never while
+            # it joins it; a jump of the phase at a switch is no movement
             program.cycles += (phase - last) / period
         entries = program.entries
         while program.next_index < len(entries) and program.due(entries[program.next_index]):

@@ -20,7 +20,7 @@ from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
 from server.station import STATES, State
 from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
-                                   FLAG_RECOVERED, HOLD_ID, REST_ID,
+                                   FLAG_RECOVERED, FLAG_SETTLED, HOLD_ID, REST_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
 
 #: Frame.motion while a posture is held.
@@ -57,6 +57,12 @@ class Snapshot:
     station: State = State.STILL
     program_mark: float = 0.0
     program_cycles: float = 0.0
+    program_id: int = 0
+
+    @property
+    def settled(self) -> bool:
+        """The output has joined its motion's cycle since the last switch."""
+        return bool(self.flags & FLAG_SETTLED)
 
     @property
     def limits_pending(self) -> bool:
@@ -127,7 +133,8 @@ class FrameReader:
                 heartbeat_ns=int(self.shared.header[Header.HEARTBEAT_NS]),
                 limits_id=int(row[L.LIMITS]), station=STATES[int(row[L.STATION])],
                 program_mark=float(row[L.PROGRAM_MARK]),
-                program_cycles=float(row[L.PROGRAM_CYCLES]))
+                program_cycles=float(row[L.PROGRAM_CYCLES]),
+                program_id=int(row[L.PROGRAM_ID]))
             self._cached = snapshot
             return snapshot
 

@@ -41,6 +41,7 @@ FLAG_PROGRAM = 4         # a program is running (not paused)
 FLAG_RECOVERED = 8       # this runtime was started after the previous one died
 FLAG_CONVERGED = 16      # Lyapunov value below the converged threshold
 FLAG_LIMITS_PENDING = 32 # moving inside new bounds before they take effect
+FLAG_SETTLED = 64        # the output has joined its motion's cycle since the last switch
 
 #: Frame.motion id of the hold posture (library motions are 0..m-1).
 HOLD_ID = -1
@@ -90,14 +91,14 @@ class FrameLayout:
     RESUME_PERIOD (s or NaN), PSI_MODE (index into PSI_MODES), APPLIED (id of the newest command
     applied, -1 none), LIMITS (id of the bounds in force: 0 the robot's), STATION (index into
     `server.station.STATES`), PROGRAM_MARK (program time the current entry was applied at, s),
-    PROGRAM_CYCLES (cycles the current entry has played). Vectors: slices q, dq, ddq, ee, mq,
-    mdq.
+    PROGRAM_CYCLES (cycles the current entry has played, counted once settled), PROGRAM_ID (the
+    program's command id, 0 none). Vectors: slices q, dq, ddq, ee, mq, mdq.
     """
 
     SCALARS = ("SEQ", "T", "PHASE", "MOTION", "PERIOD", "GAMMA", "LYAPUNOV", "FLAGS",
                "PROGRAM_STATE", "PROGRAM_INDEX", "PROGRAM_ELAPSED", "RESUME_MOTION",
                "RESUME_PERIOD", "PSI_MODE", "APPLIED", "LIMITS", "STATION", "PROGRAM_MARK",
-               "PROGRAM_CYCLES")
+               "PROGRAM_CYCLES", "PROGRAM_ID")
 
     def __init__(self, n: int) -> None:
         self.n = int(n)
@@ -115,7 +116,8 @@ class FrameLayout:
 
 class RecordingLayout:
     """Columns of a recording row for `n` joints: t, phase, motion id, period, q, dq, ddq, ee,
-    mq, mdq (the CSV's order)."""
+    mq, mdq, settled (0/1), program (id, 0 none), set (from 1, 0 none), reps (the CSV's order:
+    `cpg.schema.RECORDING`)."""
 
     def __init__(self, n: int) -> None:
         self.n = int(n)
@@ -126,7 +128,8 @@ class RecordingLayout:
         self.ee = slice(self.ddq.stop, self.ddq.stop + 3)
         self.mq = slice(self.ee.stop, self.ee.stop + n)
         self.mdq = slice(self.mq.stop, self.mq.stop + n)
-        self.width = self.mdq.stop
+        self.SETTLED, self.PROGRAM, self.SET, self.REPS = range(self.mdq.stop, self.mdq.stop + 4)
+        self.width = self.REPS + 1
 
 
 @dataclass(frozen=True)

@@ -100,7 +100,8 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
             p = initial.program
             self.program = Program(entries=p.entries, next_index=p.next_index,
                                     elapsed=p.elapsed, state="paused",
-                                    mark_elapsed=p.mark_elapsed, cycles=p.cycles)
+                                    mark_elapsed=p.mark_elapsed, cycles=p.cycles,
+                                    program_id=p.program_id)
         self.recovered = initial.recovered
         #: the station's state (`server.station`): still at power-up and after any restart
         self.station = State.STILL if setpoint.held else State.MOVING
@@ -117,6 +118,9 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
         self.ddy = self.osc.ddy.copy()
         self.mq, self.mdq = q0.copy(), np.zeros_like(q0)
         self.lyapunov = float(self.osc.lyapunov)
+        #: the output is on its motion's cycle (a held posture is; a motion joins it first)
+        self.settled = bool(setpoint.held)
+        self._settle_from = float(self.osc.t)
         self.seq = int(initial.seq)
         self.fault = False
         self._last_fault_report = -math.inf
@@ -189,6 +193,7 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
             lyap = float(osc.lyapunov)
             if math.isfinite(lyap):
                 self.lyapunov = lyap
+            self._follow_settling()
         except Exception as exc:  # noqa: BLE001 - hold the last valid output
             self._fault(f"CPG step raised {exc!r}; holding the last valid output")
             self.dy[:] = 0.0
@@ -249,7 +254,7 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
             if program is not None and program.state in ("running", "paused"):
                 program.state = "cancelled"
             self._pending_limits = None
-            self.osc.set_motion(self.hold_posture(), None, phase_on_switch="keep", blend=0.0)
+            self._set_motion(self.hold_posture(), None, phase_on_switch="keep", blend=0.0)
         except Exception:  # noqa: BLE001 - the output stays the last valid one regardless
             log.exception("runtime: the hold after a fault failed")
         self.setpoint = Setpoint(motion=HOLD_ID, period=None, gamma=self.setpoint.gamma,

@@ -57,6 +57,7 @@ class SavedEntry(BaseModel):
     period: float | None
     after_cycles: float | None = None
     after_s: float | None = None
+    set_index: int | None = None
 
 
 class SavedProgram(BaseModel):
@@ -69,6 +70,7 @@ class SavedProgram(BaseModel):
     mark_elapsed: float
     cycles: float
     client: str | None = None
+    program_id: int = 0
 
 
 class RecoveryPoint(BaseModel):

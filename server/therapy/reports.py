@@ -13,18 +13,22 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import cpg
+import numpy as np
 
 from server.storage import StorageError
 from server.storage.therapy import SessionRecord
 from server.therapy.context import FAILED, REPORTED, TherapyContext, one_line
 from server.therapy.report.pages import local_time, who_words
-from server.therapy.segments import exercise_segments
+from server.therapy.segments import Plans, exercise_segments, plans_from_history
 
 if TYPE_CHECKING:
     from motions.robots import Robot
     from server.therapy.report import SessionEvent
 
 log = logging.getLogger(__name__)
+
+#: the newest program rows of the history a report looks for its sets' plans in
+PROGRAM_ROWS = 500
 
 
 class Reports:
@@ -69,7 +73,8 @@ class Reports:
                 raise ValueError(f"the session recorded {len(rec)} sample(s); a report needs 2")
             robot = self._robot_for_reports()
             label = local_time(s.started, ctx.controller.settings.time_zone)
-            segments = exercise_segments(rec, ctx.patients, ctx.controller.library)
+            segments = exercise_segments(rec, ctx.patients, ctx.controller.library,
+                                         self._plans(rec.program))
             events = self._session_events(s)
             report = render_session_report(
                 rec, segments, cpg.JointLimits(**s.limits), robot, str(folder / "figures"),
@@ -86,6 +91,20 @@ class Reports:
                 ctx.sessions.update(session_id, state=FAILED, error=one_line(exc))
             except StorageError:
                 log.exception("therapy: session %d not marked failed", session_id)
+
+    def _plans(self, programs: np.ndarray) -> Plans:
+        """The planned sets of the programs a recording played (by id), from the history's
+        newest program rows (none when it cannot be read: the sets are named without them)."""
+        wanted = {int(p) for p in np.unique(programs) if p > 0}
+        if not wanted:
+            return {}
+        try:
+            items = self.ctx.history.page(kind="program", accepted=True,
+                                          limit=PROGRAM_ROWS)["items"]
+        except StorageError as exc:
+            log.warning("therapy: the sets of a report are named without their plan: %s", exc)
+            return {}
+        return {k: v for k, v in plans_from_history(items).items() if k in wanted}
 
     def _session_events(self, s: SessionRecord) -> list[SessionEvent]:
         """The history between the session's start and end (commands, refusals, faults)."""

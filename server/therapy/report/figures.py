@@ -141,14 +141,18 @@ def plot_path(ex: ExerciseMetrics, points: np.ndarray, desired: np.ndarray | Non
 
 
 def plot_speed(ex: ExerciseMetrics, t: np.ndarray, speed: np.ndarray, cycle_count: np.ndarray, path: str, *,
-               settle_s: float = 0.0) -> str:
-    """PNG: the hand's speed (cm/s) over the exercise, repetitions marked, the peak labelled."""
+               joining: np.ndarray | None = None) -> str:
+    """PNG: the hand's speed (cm/s) over the exercise, repetitions marked, the peak labelled;
+    `joining` (N,) bool: the samples where the arm joined the exercise (shaded, not counted)."""
     tt = t - t[0]
     v = speed * 100.0
     fig = _figure(10.0, 3.6)
     ax = fig.add_subplot(1, 1, 1)
-    if settle_s > 0:
-        ax.axvspan(0, settle_s, color="#f3f3f3", label="joining the exercise")
+    if joining is not None and joining.any():
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], joining.astype(np.int8), [0]])))
+        for n, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+            ax.axvspan(tt[a], tt[min(b, len(tt) - 1)], color="#eeeeee",
+                       label="settling (not counted)" if n == 0 else None)
     ax.plot(tt, v, color=_BLUE, lw=1.3, label="hand speed")
     starts = np.flatnonzero(np.diff(np.floor(cycle_count + 1e-9)) > 0) + 1
     for k, i in enumerate(starts):

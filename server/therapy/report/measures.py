@@ -35,8 +35,13 @@ class ExerciseSegment:
             `MotionEntry.task_path()`); None: the reference end effector (ee columns) is the target.
         closed: the desired path is a closed loop (its last point joins the first).
         interruptions: stops or restarts inside it (a stop does not split a set).
-        settle_s: seconds after t_start left out of the path error and the smoothness (the arm
-            joining the new motion); duration, repetitions, range and peak speed count them.
+        settle_s: seconds after t_start left out of the path error and the smoothness, besides
+            the samples the recording marks as settling (`on_path`).
+        motion: the motion it plays ("": any but a hold or a rest): samples of another (a stop's
+            hold, a rest) are not the exercise's movement.
+        description: its shape in words (a sub-heading).
+        repetitions: the runtime's count of a set's repetitions (None: counted here, from the
+            phase travelled on the path).
     """
 
     name: str
@@ -47,6 +52,17 @@ class ExerciseSegment:
     settle_s: float = 0.0
     #: stops or restarts inside the exercise (its samples then hold between its parts)
     interruptions: int = 0
+    motion: str = ""
+    description: str = ""
+    repetitions: int | None = None
+
+    def on_path(self, win: Recording) -> np.ndarray:
+        """(N,) bool over the samples of `win` (this segment's window): the exercise's own
+        movement with the hand on its path: its motion, settled, after `settle_s`. What the
+        path error, the smoothness and the count measure; the rest is settling or holding."""
+        mine = (win.motion == self.motion) if self.motion else \
+            ((win.motion != "hold") & (win.motion != "rest"))
+        return mine & (win.settled > 0.5) & (win.t >= self.t_start + self.settle_s)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.t_start) and math.isfinite(self.t_end) and self.t_end > self.t_start):
@@ -65,9 +81,13 @@ class ExerciseMetrics:
     """The measures of one exercise.
 
     Attributes:
-        name: the segment's name. motion: the motion played most in it.
+        name: the segment's name. motion: the motion played most in it. description: its
+        shape in words.
         t_start, t_end, duration_s: s. period_s: median period (s; NaN for a posture).
-        repetitions: whole cycles of the phase completed. cycles: the same, fractional.
+        repetitions: whole repetitions with the hand on the path (a set's: the runtime's count).
+        cycles: the phase travelled on the path, in periods.
+        settling_s: time the arm moved while joining the exercise (left out of the measures).
+        stops: how often the exercise was stopped (or the runtime restarted) and resumed.
         rom: per-joint range used against the patient's limits (metrics.RangeOfMotion, rad).
         path_error_mean_mm, path_error_max_mm: end-effector distance to the desired path (mm).
         peak_speed_cm_s, mean_speed_cm_s: end-effector speed (cm/s).
@@ -93,6 +113,9 @@ class ExerciseMetrics:
     sparc_repetitions: tuple[float, ...]
     source: Source
     samples: int
+    description: str = ""
+    settling_s: float = 0.0
+    stops: int = 0
 
     def to_dict(self) -> dict[str, JSONValue]:
         """JSON-ready: scalars, the range of motion in deg."""
@@ -141,6 +164,7 @@ class SessionMetrics:
         repetitions: sum over the exercises. rom: range used over the whole session (rad).
         path_error_mean_mm: sample-weighted mean over the exercises; path_error_max_mm: the max.
         peak_speed_cm_s: the max. sparc: median of the exercises' values (None when none).
+        t_first: recording time of the first sample (s): what the exercises' times count from.
     """
 
     label: str
@@ -152,6 +176,7 @@ class SessionMetrics:
     path_error_max_mm: float
     peak_speed_cm_s: float
     sparc: float | None
+    t_first: float = 0.0
 
     def summary(self) -> SessionSummary:
         return SessionSummary(self.label, self.duration_s, self.repetitions, float(np.mean(self.rom.share)),
@@ -206,10 +231,12 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits: JointLimi
     else:
         trace = trace.select(keep)
     fs = win.rate
-    c = M.cycles(win.phase, win.period)
-    settled = win.t >= segment.t_start + segment.settle_s
+    settled = segment.on_path(win)
     if int(settled.sum()) < 2:
         settled = np.ones(len(win), dtype=bool)
+    # the phase travelled with the hand on the path: settling and holding count nothing
+    c = M.cycles(win.phase, np.where(settled, win.period, np.nan))
+    moving = (win.motion != "hold") & (win.motion != "rest")
     if segment.desired_path is not None:
         err = M.path_error(trace.points[settled], segment.desired_path, closed=segment.closed)
     else:
@@ -226,12 +253,16 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits: JointLimi
     return ExerciseMetrics(
         name=segment.name, motion=_most_common(win.motion), t_start=float(segment.t_start), t_end=float(segment.t_end),
         duration_s=float(win.t[-1] - win.t[0]), period_s=float(np.median(period)) if period.size else math.nan,
-        repetitions=M.repetitions(win.phase, win.period, segment.interruptions),
+        repetitions=(segment.repetitions if segment.repetitions is not None
+                     else M.repetitions(win.phase, np.where(settled, win.period, np.nan),
+                                        segment.interruptions)),
         cycles=float(c[-1]),
         rom=M.range_of_motion(trace.q, limits.lower, limits.upper),
         path_error_mean_mm=err.mean_mm, path_error_max_mm=err.max_mm,
         peak_speed_cm_s=M.peak_speed_cm_s(trace.speed), mean_speed_cm_s=float(np.mean(trace.speed) * 100.0),
         sparc=smooth, sparc_repetitions=tuple(float(v) for v in reps_sparc), source=trace.source, samples=len(win),
+        description=segment.description, settling_s=float(np.sum(moving & ~settled) / fs),
+        stops=segment.interruptions,
     )
 
 
@@ -252,6 +283,6 @@ def session_metrics(rec: Recording, segments: Sequence[ExerciseSegment], limits:
         path_error_mean_mm=float(np.average([e.path_error_mean_mm for e in ex], weights=weights)) if ex else math.nan,
         path_error_max_mm=float(max(e.path_error_max_mm for e in ex)) if ex else math.nan,
         peak_speed_cm_s=float(max(e.peak_speed_cm_s for e in ex)) if ex else M.peak_speed_cm_s(trace.speed),
-        sparc=float(np.median(sparcs)) if sparcs else None,
+        sparc=float(np.median(sparcs)) if sparcs else None, t_first=float(rec.t[0]),
     )
 

@@ -51,6 +51,11 @@ def duration_text(seconds: float) -> str:
     return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
 
 
+def times_words(count: int) -> str:
+    """"once", "twice", "3 times"."""
+    return {1: "once", 2: "twice"}.get(int(count), f"{int(count)} times")
+
+
 def local_time(unix_s: float, time_zone: str | None = None) -> str:
     """A date and time as a report prints it, in `time_zone` (an IANA name; None: the host's
     local zone) with the zone's abbreviation: "2026-12-16 09:30 CET"."""
@@ -95,7 +100,7 @@ def _environment() -> Environment:
     env = Environment(loader=PackageLoader("server.therapy", "templates"), autoescape=True,
                       undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters.update(duration=duration_text, clock=_clock, who=who_words, joint_numbers=_joint_numbers,
-                       mean=_mean, measure=_measure)
+                       mean=_mean, measure=_measure, times=times_words)
     env.tests["finite"] = math.isfinite
     env.globals["print_script"] = PRINT_SCRIPT
     return env

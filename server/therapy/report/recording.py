@@ -30,6 +30,10 @@ class Recording:
         motion: (N,) motion name per sample (object array of str).
         q, dq, ddq: (N, n) reference (rad, rad/s, rad/s^2). ee: (N, 3) reference end effector (m).
         mq, mdq: (N, n) measured joints (rad, rad/s); NaN where not recorded.
+        settled: (N,) 1 where the output was on its motion's cycle, 0 while joining it.
+        program: (N,) the program played (its command id in the history; 0 none).
+        set: (N,) the set of that program played, from 1 (0: none or a rest).
+        reps: (N,) the set's repetitions so far, as the runtime counts them (once settled).
     """
 
     joint_names: tuple[str, ...]
@@ -43,6 +47,10 @@ class Recording:
     ee: np.ndarray
     mq: np.ndarray
     mdq: np.ndarray
+    settled: np.ndarray
+    program: np.ndarray
+    set: np.ndarray
+    reps: np.ndarray
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -103,7 +111,8 @@ def parse_recording(text: str) -> Recording:
         raise ValueError("the recording CSV is empty (no header row)")
     header = lines[0].split(",") if lines[0] else []
     joints = tuple(name[len(_JOINT_PREFIX):] for name in header if name.startswith(_JOINT_PREFIX))
-    for need in schema.header([f for f in schema.RECORDING if f.shape != "joints"], joints):
+    for need in schema.header([f for f in schema.RECORDING if f.shape != "joints"
+                               and f.name not in schema.OPTIONAL_DEFAULTS], joints):
         if need not in header:
             raise ValueError(f"the recording CSV has no column {need!r}; its columns are {header}")
     if not joints:
@@ -131,6 +140,8 @@ def parse_recording(text: str) -> Recording:
         if f.shape == "text":        # the motion, the recording's one text field
             return motion
         if f.shape == "scalar":
+            if f.name not in where:                              # an older file's
+                return np.full(len(rows), schema.OPTIONAL_DEFAULTS[f.name])
             return values[:, where[f.name]]
         names = f.columns(joints)
         if all(c in where for c in names):

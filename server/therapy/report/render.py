@@ -74,15 +74,19 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         names.append(files)
         figures.append(plot_joints(ex, limits, os.path.join(out_dir, files["joints"]), robot_limits=robot_limits))
         desired = None if seg.desired_path is None else np.asarray(seg.desired_path, dtype=np.float64)
-        settled = win.t >= seg.t_start + seg.settle_s
+        settled = seg.on_path(win)
+        if int(settled.sum()) < 2:          # as the measures: all of it when too little is
+            settled = np.ones(len(win), dtype=bool)
+        moving = (win.motion != "hold") & (win.motion != "rest")
         hand = trace.points[keep][settled]
         target = desired if desired is not None else win.ee[settled]
         closed = seg.closed and desired is not None
         figures.append(plot_path(ex, hand, target, os.path.join(out_dir, files["path"]), closed=closed,
                                  t=win.t[settled], error_mm=M.distance_to_polyline(hand, target, closed=closed) * 1e3,
                                  t0=float(win.t[0])))
-        figures.append(plot_speed(ex, win.t, trace.speed[keep], M.cycles(win.phase, win.period),
-                                  os.path.join(out_dir, files["speed"]), settle_s=seg.settle_s))
+        figures.append(plot_speed(ex, win.t, trace.speed[keep],
+                                  M.cycles(win.phase, np.where(settled, win.period, np.nan)),
+                                  os.path.join(out_dir, files["speed"]), joining=moving & ~settled))
     page = session_page(sm, names, events, title=title, patient=patient, label=label, csv_href=csv_href,
                         img_prefix=img_prefix, started=started, clinic=clinic, therapist=therapist)
     return SessionReport(sm, tuple(os.path.abspath(f) for f in figures), page)
