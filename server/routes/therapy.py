@@ -2,7 +2,8 @@
 
 Every call here needs the bearer token when ICPG_TOKEN is set, reads included: they show
 patient data. Patients are pseudonymous (a code and free notes); their limits are per joint in
-rad and rad/s, inside the robot's (GET /api/robot).
+rad and rad/s, inside the robot's (GET /api/robot), given or derived from their reach (a region
+around a start point in cm and a top hand speed in cm/s).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from server.records import ExerciseSet, JSONObject
 from server.routes import schemas
 from server.routes.deps import AuthDep, ClientDep
 from server.therapy.csp import page_headers
+from server.therapy.reach import Reach
 from server.therapy.service import TherapyService, not_started
 from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
                                   SessionStarted, SessionView)
@@ -32,7 +34,9 @@ _ERRORS: dict[int | str, dict[str, object]] = {
     409: {"model": schemas.Error, "description": "conflicts with the current state (a session "
                                                  "runs, a name or code is taken)"},
     422: {"model": schemas.Error, "description": "invalid value (names the field; an exercise "
-                                                 "refusal names the point, the joint and the limit)"},
+                                                 "refusal names, in cm, the part of the shape "
+                                                 "outside the patient's reach, or the joint and "
+                                                 "the limit)"},
     503: {"model": schemas.Error, "description": "the runtime, the database or the build worker "
                                                  "is unavailable; nothing was changed"},
 }
@@ -76,23 +80,33 @@ Notes = Annotated[str, Field(max_length=4000, description="free notes (no person
 
 
 class PatientCreate(_Body):
+    """A new patient: their `reach` (the therapist's way: the joint limits are derived from it)
+    or their joint `limits` (the engineer's way); limits given beside a reach are the ones
+    kept."""
+
     code: Code
     notes: Notes = ""
-    limits: Limits
+    limits: Limits | None = None
+    reach: Reach | None = None
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "code": "P-0042", "notes": "left shoulder, week 3",
+        "reach": {"start_cm": [50, 0, 40], "forward_cm": 15, "back_cm": 5, "left_cm": 10,
+                  "right_cm": 10, "up_cm": 12, "down_cm": 5, "top_speed_cm_s": 20}}, {
+        "code": "P-0043", "notes": "joint ranges set by the engineer",
         "limits": {"lower": [-0.2, 0.3, -0.1, -1.7, -0.1, 0.9, -0.2],
                    "upper": [0.2, 0.9, 0.1, -0.8, 0.1, 1.5, 0.2],
                    "max_velocity": [0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35]}}]})
 
 
 class PatientUpdate(_Body):
-    """What to change (fields left out stay as they are)."""
+    """What to change (fields left out stay as they are): a new `reach` derives new limits
+    (unless `limits` are given too); `"reach": null` forgets the reach (the limits stay)."""
 
     code: Code | None = None
     notes: Notes | None = None
     limits: Limits | None = None
+    reach: Reach | None = None
 
 
 class SessionSets(_Body):
@@ -128,9 +142,11 @@ def list_patients(service: ServiceDep) -> list[PatientView]:
 
 @router.post("/patients", status_code=201, response_model=PatientView)
 def create_patient(body: PatientCreate, service: ServiceDep, client: ClientDep) -> PatientView:
-    """A new patient (201 with its `id`); 422 naming the field (a limit outside the robot's
-    names the joint); 409 when the code is taken."""
-    return service.create_patient(body.code, body.notes, body.limits, client=client)
+    """A new patient (201 with its `id` and `limits`, derived from the `reach` when no limits
+    are given); 422 naming the field (a limit outside the robot's names the joint; a reach the
+    arm cannot cover names where, in cm); 409 when the code is taken."""
+    return service.create_patient(body.code, body.notes, body.limits, reach=body.reach,
+                                  client=client)
 
 
 @router.get("/patients/{patient_id}", response_model=PatientView)
@@ -141,10 +157,12 @@ def get_patient(patient_id: Id, service: ServiceDep) -> PatientView:
 @router.put("/patients/{patient_id}", response_model=PatientView)
 def update_patient(patient_id: Id, body: PatientUpdate, service: ServiceDep,
                    client: ClientDep) -> PatientView:
-    """Change the code, notes and/or limits; new limits of a patient whose session runs apply
-    at once (the arm moves inside them first)."""
+    """Change the code, notes, reach and/or limits (a new reach derives new limits); new
+    limits of a patient whose session runs apply at once (the arm moves inside them first)."""
+    drop_reach = "reach" in body.model_fields_set and body.reach is None
     return service.update_patient(patient_id, code=body.code, notes=body.notes,
-                                  limits=body.limits, client=client)
+                                  limits=body.limits, reach=body.reach, drop_reach=drop_reach,
+                                  client=client)
 
 
 @router.delete("/patients/{patient_id}", response_model=PatientDeleted)

@@ -1,6 +1,8 @@
 """Exercises designed live for a patient: built, added to the motions, saved to the patient.
 
-A form (`motions.exercises.parse_exercise`) is built against the patient's limits in the build
+A form (`motions.exercises.parse_exercise`) is checked against the patient's reach when they
+have one (`server.therapy.reach_checks`: the designed path inside the region, the hand no
+faster than the top speed; refused in cm), built against the patient's limits in the build
 worker process (`motions.exercises.build_in_worker`; the calling route runs in a thread of the
 server's pool, never on the event loop), added to the motions every client can play
 (`Controller.add_motion`) and saved to the patient, so that a session started after a restart
@@ -19,6 +21,8 @@ import cpg
 from server.storage import StorageError
 from server.storage.therapy import Conflict
 from server.therapy.context import RequestBody, TherapyContext, one_line
+from server.therapy.reach import stored_reach
+from server.therapy.reach_checks import outside_refusal, speed_refusal
 from server.therapy.views import ExerciseBuilt, SkippedExercise
 from server.validation import CommandError
 
@@ -41,8 +45,9 @@ class Exercises:
               preview: bool = False) -> ExerciseBuilt:
         """Build `spec` (a parsed exercise form) against the patient's limits in the worker,
         add it to the motions and save it to the patient (`preview`: build and answer only,
-        nothing added or saved). 422 naming the point, the joint and the limit when it cannot
-        be done; 409 when the name is taken."""
+        nothing added or saved). 422 naming, in cm, the part of the path outside the patient's
+        reach or the period their top hand speed needs, or the part of the shape, the joint and
+        the limit when it cannot be done; 409 when the name is taken."""
         from motions.exercises import ExerciseRefused, build_in_worker, describe
 
         ctx = self.ctx
@@ -61,9 +66,17 @@ class Exercises:
         except CommandError as exc:
             raise ctx.refuse("exercise", client, exc, request) from None
         limits = cpg.JointLimits(**patient.limits)
+        reach = stored_reach(patient.reach)
+        outside = None if reach is None else outside_refusal(spec, reach)
+        if outside is not None:
+            raise ctx.refuse("exercise", client, outside, request)
         try:
             build = build_in_worker(spec, limits, timeout=BUILD_TIMEOUT_S)
         except ExerciseRefused as refusal:
+            too_fast = (None if reach is None or refusal.reason != "speed_limit" else
+                        speed_refusal(spec, reach, refusal.t_min))
+            if too_fast is not None:
+                raise ctx.refuse("exercise", client, too_fast, request) from None
             facts = refusal.to_dict()
             facts["key"] = "limits" if refusal.joint is not None else "exercise"
             raise ctx.refuse("exercise", client, CommandError(422, refusal.message, facts),
@@ -78,6 +91,9 @@ class Exercises:
                 422, f"exercise {spec.name!r} could not be built from these values "
                      f"({one_line(exc, 200)}): change the size, centre or period",
                 {"key": "exercise", "reason": "build_failed"}), request) from None
+        too_fast = None if reach is None else speed_refusal(spec, reach, build.t_min)
+        if too_fast is not None:
+            raise ctx.refuse("exercise", client, too_fast, request)
         description = describe(spec)
         path = np.asarray(build.path, dtype=np.float64).tolist()
         answer: ExerciseBuilt = {

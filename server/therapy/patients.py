@@ -1,7 +1,11 @@
 """Patients: create, read, change and delete them (`server.storage.therapy.PatientStore`).
 
 A patient is a pseudonymous code, free notes and their joint limits (rad, rad/s), checked here
-against the robot's (`server.limits.check_limits`). New limits of the patient whose
+against the robot's (`server.limits.check_limits`). A therapist gives the patient's reach
+instead (`server.therapy.reach.Reach`: the region the hand may go, in cm, and a top hand speed):
+the limits are then derived from it (`server.therapy.reach_limits.derive_limits`) and go through
+the same check; the reach is kept with the patient for the exercises' checks. Joint limits given
+beside a reach are the engineer's: they are the ones kept. New limits of the patient whose
 session runs apply at once (`Controller.set_limits`). Every refusal is a CommandError recorded
 in the history; a database failure is the StorageError the app answers with 503.
 """
@@ -13,6 +17,8 @@ import shutil
 from server.storage.therapy import Conflict, ExerciseRecord, PatientRecord
 from server.therapy.context import RequestBody, TherapyContext
 from server.limits import LimitsLike, check_limits_of
+from server.therapy.reach import Reach
+from server.therapy.reach_limits import DerivedLimits, derive_limits
 from server.therapy.views import (PatientDeleted, PatientView, SavedExercise, exercise_brief,
                                   patient_view)
 from server.validation import CommandError
@@ -35,6 +41,25 @@ class Patients:
         c = self.ctx.controller
         return check_limits_of(limits, c.robot_limits, c.robot.joint_names).to_dict()
 
+    def _limits_of(self, limits: LimitsLike | None,
+                   reach: Reach | None) -> tuple[dict[str, list[float]], str]:
+        """The limits to keep, checked: `limits` when given (the engineer's), else those derived
+        from `reach`; and what the history says of them ("" for limits given). 422 when
+        neither is given, or the reach cannot be derived (names where, in cm)."""
+        derived: DerivedLimits | None = None
+        if reach is not None:
+            c = self.ctx.controller
+            derived = derive_limits(reach, c.robot, c.robot_limits)
+        chosen = limits if limits is not None else derived
+        if chosen is None:
+            raise CommandError(422, "give the patient's reach (reach: the region the hand may "
+                                    "go, in cm, and a top hand speed) or their joint ranges "
+                                    "(limits)", {"key": "limits"})
+        note = ("" if derived is None or limits is not None else
+                f"; joint ranges derived from the reach ({derived.points} points, "
+                f"{derived.seconds:.2f} s)")
+        return self._check_limits(chosen), note
+
     def list_all(self) -> list[PatientView]:
         exercises = self.ctx.patients.exercises()
         return [self.view(p, [e for e in exercises if e.patient_id == p.id])
@@ -50,36 +75,50 @@ class Patients:
         return [{**exercise_brief(e), "spec": e.spec, "path": e.path, "playable": e.name in motions}
                 for e in self.ctx.patients.exercises(patient_id)]
 
-    def create(self, code: str, notes: str, limits: LimitsLike, *, client: str) -> PatientView:
-        request: RequestBody = {"code": code}
+    def create(self, code: str, notes: str, limits: LimitsLike | None, *,
+               reach: Reach | None = None, client: str) -> PatientView:
+        """A new patient with their `limits`, or the limits derived from their `reach` (both:
+        the limits given are kept, the reach too)."""
+        request: RequestBody = {"code": code, "reach": reach is not None}
         try:
-            checked = self._check_limits(limits)
-            pid = self.ctx.patients.create(code=code, notes=notes, limits=checked)
+            checked, note = self._limits_of(limits, reach)
+            pid = self.ctx.patients.create(
+                code=code, notes=notes, limits=checked,
+                reach=None if reach is None else reach.model_dump(mode="json"))
         except CommandError as exc:
             raise self.ctx.refuse("patient", client, exc, request) from None
         except Conflict as exc:
             raise self.ctx.refuse("patient", client, CommandError(409, str(exc), {"key": "code"}),
                                   request) from None
-        self.ctx.record("patient", client, f"patient {pid} ({code}) created", request | {"id": pid})
+        self.ctx.record("patient", client, f"patient {pid} ({code}) created{note}",
+                        request | {"id": pid})
         return self.get(pid)
 
     def update(self, patient_id: int, *, code: str | None, notes: str | None,
-               limits: LimitsLike | None, client: str) -> PatientView:
-        """Change what is given. New limits of the patient whose session runs apply at once
-        (through `Controller.set_limits`: refused there, nothing is saved)."""
+               limits: LimitsLike | None, reach: Reach | None = None, drop_reach: bool = False,
+               client: str) -> PatientView:
+        """Change what is given: a new `reach` derives new limits (unless `limits` are given
+        too: those are kept); `drop_reach` forgets the reach (the limits stay). New limits of
+        the patient whose session runs apply at once (through `Controller.set_limits`: refused
+        there, nothing is saved)."""
         ctx = self.ctx
         request: RequestBody = {"id": patient_id, "fields": [
-            k for k, v in (("code", code), ("notes", notes), ("limits", limits)) if v is not None]}
+            k for k, v in (("code", code), ("notes", notes), ("limits", limits), ("reach", reach))
+            if v is not None] + (["reach"] if drop_reach else [])}
         with ctx.lock:
             ctx.patient(patient_id)
             checked: dict[str, list[float]] | None = None      # as the record keeps them
+            note = ""
             try:
-                if limits is not None:
-                    checked = self._check_limits(limits)
+                if limits is not None or reach is not None:
+                    checked, note = self._limits_of(limits, reach)
             except CommandError as exc:
                 raise ctx.refuse("patient", client, exc, request) from None
-            values = {k: v for k, v in (("limits", checked), ("code", code), ("notes", notes))
-                      if v is not None}
+            values: dict[str, object] = {
+                k: v for k, v in (("limits", checked), ("code", code), ("notes", notes))
+                if v is not None}
+            if reach is not None or drop_reach:
+                values["reach"] = None if reach is None else reach.model_dump(mode="json")
             active = ctx.active
             if checked is not None and active is not None and active.patient_id == patient_id:
                 ctx.controller.set_limits(checked["lower"], checked["upper"],
@@ -91,7 +130,7 @@ class Patients:
             except Conflict as exc:
                 raise ctx.refuse("patient", client, CommandError(409, str(exc), {"key": "code"}),
                                  request) from None
-        ctx.record("patient", client, f"patient {patient_id} updated", request)
+        ctx.record("patient", client, f"patient {patient_id} updated{note}", request)
         return self.get(patient_id)
 
     def delete(self, patient_id: int, *, client: str) -> PatientDeleted:

@@ -8,7 +8,8 @@ call its methods.
 running session):
 
 - `patients.Patients`: a pseudonymous code, free notes, and the patient's joint limits (rad,
-  rad/s), checked against the robot's (`limits.check_limits`);
+  rad/s), checked against the robot's (`limits.check_limits`), given or derived from the
+  patient's reach (`reach`: a region in cm and a top hand speed; `reach_limits`);
 - `exercises.Exercises`: a form built against the patient's limits in the build worker
   process, added to the motions every client can play and saved to the patient;
 - `sessions.Sessions`: the patient's limits as the bounds, a `recorder.SessionRecorder` thread
@@ -52,6 +53,7 @@ if TYPE_CHECKING:
     from motions.exercises import Exercise
     from server.controller import Controller
     from server.records import ExerciseSet
+    from server.therapy.reach import Reach
 
 log = logging.getLogger(__name__)
 
@@ -140,15 +142,19 @@ class TherapyService:
         """The exercises saved to a patient, with their form (`spec`) and designed path."""
         return self._ready().patients.exercises(patient_id)
 
-    def create_patient(self, code: str, notes: str, limits: LimitsLike, *,
-                       client: str) -> PatientView:
-        return self._ready().patients.create(code, notes, limits, client=client)
+    def create_patient(self, code: str, notes: str, limits: LimitsLike | None, *,
+                       reach: Reach | None = None, client: str) -> PatientView:
+        """A new patient with their joint `limits`, or those derived from their `reach`."""
+        return self._ready().patients.create(code, notes, limits, reach=reach, client=client)
 
     def update_patient(self, patient_id: int, *, code: str | None, notes: str | None,
-                       limits: LimitsLike | None, client: str) -> PatientView:
-        """Change what is given; new limits of the patient whose session runs apply at once."""
+                       limits: LimitsLike | None, reach: Reach | None = None,
+                       drop_reach: bool = False, client: str) -> PatientView:
+        """Change what is given (a new `reach` derives new limits unless `limits` are given
+        too; `drop_reach` forgets the reach); new limits of the patient whose session runs
+        apply at once."""
         return self._ready().patients.update(patient_id, code=code, notes=notes, limits=limits,
-                                             client=client)
+                                             reach=reach, drop_reach=drop_reach, client=client)
 
     def delete_patient(self, patient_id: int, *, client: str) -> PatientDeleted:
         """Delete a patient with their exercises, sessions and files (409 while theirs runs)."""

@@ -2,8 +2,8 @@
 JSON-ready dicts (TypedDicts, so the REST routes declare them as their response models and the
 console reads the same keys), and the functions that make them from the stored records.
 
-Units: limits per joint in rad and rad/s; times in unix s; t_min in s; fit errors in mm;
-paths as [[x, y, z], ...] in m.
+Units: limits per joint in rad and rad/s; a patient's reach in cm and cm/s; times in unix s;
+t_min in s; fit errors in mm; paths as [[x, y, z], ...] in m.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from typing_extensions import TypedDict  # pydantic needs this one below Python 
 
 from server.records import JSONObject, JSONValue
 from server.storage.therapy import ExerciseRecord, PatientRecord, SessionRecord
+from server.therapy.reach import Reach, stored_reach
 
 
 class ExerciseBrief(TypedDict):
@@ -36,14 +37,17 @@ class SavedExercise(ExerciseBrief):
 
 
 class PatientView(TypedDict):
-    """A patient: limits {"lower", "upper", "max_velocity"} (n numbers each, rad and rad/s),
-    the last exercise form used (null when none), `session` (their running session's id, or
-    null) and their saved exercises."""
+    """A patient: limits {"lower", "upper", "max_velocity"} (n numbers each, rad and rad/s:
+    derived from `reach` when the patient has one and no joint ranges were given), `reach` (the
+    region the hand may go, cm, and the top hand speed, cm/s; null when the patient was given
+    joint ranges only), the last exercise form used (null when none), `session` (their running
+    session's id, or null) and their saved exercises."""
 
     id: int
     code: str
     notes: str
     limits: dict[str, list[float]]
+    reach: Reach | None
     last_exercise: JSONObject | None
     station: str
     created: float
@@ -117,8 +121,8 @@ def patient_view(p: PatientRecord, exercises: list[ExerciseRecord],
                  session: int | None) -> PatientView:
     """A patient as the API answers it; `session`: the id of their running session, or None."""
     return {"id": p.id, "code": p.code, "notes": p.notes, "limits": p.limits,
-            "last_exercise": p.last_exercise or None, "station": p.station,
-            "created": p.created, "updated": p.updated, "session": session,
+            "reach": stored_reach(p.reach), "last_exercise": p.last_exercise or None,
+            "station": p.station, "created": p.created, "updated": p.updated, "session": session,
             "exercises": [exercise_brief(e) for e in exercises]}
 
 
