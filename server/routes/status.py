@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import StreamingResponse
 
 from server.records import JSONObject
 from server.routes import schemas
@@ -48,17 +48,18 @@ def state(controller: ControllerDep) -> schemas.State:
 
 
 # CSV text, not JSON: no response model; `responses` names the media type
-@router.get("/recording.csv", response_class=PlainTextResponse, response_model=None,
+@router.get("/recording.csv", response_class=StreamingResponse, response_model=None,
             dependencies=[AuthDep],
             responses={200: {"content": {"text/csv": {}}}, **_UNAUTHORIZED})
 def recording(controller: ControllerDep,
               seconds: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
                                                      description="only the last this many s")] = None
-              ) -> PlainTextResponse:
+              ) -> StreamingResponse:
     """The last ICPG_RECORD_SECONDS s of reference (q, dq, ddq, ee) and measured (mq, mdq)
-    trajectory at ICPG_RECORD_RATE Hz, one row per sample. Needs the token when one is set."""
-    text = controller.recording.to_csv(seconds)
-    return PlainTextResponse(text, media_type="text/csv",
+    trajectory at ICPG_RECORD_RATE Hz, one row per sample (t in CPG time, s), read from the
+    ring and sent a block of rows at a time. Needs the token when one is set."""
+    text = controller.recording.iter_csv(seconds)
+    return StreamingResponse((piece.encode() for piece in text), media_type="text/csv",
                              headers={"Content-Disposition": 'attachment; filename="recording.csv"'})
 
 

@@ -7,10 +7,10 @@ still the newest), so a hundred stream clients cost one decode per tick, not a h
 
 from __future__ import annotations
 
-import io
 import math
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -19,6 +19,7 @@ from cpg import schema
 from server.frame import STALE_AFTER_S, Frame
 from server.loop import LoopCounters, LoopTiming, timing_statistics
 from server.station import STATES, State
+from server.runtime.recording_format import BLOCK_ROWS, RowFormat
 from server.runtime.shared import (FLAG_FAULT, FLAG_HELD, FLAG_LIMITS_PENDING,
                                    FLAG_RECOVERED, FLAG_SETTLED, HOLD_ID, REST_ID,
                                    PROGRAM_STATES, PSI_MODES, Header, SharedState)
@@ -178,7 +179,8 @@ def with_status(frame: Frame, status: str) -> Frame:
 
 
 class SharedRecording:
-    """The runtime's recording ring as CSV (t, phase, motion, period, q, dq, ddq, ee, mq, mdq)."""
+    """The runtime's recording ring as CSV (t, phase, motion, period, q, dq, ddq, ee, mq, mdq and
+    what `cpg.schema.RECORDING` adds), numbers written as `server.runtime.recording_format` says."""
 
     def __init__(self, shared: SharedState, joint_names: list[str], motion_names: list[str],
                  rate: float) -> None:
@@ -186,10 +188,15 @@ class SharedRecording:
         self.joint_names = list(joint_names)
         self.motion_names = motion_names        # shared with the controller: motions get added
         self.rate = float(rate)
+        self._format = RowFormat(schema.RECORDING, len(self.joint_names))
 
     def header(self) -> list[str]:
         """The CSV header: the recording of `cpg.schema`, a column per joint named q_<joint>."""
         return schema.header(schema.RECORDING, self.joint_names)
+
+    def header_line(self) -> str:
+        """The CSV header row, ended by a newline."""
+        return ",".join(self.header()) + "\n"
 
     def snapshot(self, seconds: float | None = None) -> np.ndarray:
         """Rows oldest first (optionally only the last `seconds` of CPG time)."""
@@ -207,6 +214,35 @@ class SharedRecording:
         the ring before this read). Poll it at least every `record_seconds` to lose none."""
         return self.shared.recording_since(count)
 
+    def blocks(self, seconds: float | None = None,
+               block_rows: int = BLOCK_ROWS) -> Iterator[np.ndarray]:
+        """The rows `snapshot(seconds)` holds, as copies of at most `block_rows` rows each
+        ((k, W) float64, oldest first), read from the ring one block at a time: constant memory
+        however long the ring. The rows written after the call are not included; rows the
+        writer overwrites before their block is read are skipped (none while a block is read
+        faster than the ring's length)."""
+        ring = self.shared.geometry.recording_rows
+        data = self.shared.recording
+        end = self.count()
+        cursor = max(0, end - ring + 1)          # one row of margin for the row being written
+        since = -math.inf                        # the oldest t kept (s of CPG time)
+        if seconds is not None and end > cursor:
+            since = float(data[(end - 1) % ring, 0]) - seconds
+        while cursor < end:
+            cursor = max(cursor, self.count() - ring + 1)      # lapped by the writer: skip
+            if cursor >= end:
+                return
+            stop = min(cursor + block_rows, end)
+            block = data[np.arange(cursor, stop) % ring]       # a copy
+            overwritten = self.count() - ring + 1 - cursor      # during the copy
+            if overwritten > 0:
+                block = block[overwritten:]
+            if seconds is not None:
+                block = block[block[:, 0] >= since]
+            cursor = stop
+            if len(block):
+                yield block
+
     def motion_name(self, code: float) -> str:
         """A recording row's motion: a name, "hold" (still or stopped) or "rest" (a program's)."""
         index = int(code)
@@ -214,15 +250,18 @@ class SharedRecording:
             return HOLD_MOTION
         return REST_MOTION if index == REST_ID else self.motion_names[index]
 
-    def format_rows(self, rows: np.ndarray) -> str:
-        """CSV lines (no header) of `rows` (period empty for a posture)."""
-        out = io.StringIO()
-        for row in rows.tolist():
-            period = "" if math.isnan(row[3]) else repr(row[3])
-            rest = ",".join(map(repr, row[4:]))
-            out.write(f"{row[0]!r},{row[1]!r},{self.motion_name(row[2])},{period},{rest}\n")
-        return out.getvalue()
+    def format_rows(self, rows: np.ndarray, t0: float = 0.0) -> str:
+        """CSV lines (no header) of `rows` ((N, W) as the ring holds them), t written as
+        t - `t0` (s); period empty for a posture (`server.runtime.recording_format`)."""
+        return self._format.lines(rows, self.motion_name, t0)
+
+    def iter_csv(self, seconds: float | None = None) -> Iterator[str]:
+        """CSV text in pieces: the header row, then the rows of `blocks(seconds)` (t in CPG
+        time, s), a block at a time."""
+        yield self.header_line()
+        for block in self.blocks(seconds):
+            yield self.format_rows(block)
 
     def to_csv(self, seconds: float | None = None) -> str:
         """CSV text: header row, then one row per sample (period empty for a posture)."""
-        return ",".join(self.header()) + "\n" + self.format_rows(self.snapshot(seconds))
+        return "".join(self.iter_csv(seconds))
