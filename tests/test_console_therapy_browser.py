@@ -4,7 +4,9 @@ and Debian's Chromium, headless, driven by Playwright, as a therapist uses the p
 take control, create a patient with a narrow range of motion, design a 7 cm circle in a tilted
 plane, preview it (drawn dashed purple in the 3D view), save it, start a session, play the
 exercise, end the session, open its report and the patient's progress from the links. The
-history must show every step with the console's client name. Screenshots go to artifacts/.
+history must show every step with the console's client name. Then a patient's reach: the start
+point taken from where the hand is, the region in cm, an exercise leaving it refused in cm.
+Screenshots go to artifacts/.
 
 Skipped only when /usr/bin/chromium is absent (`.ci/run` installs it); under CI (CI set in the
 environment) a missing Chromium fails the tests instead.
@@ -125,6 +127,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     page.get_by_role("button", name=words.NEW_PATIENT_LABEL, exact=True).click()
     page.get_by_label(words.CODE_LABEL, exact=True).fill("P-014")
     page.get_by_label(words.NOTES_LABEL, exact=True).fill("left arm, week 3")
+    page.get_by_text(words.ENGINEER_RANGES_FOLDER, exact=True).click()    # folded at first
     for j, text in enumerate(RANGES):
         page.get_by_label(f"joint {j + 1}{words.RANGE_SUFFIX}", exact=True).fill(text)
     page.get_by_label(words.SPEED_LABEL, exact=True).fill(SPEED)
@@ -138,6 +141,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert patient["limits"]["max_velocity"] == pytest.approx([math.radians(25)] * 7)
     # edited: new notes; the ranges shown in degrees are not sent again when left as they are
     page.get_by_role("button", name=words.EDIT_PATIENT_LABEL, exact=True).click()
+    page.get_by_text(words.ENGINEER_RANGES_FOLDER, exact=True).click()
     expect(page.get_by_label("joint 4" + words.RANGE_SUFFIX, exact=True)).to_have_value("-110 to -45")
     page.get_by_label(words.NOTES_LABEL, exact=True).fill("left arm, week 4")
     page.get_by_role("button", name=words.SAVE_PATIENT_LABEL, exact=True).click()
@@ -313,3 +317,59 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     assert f"session {session['id']} ended" in messages, messages
     played = [e for e in events if e["kind"] == "command" and e["accepted"]]
     assert any(e["request"].get("motion") == "circle_7_cm" for e in played), played
+
+
+def test_a_patients_reach_from_the_console_and_an_exercise_refused_in_cm(
+        page: playwright_sync.Page, service: ConsoleService) -> None:
+    """The therapist's way: the start point taken from where the hand is, the region in cm,
+    the joint ranges worked out by the service (shown under Engineer); a circle leaving the
+    region is refused in cm, naming its sides."""
+    if not page.get_by_text("You have control.", exact=False).is_visible():
+        page.get_by_role("button", name=words.TAKE_CONTROL_LABEL, exact=True).click()
+        expect(page.get_by_text("You have control.", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    new_patient = page.get_by_role("button", name=words.NEW_PATIENT_LABEL, exact=True)
+    expect(new_patient).to_be_enabled(timeout=30000)        # the records start after the console
+    new_patient.click()
+    page.get_by_label(words.CODE_LABEL, exact=True).fill("P-reach")
+    start = page.get_by_label(words.START_LABEL, exact=True)
+    expect(start).to_have_value("")
+    assert service.post("/api/hold", name="test").status_code == 200   # the hand still
+    seen: list[list[float]] = []
+
+    def still() -> bool:
+        seen.append([100 * v for v in service.state()["ee"]])
+        return len(seen) > 1 and max(abs(a - b) for a, b in zip(*seen[-2:])) < 0.01
+
+    wait_for(lambda: time.sleep(0.3) or still(), 30.0, "the hand held still")
+    ee = seen[-1]
+    page.get_by_role("button", name=words.SET_START_LABEL, exact=True).click()
+    expect(start).not_to_have_value("", timeout=PAGE_TIMEOUT_MS)
+    hand = [float(v) for v in start.input_value().split(",")]
+    assert max(abs(a - b) for a, b in zip(hand, ee)) < 0.2, (hand, ee)
+    start.fill("60, 0, 50")                                  # typed: a place the circle knows
+    for side in ("forward", "back", "left", "right", "up", "down"):
+        page.get_by_label(words.EXTENT_LABELS[side], exact=True).fill("5")
+    page.get_by_label(words.HAND_SPEED_LABEL, exact=True).fill("15")
+    (ARTIFACTS / "console-therapy-reach-form.png").write_bytes(page.screenshot())
+    page.get_by_role("button", name=words.SAVE_PATIENT_LABEL, exact=True).click()
+    expect(page.get_by_label(words.PATIENT_LABEL, exact=True)).to_have_value(
+        "P-reach", timeout=PAGE_TIMEOUT_MS)
+    patient = next(p for p in service.get("/api/patients") if p["code"] == "P-reach")
+    assert patient["reach"] == {"start_cm": [60, 0, 50], "forward_cm": 5, "back_cm": 5,
+                                "left_cm": 5, "right_cm": 5, "up_cm": 5, "down_cm": 5,
+                                "top_speed_cm_s": 15}
+    robot = service.get("/api/robot")["limits"]
+    assert all(hi - lo < rhi - rlo for lo, hi, rlo, rhi in zip(
+        patient["limits"]["lower"], patient["limits"]["upper"], robot["lower"], robot["upper"]))
+    expect(page.get_by_text("Reach: 5 cm forward", exact=False)).to_be_visible(timeout=PAGE_TIMEOUT_MS)
+    # a 7 cm circle there leaves the 5 cm region: refused in cm, no sample index
+    if not page.get_by_label(words.SIZE_LABEL, exact=True).is_visible():
+        page.get_by_text(words.DESIGN_FOLDER, exact=True).click()
+    page.get_by_label(words.SIZE_LABEL, exact=True).fill("7")
+    page.get_by_label(words.CENTRE_LABEL, exact=True).fill("60, 0, 50")
+    page.get_by_role("button", name=words.PREVIEW_LABEL, exact=True).click()
+    refusal = page.locator("p", has_text="Not done: preview the exercise.")
+    expect(refusal).to_contain_text(re.compile(r"the circle's \w+ [\d.]+ cm.* outside this "
+                                               r"patient's reach \(up to 5 cm"),
+                                    timeout=BUILD_TIMEOUT_MS)
+    (ARTIFACTS / "console-therapy-reach.png").write_bytes(page.screenshot())

@@ -1,9 +1,10 @@
 """The therapy panel's forms read as a therapist types them: degrees, centimetres, seconds.
 
 Pure functions, no GUI. What they return is what the therapy service takes
-(`server.therapy.service.TherapyService`): a patient's limits in rad and rad/s as
-`cpg.JointLimits` (the service checks them against the robot's, `server.limits`), an exercise
-form as the body of `motions.exercises.parse_exercise` in m.
+(`server.therapy.service.TherapyService`): a patient's reach as `server.therapy.reach.Reach`
+(cm, cm/s: the service derives the joint limits from it), the engineer's joint limits in rad and
+rad/s as `cpg.JointLimits` (the service checks them against the robot's, `server.limits`), an
+exercise form as the body of `motions.exercises.parse_exercise` in m.
 A value that cannot be read raises `FormError` naming the field in the form's words; nothing is
 rounded or clamped, except the top speed, which a joint whose own top speed is lower keeps
 (`limits_from_form`).
@@ -18,6 +19,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import cpg
+from server.therapy.reach import (MAX_EXTENT_CM, MAX_START_CM, MAX_TOP_SPEED_CM_S,
+                                  MIN_TOP_SPEED_CM_S, SIDES, Reach)
 from web import words
 
 if TYPE_CHECKING:
@@ -153,6 +156,66 @@ def clean_notes(text: str) -> str:
     return notes
 
 
+# ------------------------------------------------------------------ the reach
+#: A new patient's form: how far each way (cm) and the top hand speed (cm/s) it offers.
+DEFAULT_EXTENT_CM, DEFAULT_HAND_SPEED_CM_S = 10.0, 10.0
+
+
+@dataclass(frozen=True)
+class ReachForm:
+    """The reach as typed: the start point "x, y, z" (cm; empty: no reach), how far the hand
+    may go each way (cm, one text per side of `server.therapy.reach.SIDES`, in its order) and
+    the top hand speed (cm/s)."""
+
+    start_cm: str
+    extents_cm: tuple[str, ...]
+    top_speed_cm_s: str
+
+
+def reach_from_form(form: ReachForm) -> Reach | None:
+    """The patient's `Reach` from the form, None when the start point is empty; FormError
+    naming the field for a value that is unreadable or out of range."""
+    from pydantic import ValidationError
+
+    if not str(form.start_cm).strip():
+        return None
+    start = parse_point_cm(form.start_cm, words.START_LABEL)
+    if max(abs(v) for v in start) > MAX_START_CM:
+        raise FormError(words.START_LABEL, f"each number must be within {MAX_START_CM:g} cm of "
+                                           "the foot of the robot")
+    extents: dict[str, float] = {}
+    for side, text in zip(SIDES, form.extents_cm, strict=True):
+        label = words.EXTENT_LABELS[side]
+        value = parse_number(text, label, "cm")
+        if not 0 <= value <= MAX_EXTENT_CM:
+            raise FormError(label, f"must be between 0 and {MAX_EXTENT_CM:g} cm, got {value:g}")
+        extents[f"{side}_cm"] = value
+    speed = parse_number(form.top_speed_cm_s, words.HAND_SPEED_LABEL, "cm/s")
+    if not MIN_TOP_SPEED_CM_S <= speed <= MAX_TOP_SPEED_CM_S:
+        raise FormError(words.HAND_SPEED_LABEL, f"must be between {MIN_TOP_SPEED_CM_S:g} and "
+                                                f"{MAX_TOP_SPEED_CM_S:g} cm/s, got {speed:g}")
+    try:
+        return Reach.model_validate({"start_cm": start, "top_speed_cm_s": speed, **extents})
+    except ValidationError as exc:  # pragma: no cover - the checks above come first
+        raise FormError(words.START_LABEL, str(exc.errors()[0].get("msg", "not accepted"))) from None
+
+
+def point_text_cm(point_m: Sequence[float]) -> str:
+    """"50.2, 0, 40.1": a point (m) as the start point's input shows it, in cm."""
+    return ", ".join(f"{round(100.0 * float(v), 1) + 0.0:g}" for v in point_m)
+
+
+def reach_form(reach: Reach | None) -> ReachForm:
+    """What the form shows of a patient's reach (a new one's defaults, with no start point,
+    for None)."""
+    if reach is None:
+        return ReachForm("", tuple(f"{DEFAULT_EXTENT_CM:g}" for _ in SIDES),
+                         f"{DEFAULT_HAND_SPEED_CM_S:g}")
+    return ReachForm(", ".join(f"{v:g}" for v in reach.start_cm),
+                     tuple(f"{reach.extent_cm(side):g}" for side in SIDES),
+                     f"{reach.top_speed_cm_s:g}")
+
+
 # ------------------------------------------------------------------ exercises
 @dataclass(frozen=True)
 class ExerciseForm:
@@ -170,15 +233,22 @@ class ExerciseForm:
     name: str = ""
 
 
-def parse_centre_cm(text: str) -> tuple[float, float, float]:
-    """(x, y, z) in m from "60, 0, 50" (cm; commas, semicolons or spaces between)."""
+def parse_point_cm(text: str, field: str) -> tuple[float, float, float]:
+    """(x, y, z) in cm from "60, 0, 50" (commas, semicolons or spaces between), else FormError
+    naming `field`."""
     raw = str(text).strip().translate(_MINUS).strip("()[]")
     parts = [p for p in re.split(r"[\s,;]+", raw) if p]
     if len(parts) != 3:
-        raise FormError(words.CENTRE_LABEL, f"{str(text).strip() or '(empty)'!r}: write three "
-                                            "numbers in cm, forward, left, up, e.g. 60, 0, 50")
-    x, y, z = (parse_number(p, words.CENTRE_LABEL) / 100.0 for p in parts)
+        raise FormError(field, f"{str(text).strip() or '(empty)'!r}: write three numbers in cm, "
+                               "forward, left, up, e.g. 60, 0, 50")
+    x, y, z = (parse_number(p, field) for p in parts)
     return x, y, z
+
+
+def parse_centre_cm(text: str) -> tuple[float, float, float]:
+    """(x, y, z) in m from "60, 0, 50" (cm; commas, semicolons or spaces between)."""
+    x, y, z = parse_point_cm(text, words.CENTRE_LABEL)
+    return x / 100.0, y / 100.0, z / 100.0
 
 
 def motion_name(text: str, shape: str, size_cm: float) -> str:

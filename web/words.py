@@ -255,9 +255,27 @@ CODE_LABEL = "Patient code"
 CODE_HINT = "A pseudonym, e.g. P-014: no names or other personal data."
 NOTES_LABEL = "Notes"
 NOTES_HINT = "Free notes for the therapists (no personal data)."
+REACH_INTRO = ("**Reach**: where the patient's hand may go, in cm from a start point, and how "
+               "fast. Move the hand to the start point, press **Set the start point here**, then "
+               "say how far it may go each way.")
+START_LABEL = "Start point (cm)"
+START_HINT = ("Where the region starts, in cm from the foot of the robot: forward, left, up. "
+              "Set it by moving the hand there and pressing the button below; empty: no reach "
+              "(the engineer's joint ranges below are used).")
+SET_START_LABEL = "Set the start point here"
+SET_START_HINT = "Takes the hand's position now as the start point."
+#: The region's six sides: the form's label of how far the hand may go each way.
+EXTENT_LABELS = {"forward": "Forward (cm)", "back": "Back (cm)", "left": "Left (cm)",
+                 "right": "Right (cm)", "up": "Up (cm)", "down": "Down (cm)"}
+EXTENT_HINT = "How far the hand may go from the start point this way, in cm (0 to 50)."
+HAND_SPEED_LABEL = "Top hand speed (cm/s)"
+HAND_SPEED_HINT = ("The fastest the patient's hand may move, in cm per second. Exercises faster "
+                   "than this are refused, saying which period to choose.")
+ENGINEER_RANGES_FOLDER = "Engineer: joint ranges"
 RANGE_SUFFIX = " range (deg)"
 RANGE_HINT = ("The angles this joint may reach, lowest to highest, in degrees, e.g. -20 to 20. "
-              "The arm never leaves this range while the patient's session runs.")
+              "The arm never leaves this range while the patient's session runs. Worked out "
+              "from the reach when one is set; typed here, these are the ones kept.")
 SPEED_LABEL = "Top speed (deg/s)"
 SPEED_HINT = ("The fastest any joint may turn for this patient, in degrees per second. A joint "
               "whose own top speed is lower keeps its own.")
