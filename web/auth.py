@@ -45,6 +45,7 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 from server.therapy.csp import page_headers
+from web.file_download import FileSender
 
 log = logging.getLogger(__name__)
 
@@ -80,12 +81,15 @@ GatedHttp = Callable[[ServerConnection, Request], Awaitable[Response | None]]
 @dataclass(frozen=True)
 class ReportPage:
     """What the `reports` callback answers: an HTTP status, the body and its content type
-    (a file name makes it a download)."""
+    (a file name makes it a download); or, with `file`, the first `file_size` bytes of that
+    file as the body, sent from disk (`web.file_download`: any length, constant memory)."""
 
     status: int
     body: bytes
     content_type: str = "text/html; charset=utf-8"
     file_name: str | None = None
+    file: Path | None = None
+    file_size: int = 0
 
 
 #: reports(kind, id) -> ReportPage; kind is "session", "patient" or "recording".
@@ -157,6 +161,7 @@ class ConsoleGate:
         self._lock = threading.Lock()
         self._index: bytes | None = None
         self.reports = reports
+        self.files = FileSender()
 
     # -- sessions -----------------------------------------------------------------------
     def login(self, token: str, name: str) -> str | None:
@@ -256,7 +261,7 @@ class ConsoleGate:
             if path.startswith(STATIC_PREFIX):
                 return self._static_response(path[len(STATIC_PREFIX):])
             if path.startswith(REPORT_PREFIX):
-                return await self._report_response(request, path, address)
+                return await self._report_response(connection, request, path, address)
             if path in ("/", "/index.html"):
                 if self.token is not None and self.session_name(request.headers) is None:
                     return _response(200, _static("login.html"), "text/html; charset=utf-8")
@@ -281,8 +286,10 @@ class ConsoleGate:
                                           "SameSite=Strict")
         return response
 
-    async def _report_response(self, request: Request, path: str, address: str) -> Response:
-        """A report page from `reports`, with the login cookie when a token is set."""
+    async def _report_response(self, connection: ServerConnection, request: Request, path: str,
+                               address: str) -> Response:
+        """A report page from `reports`, with the login cookie when a token is set; a file's
+        body is sent by `files` on the connection (503 when it cannot be now)."""
         if self.token is not None and self.session_name(request.headers) is None:
             return self._refuse(address, 401, "report without a login refused", request)
         match = _REPORT_PATH.match(path)
@@ -295,11 +302,20 @@ class ConsoleGate:
         except Exception:  # noqa: BLE001 - a failing report source is the service's 503
             log.exception("console: report %s %d failed", kind, ident)
             return _response(503, b"the report could not be read; try again\n", "text/plain")
-        response = _response(page.status, page.body, page.content_type)
-        response.headers.update(page_headers(inline=True))   # the console's pages embed their figures
+        headers = page_headers(inline=True)                  # the console's pages embed their figures
         if page.file_name:
-            response.headers["Content-Disposition"] = f'attachment; filename="{page.file_name}"'
-        return response
+            headers["Content-Disposition"] = f'attachment; filename="{page.file_name}"'
+        if page.file is None:
+            response = _response(page.status, page.body, page.content_type)
+            response.headers.update(headers)
+            return response
+        head = Response(page.status, http.HTTPStatus(page.status).phrase, Headers({
+            "Content-Type": page.content_type, "Cache-Control": "no-store",
+            "Content-Length": str(page.file_size), "Connection": "close", **headers}), b"")
+        if self.files.send(connection, head.serialize(), page.file, page.file_size):
+            return head                    # not sent: the connection is the sender's now
+        return _response(503, b"the file cannot be sent now (a few downloads at a time); "
+                              b"try again in a moment\n", "text/plain")
 
     def _static_response(self, name: str) -> Response:
         types = {".js": "application/javascript", ".css": "text/css; charset=utf-8"}

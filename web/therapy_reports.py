@@ -14,13 +14,12 @@ from typing import TYPE_CHECKING
 
 import jinja2
 
+from server.therapy.downloads import recording_download
 from web.auth import ReportPage
 
 if TYPE_CHECKING:
     from server.therapy.service import TherapyService
 
-#: Largest recording the console serves itself (bytes); a longer one is the REST API's.
-MAX_CSV_BYTES = 64 * 1024 * 1024
 REPORT_LINK_PATTERN = "/icpg/report/{kind}/{id}"
 
 _HTML = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
@@ -39,7 +38,8 @@ REPORT_LINKS = _HTML.from_string(
 def report_page(service: TherapyService | None, kind: str, ident: int,
                 command_error: tuple[type[Exception], ...]) -> ReportPage:
     """A report page for the console's gate (`web.auth.ReportPage`): kind "session" (the
-    session's report, figures inline), "recording" (its CSV file) or "patient" (the patient's
+    session's report, figures inline), "recording" (its CSV file, as far as it is written,
+    sent from disk whatever its length) or "patient" (the patient's
     progress). Links inside point to the console's own report paths. A refusal of the service
     is its status with the message as a short page; 503 while the service starts."""
     if service is None or not getattr(service, "started", False):
@@ -57,17 +57,10 @@ def report_page(service: TherapyService | None, kind: str, ident: int,
             page = re.sub(r'href="\.\./\.\./sessions/([0-9]+)/report"',
                           r'href="/icpg/report/session/\1"', page)
             return ReportPage(200, page.encode("utf-8"))
-        if kind == "recording":
-            path, size = service.recording_file(ident)
-            if size > MAX_CSV_BYTES:
-                return message_page(409, "Recording too large", (
-                    f"The recording of session {ident} is {size / 1e6:.0f} MB, more than the "
-                    f"console serves ({MAX_CSV_BYTES / 1e6:.0f} MB): download it from the REST API, "
-                    f"GET /api/sessions/{ident}/recording.csv with the token."))
-            with open(path, "rb") as handle:
-                body = handle.read(size)
-            return ReportPage(200, body, "text/csv; charset=utf-8",
-                              file_name=f"session-{ident}-recording.csv")
+        if kind == "recording":            # sent from disk, any length (web.file_download)
+            path, size = recording_download(service, ident)
+            return ReportPage(200, b"", "text/csv; charset=utf-8",
+                              file_name=f"session-{ident}-recording.csv", file=path, file_size=size)
     except command_error as exc:
         status = int(getattr(exc, "status_code", 503))   # a StorageError: the database failed
         return message_page(status, "Not available", getattr(exc, "message", str(exc)))

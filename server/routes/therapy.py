@@ -8,7 +8,6 @@ around a start point in cm and a top hand speed in cm/s).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import TYPE_CHECKING, Annotated
 
 from fastapi import APIRouter, Body, Depends, Path, Query, Request
@@ -21,6 +20,7 @@ from server.routes import schemas
 from server.routes.deps import AuthDep, ClientDep
 from server.therapy.csp import page_headers
 from server.therapy.reach import Reach
+from server.therapy.downloads import file_chunks, gzip_chunks, recording_download
 from server.therapy.service import TherapyService, not_started
 from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
                                   SessionStarted, SessionView)
@@ -48,6 +48,8 @@ FigureName = Annotated[str, Path(max_length=200, description="a PNG file of the 
 Joints = Annotated[list[schemas.FiniteFloat], Field(min_length=1, max_length=64)]
 _HTML = {"content": {"text/html": {}}}
 _PNG = {"content": {"image/png": {}}}
+_CSV = {"content": {"text/csv": {}}}
+_GZIP = {"content": {"application/gzip": {}}}
 
 
 def get_service(request: Request) -> TherapyService:
@@ -328,21 +330,22 @@ def session_figure(session_id: Id, name: FigureName, service: ServiceDep) -> Fil
 
 
 @router.get("/sessions/{session_id}/recording.csv", response_class=StreamingResponse,
-            responses={200: {"content": {"text/csv": {}}}})
+            responses={200: _CSV})
 def session_recording(session_id: Id, service: ServiceDep) -> StreamingResponse:
-    """The session's recording (t, phase, motion, period, q, dq, ddq, ee, mq, mdq per sample at
-    ICPG_RECORD_RATE Hz), as far as it is written (a running session's grows)."""
-    path, size = service.recording_file(session_id)
-
-    def chunks() -> Iterator[bytes]:
-        left = size
-        with open(path, "rb") as fh:
-            while left > 0:
-                data = fh.read(min(left, 1 << 20))
-                if not data:
-                    return
-                left -= len(data)
-                yield data
-
-    return StreamingResponse(chunks(), media_type="text/csv", headers={
+    """The session's recording (t from the session's start, phase, motion, period, q, dq, ddq,
+    ee, mq, mdq, ... per sample at ICPG_RECORD_RATE Hz; about 2.8 MB a minute at 100 Hz), as
+    far as it is written (a running session's grows), read from disk a chunk at a time."""
+    path, size = recording_download(service, session_id)
+    return StreamingResponse(file_chunks(path, size), media_type="text/csv", headers={
+        "Content-Length": str(size),
         "Content-Disposition": f'attachment; filename="session-{session_id}.csv"'})
+
+
+@router.get("/sessions/{session_id}/recording.csv.gz", response_class=StreamingResponse,
+            responses={200: _GZIP})
+def session_recording_gz(session_id: Id, service: ServiceDep) -> StreamingResponse:
+    """The same recording as a gzip file (about 42 % of the bytes), compressed a chunk at a
+    time while it is sent (so without Content-Length); `gunzip` gives the CSV."""
+    path, size = recording_download(service, session_id)
+    return StreamingResponse(gzip_chunks(path, size), media_type="application/gzip", headers={
+        "Content-Disposition": f'attachment; filename="session-{session_id}.csv.gz"'})

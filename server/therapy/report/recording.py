@@ -3,8 +3,14 @@
 The CSV is the recording of `cpg.schema` (`schema.RECORDING`) as the service writes it: a header
 row t, phase, motion, period, q_<joint>..., dq_..., ddq_..., ee_x, ee_y, ee_z, mq_..., mdq_...,
 then one row per sample; plain cells (no quoting), an empty cell a missing value (a posture's
-period, a joint not measured). The numbers are read by numpy's CSV parser (`np.loadtxt`, exact
-doubles: what `repr` wrote comes back bit for bit).
+period, a joint not measured). The numbers are read by numpy's CSV parser (`np.loadtxt`, the
+nearest double of each cell): the service writes them to a fixed precision
+(`server.runtime.recording_format`: joint and hand values to 7 significant digits, t, phase and
+the other scalars to 10), a file of an older version with `repr` (read back bit for bit).
+
+A session's `t` is seconds since its start (a file of an older version: the CPG time); the
+report needs nothing else. The CPG time of each row, to set beside the history's CPG times, is
+`server.therapy.recorder.TimeBase.read(path).cpg_times(rec.t)` (the `recording.json` beside it).
 """
 
 from __future__ import annotations
