@@ -191,6 +191,17 @@ def test_a_continued_session_keeps_one_time_base(tmp_path: Path) -> None:
     np.testing.assert_allclose(cpg[[0, 300, 400, 499]], [500.0, 510.0, 2.0, 2.99], atol=1e-6)
 
 
+def test_a_file_whose_header_was_torn_gets_its_header_again(tmp_path: Path) -> None:
+    path = tmp_path / "recording.csv"
+    path.write_text("t,phase,mot")
+    recording, queue = fake_recording()
+    recorder = SessionRecorder(recording, path, 0, 60.0, append=True)
+    queue.append(sample_rows(20))
+    recorder.stop()
+    rec = read_recording(path)
+    assert len(rec) == 20 and rec.t[0] == 0.0
+
+
 def test_an_older_file_in_cpg_time_is_continued_in_cpg_time(tmp_path: Path) -> None:
     path = tmp_path / "recording.csv"
     rows = sample_rows(50, t_start=900.0).tolist()

@@ -137,6 +137,8 @@ class SessionRecorder:
             if self.time_base.parts:
                 self._offset = self.time_base.parts[-1].cpg_offset_s
             self._file = open(path, "a", encoding="utf-8", newline="")
+            if not path.stat().st_size:                   # even the header was torn
+                self._file.write(recording.header_line())
         else:
             self._file = open(path, "w", encoding="utf-8", newline="")
             self._file.write(recording.header_line())
