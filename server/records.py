@@ -96,8 +96,25 @@ class ExerciseSet(BaseModel):
         return self
 
 
+class SetsProgress(BaseModel):
+    """Where a program of sets is, in a therapist's words (`server.controller.progress`)."""
+
+    phase: Literal["set", "settling", "rest", "stopped", "finished", "ended"] = Field(
+        description="set: repetitions being counted; settling: the arm joins the exercise's "
+                    "path (not counted); rest: between sets; stopped: Stop pressed, Resume "
+                    "continues; finished / ended: every set done / the sets ended early")
+    sets: int = Field(description="sets in the program")
+    set: int | None = Field(default=None, description="the set being played, from 1")
+    repetition: int | None = Field(default=None,
+                                   description="the repetition being played, from 1")
+    repetitions: int | None = Field(default=None, description="the set's planned repetitions")
+    rest_left_s: float | None = Field(default=None, description="s left of the rest")
+    text: str = Field(description='e.g. "Set 2 of 3 · repetition 4 of 5"')
+
+
 class ProgramStatus(BaseModel):
-    """The current (or last) program. `elapsed` is program time, which stops while paused."""
+    """The current (or last) program. `elapsed` is program time, which stops while paused.
+    `progress`: a program of sets' progress in sets and repetitions (null for a timeline)."""
 
     state: ProgramState
     entries: list[ProgramEntryResolved]
@@ -105,6 +122,7 @@ class ProgramStatus(BaseModel):
     elapsed: float
     client: str | None
     next_t: float | None
+    progress: SetsProgress | None = None
 
 
 class ProgramSummary(BaseModel):

@@ -320,7 +320,7 @@ def test_console_status_and_feed_follow_commands_from_outside_the_page(controlle
         wait_for(lambda: "STOPPED" in panels.status_text.content, 5.0, "stopped state")
         # new bounds: the arm settles into them, then the station is still (nothing to resume)
         controller.reset_limits(client="rest")
-        wait_for(lambda: panels.status_text.content.startswith("**Still.** The arm holds its "
+        wait_for(lambda: panels.status_text.content.startswith("### Still\nThe arm holds its "
                                                                "posture; nothing moves until"),
                  15.0, "still after new limits")
         assert "Resume" not in panels.status_text.content

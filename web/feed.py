@@ -100,6 +100,9 @@ def _accepted_words(kind: str, request: Event, new: Event, message: str) -> str:
     if kind == "resume":
         return "resumed"
     if kind == "program":
+        sets = request.get("sets")
+        if isinstance(sets, list):
+            return f"started {len(sets)} set{'s' if len(sets) != 1 else ''}"
         return "started the rehabilitation program"
     if kind == "program_step":
         motion = request.get("motion")
@@ -107,6 +110,12 @@ def _accepted_words(kind: str, request: Event, new: Event, message: str) -> str:
         where = "" if step is None else f" {int(step) + 1}"
         name = words.display_name(str(motion)) if motion else "next step"
         period = request.get("period")
+        set_index = request.get("set_index")
+        if isinstance(set_index, int):
+            return f"set {set_index + 1}: {name}" + (f" at {_period(period)}"
+                                                     if period is not None else "")
+        if motion == "rest":
+            return "rest"
         return f"program step{where}: {name}" + (f" at {_period(period)}" if period is not None
                                                  else "")
     if kind == "program_cancel":

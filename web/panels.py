@@ -85,6 +85,24 @@ class History:
         return t, rows
 
 
+#: the station's state in one or two words, the first line of the status (the page shows it
+#: beside its floating STOP button, always in view)
+STATION_WORDS = {"still": "Still", "moving": "Moving", "stopped": "&#x25A0; STOPPED",
+                 "settling": "Moving into the patient's range", "fault": "&#x25A0; RESTARTING"}
+
+
+def headline(view: StateView) -> str:
+    """"STOPPED · Set 2 of 3 · repetition 4 of 5 · press Resume to continue": the state, and where the
+    sets are (the runtime's count) while a program of sets runs."""
+    word = STATION_WORDS.get(view.station, view.station)
+    progress = view.program["text"] if view.program["active"] and view.program["sets"] else ""
+    progress = progress.replace(" · stopped: press Resume", "")
+    line = word + (f" · {progress}" if progress else "")
+    if view.station == "stopped" and view.resumable:
+        line += " · press Resume to continue"
+    return line
+
+
 class LivePanels:
     """The charts, the status line and the engineer panel, on the viser server's GUI (one copy
     for every tab: they show the service, not a tab's drafts).
@@ -166,23 +184,24 @@ class LivePanels:
             else f" **Resume** continues {words.display_name(view.motion)} at "
                  f"{words.period_text(view.period, path_m)}.")
         if view.station == "still":
-            status = ("**Still.** The arm holds its posture; nothing moves until you play an "
+            status = ("The arm holds its posture; nothing moves until you play an "
                       "exercise." + resume)
         elif view.station == "settling":
-            status = ("**Moving into the patient's range.** The arm holds a posture inside it; "
-                      "their limits take effect once it is there (a few seconds).")
+            status = ("The arm holds a posture inside the patient's range; their limits take "
+                      "effect once it is there (a few seconds).")
         elif view.station == "fault":
-            status = ("### &#x25A0; RESTARTING\nThe loop process is restarting; the arm comes "
-                      "back still, where it was.")
+            status = ("The loop process is restarting; the arm comes back still, where it "
+                      "was.")
         elif view.held:
-            status = "### &#x25A0; STOPPED\nThe arm holds its posture." + resume
+            status = "The arm holds its posture." + resume
         elif posture:          # a posture has no period: the arm goes there and holds it
-            status = (f"**Moving to the posture** {words.display_name(view.motion)} · "
+            status = (f"To the posture {words.display_name(view.motion)} · "
                       f"{words.settled_text(view.converged)}")
         else:
-            status = (f"**Moving:** {words.display_name(view.motion)} at "
+            status = (f"{words.display_name(view.motion)} at "
                       f"{words.period_text(view.period, path_m)} · {words.mode_text(view.gamma)} · "
                       f"{words.settled_text(view.converged)}")
+        status = f"### {headline(view)}\n{status}"
         if self.status_text.content != status:
             self.status_text.content = status
         lines = []

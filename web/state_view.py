@@ -24,6 +24,8 @@ class ProgramView(TypedDict):
     active: bool
     fraction: float
     text: str
+    #: a program of sets (its text in sets and repetitions), not a timeline
+    sets: bool
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ class StateView:
     converged_threshold: float | None = None
     timing: dict[str, float] = field(default_factory=dict)
     program: ProgramView = field(default_factory=lambda: ProgramView(
-        state="none", active=False, fraction=0.0, text=""))
+        state="none", active=False, fraction=0.0, text="", sets=False))
 
     @classmethod
     def from_state(cls, state: Record, program_status: Record) -> "StateView":
@@ -99,7 +101,16 @@ def program_view(status: Record) -> ProgramView:
     fraction = min(1.0, elapsed / total) if total > 0 else (1.0 if state == "finished" else 0.0)
     applied = int(status.get("next_index") or 0)
     text = ""
-    if state in ("running", "paused"):
+    progress = status.get("progress")
+    if isinstance(progress, Mapping):
+        # a program of sets: in sets and repetitions, the runtime's count
+        sets = int(progress.get("sets") or 1)
+        number, rep, planned = (progress.get(k) for k in ("set", "repetition", "repetitions"))
+        if number is not None:
+            done = (int(rep) - 1) / int(planned) if rep is not None and planned else 0.0
+            fraction = min(1.0, (int(number) - 1 + done) / sets)
+        text = str(progress.get("text") or "")
+    elif state in ("running", "paused"):
         current = entries[applied - 1] if 0 < applied <= len(entries) else None
         now = "" if current is None else f": {_entry_text(current)}"
         nxt = status.get("next_t")
@@ -113,7 +124,7 @@ def program_view(status: Record) -> ProgramView:
     elif state == "cancelled":
         text = f"Program cancelled after {applied} of {len(entries)} steps."
     return {"state": state, "active": state in ("running", "paused"), "fraction": fraction,
-            "text": text}
+            "text": text, "sets": isinstance(progress, Mapping)}
 
 
 def _entry_text(entry: dict) -> str:

@@ -236,7 +236,7 @@ class SessionFolder:
             result = t.call(handle, action, t.ctx.service.run_sets, int(session["id"]),
                             sets, rest_s=rest)
             if result is not None:
-                t.say(handle, f"Playing **{words.escape_markdown(words.display_name(name))}**: "
+                t.say(handle, f"Started **{words.escape_markdown(words.display_name(name))}**: "
                               f"{count} set{'s' if count != 1 else ''} of {repetitions} "
                               f"repetitions at {period:g} s, {rest:g} s rest between.")
 
@@ -278,6 +278,10 @@ class SessionFolder:
             elapsed = words.elapsed_text(time.time() - float(session["started"]))
             text = (f"**Session {session['id']} running** for patient **{code}**: {elapsed} "
                     f"(min:s) so far.")
+            progress = as_mapping(t.ctx.controller.program_status()).get("progress")
+            if isinstance(progress, dict) and progress.get("text"):
+                # where the sets are, live (the runtime's count): also after a Stop
+                text += f"  \n**{words.escape_markdown(str(progress['text']))}**"
         elif not view.started:
             text = "The session records are starting…"
         else:

@@ -19,6 +19,7 @@ from server.config import Settings
 from server.controller.catalogue import MotionCatalogue
 from server.controller.program import NO_PROGRAM, Compiled
 from server.frame import Frame
+from server.controller.progress import Published, sets_progress
 from server.records import (JSONObject, JSONValue, LoopTiming, ProgramStatus, ProgramSummary,
                             Setpoint, State)
 from server.runtime.commands import InitialState
@@ -231,10 +232,15 @@ class ReadModel:
             return ProgramStatus(state="none", entries=[], next_index=0, elapsed=0.0,
                                  client=None, next_t=None)
         index = snapshot.program_index
+        now = Published(state=snapshot.program_state, next_index=index,
+                        elapsed=snapshot.program_elapsed, mark=snapshot.program_mark,
+                        cycles=snapshot.program_cycles, settled=snapshot.settled,
+                        station=snapshot.station.value)
         return ProgramStatus(state=snapshot.program_state, entries=list(records),
                              next_index=index, elapsed=snapshot.program_elapsed,
                              client=self.program_client,
-                             next_t=records[index].t if index < len(records) else None)
+                             next_t=records[index].t if index < len(records) else None,
+                             progress=sets_progress(records, now))
 
     def program_summary(self) -> ProgramSummary:
         status = self.program_status()

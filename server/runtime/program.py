@@ -89,7 +89,7 @@ class ProgramPlayer:
                     message=name + (f" at {entry.period:g} s" if entry.period is not None else ""),
                     previous=previous, new=self.setpoint,
                     request={"index": index, "t": entry.t, "motion": name,
-                             "period": entry.period}))
+                             "period": entry.period, "set_index": entry.set_index}))
             except Exception as exc:  # noqa: BLE001 - validated already; report and go on
                 self._emit(RuntimeEvent(
                     kind="program_step", accepted=False, seq=self._frame_seq, t=self._frame_t,

@@ -5,6 +5,7 @@
 (function () {
   "use strict";
   var STOP_LABEL = "STOP";               // viser's Stop button (hidden; the floating one clicks it)
+  var RESUME_LABEL = "Resume";           // viser's Resume button (the floating one clicks it)
   var APPLY_SLIDER_LABEL = "Apply the slider";  // viser's button that sends the slider's value
   var POLL_MS = 1000, POLL_TIMEOUT_MS = 1500, FAILURES_FOR_LOST = 2, RELEASE_DELAY_MS = 300;
 
@@ -31,6 +32,23 @@
     stop.innerHTML = "STOP<small>Esc or Space</small>";
     stop.addEventListener("click", pressStop);
     document.body.appendChild(stop);
+
+    // beside it, always in view: the station's state (the status's first line) and Resume
+    var beside = document.createElement("div");
+    beside.id = "icpg-state";
+    beside.setAttribute("role", "status");
+    beside.setAttribute("aria-live", "polite");
+    var words = document.createElement("span");
+    words.id = "icpg-state-text";
+    var resume = document.createElement("button");
+    resume.id = "icpg-resume";
+    resume.type = "button";
+    resume.textContent = RESUME_LABEL;
+    resume.setAttribute("aria-label", "Resume the arm (beside Stop)");
+    resume.addEventListener("click", pressResume);
+    beside.appendChild(words);
+    beside.appendChild(resume);
+    document.body.appendChild(beside);
 
     var banner = document.createElement("div");
     banner.id = "icpg-lost";
@@ -66,6 +84,32 @@
     var apply = viserButton(APPLY_SLIDER_LABEL);
     if (apply) hide(apply);
     if (stop) stop.disabled = lost || !viserStop || viserStop.disabled;
+    showState(viserStop);
+  }
+
+  function statusLine(viserStop) {
+    // the status is the panel's row after the (hidden) Stop row: its first line is the state
+    var row = viserStop && (viserStop.closest("[data-icpg-row]") || viserStop.parentElement);
+    var next = row && row.nextElementSibling;
+    var first = next && next.querySelector("h1, h2, h3, p");
+    return first ? first.textContent.trim() : "";
+  }
+
+  function showState(viserStop) {
+    var text = document.getElementById("icpg-state-text");
+    var resume = document.getElementById("icpg-resume");
+    if (!text || !resume) return;
+    var line = statusLine(viserStop);
+    if (text.textContent !== line) text.textContent = line;
+    var viserResume = viserButton(RESUME_LABEL);
+    var usable = !lost && viserResume && !viserResume.disabled;
+    resume.hidden = !usable;
+    document.body.classList.toggle("icpg-stopped", line.indexOf("STOPPED") >= 0);
+  }
+
+  function pressResume() {
+    var viserResume = viserButton(RESUME_LABEL);
+    if (!lost && viserResume && !viserResume.disabled) viserResume.click();
   }
 
   function pressStop() {
