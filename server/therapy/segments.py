@@ -169,10 +169,10 @@ def describe_motion(name: str, period: float, patients: PatientStore,
     from motions.exercises.spec import PERIOD_WORDS
 
     saved = patients.exercise_named(name)
+    words = name.replace("_", " ")          # as the console lists it
     if saved is not None and saved.path:
         shape = saved.description.split(PERIOD_WORDS)[0]
-        return name, shape, np.asarray(saved.path, dtype=np.float64)
-    words = name.replace("_", " ")
+        return words, shape, np.asarray(saved.path, dtype=np.float64)
     if name in library:
         entry = library.get(name)
         try:

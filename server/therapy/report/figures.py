@@ -41,8 +41,20 @@ def _fig_title(ex: ExerciseMetrics, what: str) -> str:
     return textwrap.fill(f"{ex.name.split(': ', 1)[0]}: {what}", 95)
 
 
+#: at most this many points of a line are drawn (a figure is about 1200 px wide: more points
+#: only cost drawing time; the measures use every sample)
+MAX_DRAWN = 3000
+
+
+def _thin(count: int, limit: int = MAX_DRAWN) -> slice:
+    """Every k-th of `count` samples, so that at most about `limit` are drawn."""
+    return slice(None, None, max(1, -(-count // limit)))
+
+
 def _save(fig: Figure, path: str) -> str:
-    fig.savefig(path, dpi=DPI, facecolor="white")
+    # zlib level 3: the PNGs of a long session take half the time of the default 6, about 10 %
+    # larger
+    fig.savefig(path, dpi=DPI, facecolor="white", pil_kwargs={"compress_level": 3})
     return path
 
 
@@ -93,6 +105,10 @@ def plot_path(ex: ExerciseMetrics, points: np.ndarray, desired: np.ndarray | Non
     target over the exercise (mm; time from t0 s, default t[0])."""
     ref = desired if desired is not None else points
     centre = 0.5 * (np.min(ref, axis=0) + np.max(ref, axis=0))
+    drawn = _thin(len(points))
+    points = points[drawn]
+    if t is not None and error_mm is not None and len(t) == len(error_mm):
+        t, error_mm = np.asarray(t)[drawn], np.asarray(error_mm)[drawn]
     p = (points - centre) * 100.0
     d = None if desired is None else (np.asarray(desired) - centre) * 100.0
     if d is not None and closed:
@@ -146,6 +162,7 @@ def plot_speed(ex: ExerciseMetrics, t: np.ndarray, speed: np.ndarray, cycle_coun
     `joining` (N,) bool: the samples where the arm joined the exercise (shaded, not counted)."""
     tt = t - t[0]
     v = speed * 100.0
+    peak = int(np.argmax(v))
     fig = _figure(10.0, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     if joining is not None and joining.any():
@@ -153,12 +170,13 @@ def plot_speed(ex: ExerciseMetrics, t: np.ndarray, speed: np.ndarray, cycle_coun
         for n, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
             ax.axvspan(tt[a], tt[min(b, len(tt) - 1)], color="#eeeeee",
                        label="settling (not counted)" if n == 0 else None)
-    ax.plot(tt, v, color=_BLUE, lw=1.3, label="hand speed")
+    drawn = _thin(len(tt))
+    ax.plot(tt[drawn], v[drawn], color=_BLUE, lw=1.3, label="hand speed")
     starts = np.flatnonzero(np.diff(np.floor(cycle_count + 1e-9)) > 0) + 1
     for k, i in enumerate(starts):
         ax.axvline(tt[i], color="#bbbbbb", lw=0.8, ls=":")
         ax.text(tt[i], 0.02, f" {k + 1}", transform=ax.get_xaxis_transform(), va="bottom", fontsize=8, color="#666666")
-    i = int(np.argmax(v))
+    i = peak
     ax.plot(tt[i], v[i], "o", color=_ORANGE)
     ax.annotate(f"peak {v[i]:.1f} cm/s", (tt[i], v[i]), xytext=(8, -4), textcoords="offset points", fontsize=9)
     ax.set_xlim(0, tt[-1])

@@ -9,7 +9,7 @@ JSON-ready (NaN as None).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
@@ -88,6 +88,8 @@ class ExerciseMetrics:
         cycles: the phase travelled on the path, in periods.
         settling_s: time the arm moved while joining the exercise (left out of the measures).
         stops: how often the exercise was stopped (or the runtime restarted) and resumed.
+        path_distances_mm: (K,) the hand's distance to the path at each sample on the path (the
+            figure's; not in `to_dict`).
         rom: per-joint range used against the patient's limits (metrics.RangeOfMotion, rad).
         path_error_mean_mm, path_error_max_mm: end-effector distance to the desired path (mm).
         peak_speed_cm_s, mean_speed_cm_s: end-effector speed (cm/s).
@@ -116,10 +118,12 @@ class ExerciseMetrics:
     description: str = ""
     settling_s: float = 0.0
     stops: int = 0
+    path_distances_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     def to_dict(self) -> dict[str, JSONValue]:
         """JSON-ready: scalars, the range of motion in deg."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "rom"}
+        out = {f.name: getattr(self, f.name) for f in fields(self)
+               if f.name not in ("rom", "path_distances_mm")}
         out["sparc_repetitions"] = list(self.sparc_repetitions)
         out["rom"] = self.rom.to_dict()
         return _json_floats(out)
@@ -262,7 +266,7 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits: JointLimi
         peak_speed_cm_s=M.peak_speed_cm_s(trace.speed), mean_speed_cm_s=float(np.mean(trace.speed) * 100.0),
         sparc=smooth, sparc_repetitions=tuple(float(v) for v in reps_sparc), source=trace.source, samples=len(win),
         description=segment.description, settling_s=float(np.sum(moving & ~settled) / fs),
-        stops=segment.interruptions,
+        stops=segment.interruptions, path_distances_mm=err.distances_mm,
     )
 
 

@@ -82,7 +82,7 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         target = desired if desired is not None else win.ee[settled]
         closed = seg.closed and desired is not None
         figures.append(plot_path(ex, hand, target, os.path.join(out_dir, files["path"]), closed=closed,
-                                 t=win.t[settled], error_mm=M.distance_to_polyline(hand, target, closed=closed) * 1e3,
+                                 t=win.t[settled], error_mm=ex.path_distances_mm,
                                  t0=float(win.t[0])))
         figures.append(plot_speed(ex, win.t, trace.speed[keep],
                                   M.cycles(win.phase, np.where(settled, win.period, np.nan)),
