@@ -91,6 +91,7 @@ ENDPOINTS = sorted({
     ("GET", "/api/patients/{patient_id}/figures/{name}"), ("GET", "/api/patients/{patient_id}/report"),
     ("GET", "/api/program"), ("GET", "/api/recording.csv"), ("GET", "/api/robot"),
     ("GET", "/api/sessions"), ("GET", "/api/sessions/{session_id}"),
+    ("PATCH", "/api/sessions/{session_id}"),
     ("GET", "/api/sessions/{session_id}/figures/{name}"),
     ("GET", "/api/sessions/{session_id}/recording.csv"),
     ("GET", "/api/sessions/{session_id}/recording.csv.gz"), ("GET", "/api/sessions/{session_id}/report"),

@@ -210,7 +210,7 @@ def test_0005_adds_the_patients_reach_as_json_and_keeps_every_patient(pg_cluster
                 "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
                 "updated) VALUES ('old', 'P-1', '', :limits, '{}', 1, 1)"),
                 {"limits": '{"lower":[-1.5]}'})
-        assert migrate.upgrade(engine, station="new").after == "0005"
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() >= "0005"
         with engine.connect() as conn:
             kind = conn.execute(text(
                 "SELECT data_type, is_nullable FROM information_schema.columns "
@@ -230,5 +230,51 @@ def test_0005_adds_the_patients_reach_as_json_and_keeps_every_patient(pg_cluster
         pid = patients.create(code="P-2", notes="", limits=old.limits, reach=reach)
         assert patients.get(pid).reach == reach
         assert patients.update(pid, reach=None) and patients.get(pid).reach is None
+    finally:
+        history.close()
+
+
+def test_0006_adds_the_sessions_goal_as_text_and_keeps_every_session(pg_cluster):
+    """Revision 0006 on a database written by 0005: therapy_sessions.goal is PostgreSQL's
+    `text`, NULL for a session stored before (which keeps its other columns); a goal given at
+    the start or changed after reads back as written, None clears it."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    from server.storage import migrate
+    from server.storage.therapy import SessionStore
+
+    url = pg_cluster.create_database("session_goal")
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            command.upgrade(migrate.alembic_config(conn, station="old"), "0005")
+            pid = conn.execute(text(
+                "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
+                "updated) VALUES ('old', 'P-1', '', '{}', '{}', 1, 1) RETURNING id")).scalar_one()
+            conn.execute(text(
+                "INSERT INTO therapy_sessions (patient_id, station, state, started, limits, "
+                "recording, rows, lost) VALUES (:pid, 'old', 'reported', 2, :limits, 'r.csv', "
+                "250, 0)"), {"pid": pid, "limits": '{"lower":[-1.5]}'})
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() == "0006"
+        with engine.connect() as conn:
+            kind = conn.execute(text(
+                "SELECT data_type, is_nullable FROM information_schema.columns "
+                "WHERE table_name = 'therapy_sessions' AND column_name = 'goal'")).one()
+            stored = conn.execute(text("SELECT goal IS NULL FROM therapy_sessions")).scalar_one()
+    finally:
+        engine.dispose()
+    assert tuple(kind) == ("text", "YES") and stored is True
+    history = History.from_settings(Settings(console=False, database_url=url, station="new",
+                                             history_retention_days=0))
+    try:
+        sessions = SessionStore(history)
+        [old] = sessions.list()
+        assert old.goal is None and old.rows == 250 and old.limits == {"lower": [-1.5]}
+        goal = "reach 5 cm further forward than last week \u2713"
+        sid = sessions.create(pid, limits=old.limits, started=4.0, goal=goal)
+        assert sessions.get(sid).goal == goal
+        assert sessions.update(old.id, goal="lift the cup") and sessions.get(old.id).goal == "lift the cup"
+        assert sessions.update(sid, goal=None) and sessions.get(sid).goal is None
     finally:
         history.close()

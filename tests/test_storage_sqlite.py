@@ -427,7 +427,7 @@ def test_0005_adds_the_patients_reach_keeping_every_patient_and_downgrades(tmp_p
                 "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
                 "updated) VALUES ('old', 'P-1', 'n', :limits, '{}', 1, 1)"),
                 {"limits": '{"lower":[-1.5],"upper":[1.5],"max_velocity":[0.5]}'})
-        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() == "0005"
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() >= "0005"
     finally:
         engine.dispose()
     conn = sqlite3.connect(path)
@@ -454,5 +454,65 @@ def test_0005_adds_the_patients_reach_keeping_every_patient_and_downgrades(tmp_p
             command.downgrade(migrate.alembic_config(conn, station="new"), "0004")
             assert "reach" not in {r[1] for r in conn.execute(text("PRAGMA table_info(patients)"))}
             assert conn.execute(text("SELECT count(*) FROM patients")).scalar_one() == 2
+    finally:
+        engine.dispose()
+
+
+def test_0006_adds_the_sessions_goal_keeping_every_session_and_downgrades(tmp_path):
+    """Revision 0006 on a file written by 0005: therapy_sessions.goal is added (TEXT, NULL for
+    every session stored before, which keeps its other columns); a goal given at the start or
+    changed after reads back as written, None clears it; downgrading to 0005 drops the column
+    and keeps the sessions."""
+    from alembic import command
+    from sqlalchemy import create_engine, text
+
+    from server.storage import migrate
+    from server.storage.therapy import SessionStore
+
+    path = tmp_path / "h.sqlite3"
+    engine = create_engine(f"sqlite:///{path}")
+    try:
+        with engine.begin() as conn:
+            command.upgrade(migrate.alembic_config(conn, station="old"), "0005")
+            conn.execute(text(
+                "INSERT INTO patients (station, code, notes, limits, last_exercise, created, "
+                "updated) VALUES ('old', 'P-1', '', '{}', '{}', 1, 1)"))
+            conn.execute(text(
+                "INSERT INTO therapy_sessions (patient_id, station, state, started, ended, limits, "
+                "recording, rows, lost, summary) VALUES (1, 'old', 'reported', 2, 3, :limits, "
+                "'session-1/recording.csv', 250, 1, :summary)"),
+                {"limits": '{"lower":[-1.5]}', "summary": '{"repetitions":5}'})
+        assert migrate.upgrade(engine, station="new").after == migrate.head_revision() == "0006"
+    finally:
+        engine.dispose()
+    conn = sqlite3.connect(path)
+    try:
+        columns = {r[1]: (r[2], r[3]) for r in conn.execute("PRAGMA table_info(therapy_sessions)")}
+        assert columns["goal"] == ("TEXT", 0)                  # nullable
+        assert conn.execute("SELECT goal FROM therapy_sessions").fetchall() == [(None,)]
+    finally:
+        conn.close()
+    history = _open(path)
+    try:
+        sessions = SessionStore(history)
+        [old] = sessions.list()
+        assert old.goal is None and old.state == "reported" and old.rows == 250
+        assert old.summary == {"repetitions": 5} and old.recording == "session-1/recording.csv"
+        goal = "reach 5 cm further forward than last week \u2713"
+        sid = sessions.create(1, limits=old.limits, started=4.0, goal=goal)
+        assert sessions.get(sid).goal == goal
+        assert sessions.update(old.id, goal="lift the cup") and sessions.get(old.id).goal == "lift the cup"
+        assert sessions.update(sid, goal=None) and sessions.get(sid).goal is None
+        assert not sessions.update(999, goal="x")               # no such session
+    finally:
+        history.close()
+    engine = create_engine(f"sqlite:///{path}")
+    try:
+        with engine.begin() as conn:
+            command.downgrade(migrate.alembic_config(conn, station="new"), "0005")
+            assert "goal" not in {r[1] for r in conn.execute(text(
+                "PRAGMA table_info(therapy_sessions)"))}
+            assert conn.execute(text("SELECT count(*) FROM therapy_sessions")).scalar_one() == 2
+            assert conn.execute(text("SELECT rows FROM therapy_sessions WHERE id = 1")).scalar_one() == 250
     finally:
         engine.dispose()

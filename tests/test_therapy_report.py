@@ -252,3 +252,50 @@ def test_the_clinic_and_the_therapist_are_on_top_of_the_report(session, tmp_path
     top = page.split("<h2", 1)[0]
     assert '<p class="sub">Clinica San Luca</p>' in top
     assert "patient P-017 · therapist console Ann · 2026-12-16" in top
+
+
+def test_the_sessions_goal_is_on_top_of_the_report_as_text(session, tmp_path):
+    """The goal's line is under the heading's (patient, therapist, date), autoescaped: a goal
+    with markup in it is text on the page. `with_goal` puts the goal as it is now on the page
+    when it is served (changed, cleared, or on a page made before goals)."""
+    from server.therapy.report.pages import GOAL_END, GOAL_START, with_goal
+
+    rec, segments, _, _ = session
+    goal = 'reach 5 cm further <script>alert("x")</script> & back'
+    page = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path), patient="P-017",
+                                 label="2026-12-16", therapist="console Ann", goal=goal).html
+    top = page.split('<div class="cards">', 1)[0]
+    assert "patient P-017 · therapist console Ann · 2026-12-16</p>\n" + GOAL_START in top
+    shown = ('<p class="goal"><b>Goal:</b> reach 5 cm further &lt;script&gt;alert(&#34;x&#34;)'
+             '&lt;/script&gt; &amp; back</p>')
+    assert GOAL_START + shown + GOAL_END in top
+    assert "<script>alert" not in page and page.count("<script>") == 1      # the print button's
+    # served later with another goal, with none, and a page made before goals with one
+    changed = with_goal(page, "lift the cup to shoulder height")
+    new = '<p class="goal"><b>Goal:</b> lift the cup to shoulder height</p>'
+    assert changed.replace(new, shown) == page            # only the goal's line changed
+    cleared = with_goal(page, None)
+    assert GOAL_START + GOAL_END in cleared and 'class="goal"' not in cleared.split("</style>", 1)[1]
+    without = render_session_report(rec, segments, _patient(), ROBOT, str(tmp_path),
+                                    patient="P-017", label="2026-12-16").html
+    assert GOAL_START + GOAL_END in without
+    older = without.replace(GOAL_START + GOAL_END, "")
+    assert GOAL_START not in older
+    given = with_goal(older, "a <b>goal</b>")
+    assert '2026-12-16</p>' + GOAL_START + '<p class="goal"><b>Goal:</b> a &lt;b&gt;goal&lt;/b&gt;</p>' in given
+    assert with_goal("<p>no heading</p>", "x") == "<p>no heading</p>"
+
+
+def test_the_patients_page_lists_each_sessions_goal(session, tmp_path):
+    _, _, report, _ = session
+    first = report.metrics.summary()
+    later = SessionSummary.from_dict({**first.to_dict(), "label": "2026-12-23"})
+    trend = render_patient_trend([first, later], str(tmp_path), patient="P-017",
+                                 goals=[None, "reach <5 cm> further"])
+    assert '<th class="goal">goal</th>' in trend.html
+    assert '<td class="goal"></td>' in trend.html
+    assert '<td class="goal">reach &lt;5 cm&gt; further</td>' in trend.html
+    plain = render_patient_trend([first, later], str(tmp_path), patient="P-017", goals=[None, None])
+    assert '<th class="goal">' not in plain.html
+    with pytest.raises(ValueError, match="1 goals for 2 sessions"):
+        render_patient_trend([first, later], str(tmp_path), goals=["x"])

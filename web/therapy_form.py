@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import cpg
+from server.therapy.goal import clean_goal
 from server.therapy.reach import (MAX_EXTENT_CM, MAX_START_CM, MAX_TOP_SPEED_CM_S,
                                   MIN_TOP_SPEED_CM_S, SIDES, Reach)
 from web import words
@@ -154,6 +155,15 @@ def clean_notes(text: str) -> str:
     if len(notes) > MAX_NOTES_CHARS:
         raise FormError(words.NOTES_LABEL, f"at most {MAX_NOTES_CHARS} characters")
     return notes
+
+
+def goal_from_form(text: str) -> str | None:
+    """The session's goal as typed, cleaned as the service keeps it (`clean_goal`: one line, no
+    control characters; None when empty); FormError naming the field when it is too long."""
+    try:
+        return clean_goal(text)
+    except ValueError as exc:
+        raise FormError(words.GOAL_LABEL, str(exc)) from None
 
 
 # ------------------------------------------------------------------ the reach

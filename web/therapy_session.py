@@ -1,6 +1,8 @@
 """A tab's Session folder: start and end the picked patient's session, play their saved exercises.
 
-A session is started for the patient picked and ended (its id and running time are shown); then
+A session is started for the patient picked, with the goal typed beside Start (optional, one
+line: shown in the running session's line and on top of its report), and ended (its id, running
+time and goal are shown); then
 "Open the report" and "Patient's progress" open the pages the console serves itself
 (`web.therapy_reports`). "Play" plays a saved exercise at the period typed; "Sets" (when the
 service has `run_sets`) plays it as N sets of R repetitions with a rest between, in the session.
@@ -15,7 +17,7 @@ import viser
 from web import words
 from web.periods import format_period, parse_period
 from web.state_view import as_mapping
-from web.therapy_form import FormError, parse_number
+from web.therapy_form import FormError, goal_from_form, parse_number
 from web.therapy_hub import TherapyView
 from web.therapy_reports import report_links
 from web.therapy_tab import TherapyTab
@@ -32,6 +34,7 @@ class SessionFolder:
         self._saved_names: dict[str, str] = {}  # shown name -> motion name
         gui = t.client.gui
         self.session_text = gui.add_markdown("No session is running.")
+        self.goal = gui.add_text(words.GOAL_LABEL, "", hint=words.GOAL_HINT)
         self.start_button = gui.add_button(words.START_SESSION_LABEL, color="green",
                                            hint=words.START_SESSION_HINT, disabled=True)
         self.end_button = gui.add_button(words.END_SESSION_LABEL, hint=words.END_SESSION_HINT,
@@ -73,8 +76,16 @@ class SessionFolder:
             t.refuse(self.session_message, action, "session", 422, "choose a patient first",
                      {"patient": None})
             return
-        result = t.call(self.session_message, action, t.ctx.service.start_session, t.patient_id)
+        try:
+            goal = goal_from_form(self.goal.value)
+        except FormError as exc:
+            t.refuse(self.session_message, action, "session", 422, exc.message,
+                     {"field": exc.field})
+            return
+        result = t.call(self.session_message, action, t.ctx.service.start_session, t.patient_id,
+                        goal=goal)
         if result is not None:
+            self.goal.value = ""            # the next session's goal is typed afresh
             skipped = result.get("exercises_skipped") or []
             extra = ("" if not skipped else " Not loaded: " + "; ".join(
                 f"{words.escape_markdown(s['name'])} ({words.escape_markdown(s['reason'])})" for s in skipped) + ".")
@@ -268,32 +279,48 @@ class SessionFolder:
                            not (exercises and holds and view.session is not None))
 
     def sync(self, view: TherapyView) -> None:
-        """Show the running session (its patient and time so far) and the buttons that apply."""
+        """Show the running session (its patient, time so far and goal) and the buttons (and the
+        goal field, which goes with Start) that apply."""
         t = self._t
         holds = t.ctx.lock.holds(t.tab)
         session = view.session
         if session is not None:
             patient = view.patient(int(session["patient"]))
             code = words.escape_markdown(patient["code"]) if patient else str(session["patient"])
-            elapsed = words.elapsed_text(time.time() - float(session["started"]))
-            text = (f"**Session {session['id']} running** for patient **{code}**: {elapsed} "
-                    f"(min:s) so far.")
             progress = as_mapping(t.ctx.controller.program_status()).get("progress")
-            if isinstance(progress, dict) and progress.get("text"):
-                # where the sets are, live (the runtime's count): also after a Stop
-                text += f"  \n**{words.escape_markdown(str(progress['text']))}**"
+            # where the sets are, live (the runtime's count): also after a Stop
+            where = str(progress["text"]) if isinstance(progress, dict) and progress.get("text") \
+                else ""
+            text = running_text(int(session["id"]), code,
+                                time.time() - float(session["started"]), session.get("goal"),
+                                where)
         elif not view.started:
             text = "The session records are starting…"
         else:
             text = "No session is running."
         if self.session_text.content != text:
             self.session_text.content = text
-        set_if_changed(self.start_button, "visible", session is None)
+        can_start = view.started and holds and t.patient_id is not None
+        for handle in (self.goal, self.start_button):     # the goal goes with the start
+            set_if_changed(handle, "visible", session is None)
+            set_if_changed(handle, "disabled", not can_start)
         set_if_changed(self.end_button, "visible", session is not None)
-        set_if_changed(self.start_button, "disabled",
-                       not (view.started and holds and t.patient_id is not None))
         set_if_changed(self.end_button, "disabled", not holds)
         self.show_links()
+
+
+def running_text(session_id: int, code: str, elapsed_s: float, goal: str | None = None,
+                 progress: str = "") -> str:
+    """The running session's line (markdown): its id, the patient's `code` (markdown-escaped
+    already), its time so far (`elapsed_s`, s, as min:s), its goal (when it has one) and where
+    the sets are (`progress`, "" for none), each on a line of its own."""
+    text = (f"**Session {session_id} running** for patient **{code}**: "
+            f"{words.elapsed_text(elapsed_s)} (min:s) so far.")
+    if goal:
+        text += f"  \n{words.GOAL_SHOWN}: *{words.escape_markdown(goal)}*"
+    if progress:
+        text += f"  \n**{words.escape_markdown(progress)}**"
+    return text
 
 
 def _whole(text: str, field: str, low: int, high: int) -> int:

@@ -282,6 +282,10 @@ SPEED_HINT = ("The fastest any joint may turn for this patient, in degrees per s
 SAVE_PATIENT_LABEL = "Save the patient"
 CANCEL_LABEL = "Cancel"
 #: The session.
+GOAL_LABEL = "Goal of this session"
+GOAL_SHOWN = "Goal"
+GOAL_HINT = ("Optional, one line: what this session aims at, e.g. reach 5 cm further forward "
+             "than last week. It is shown while the session runs and on top of its report.")
 START_SESSION_LABEL = "Start the session"
 START_SESSION_HINT = ("Records everything from now on. The arm first moves to a still posture "
                       "inside the patient's range and waits there; then play an exercise.")

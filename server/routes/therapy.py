@@ -21,6 +21,7 @@ from server.routes.deps import AuthDep, ClientDep
 from server.therapy.csp import page_headers
 from server.therapy.reach import Reach
 from server.therapy.downloads import file_chunks, gzip_chunks, recording_download
+from server.therapy.goal import Goal
 from server.therapy.service import TherapyService, not_started
 from server.therapy.views import (ExerciseBuilt, PatientDeleted, PatientView, SavedExercise,
                                   SessionStarted, SessionView)
@@ -125,7 +126,22 @@ class SessionSets(_Body):
 
 
 class SessionCreate(_Body):
+    """A session to start for `patient`, with its `goal` (optional)."""
+
     patient: Annotated[int, Field(strict=True, ge=1, le=2**62, description="patient id")]
+    goal: Goal = None
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"patient": 1, "goal": "reach 5 cm further forward than last week"}, {"patient": 1}]})
+
+
+class SessionChange(_Body):
+    """What to change of a session: its `goal` (a string, or null or "" for none)."""
+
+    goal: Goal = Field(description="the session's new goal (null or \"\": none)")
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"goal": "lift the cup to shoulder height twice in a row"}, {"goal": None}]})
 
 
 class SetsStarted(schemas.ProgramResult):
@@ -277,9 +293,20 @@ def list_sessions(service: ServiceDep,
 def start_session(body: SessionCreate, service: ServiceDep, client: ClientDep) -> SessionStarted:
     """Start a session for the patient (201 with its `id`): the patient's limits become the
     bounds (the arm moves inside them first), their saved exercises are added to the motions,
-    and the reference and the measured arm are recorded (ICPG_RECORD_RATE Hz). One session at a
-    time (409)."""
-    return service.start_session(body.patient, client=client)
+    and the reference and the measured arm are recorded (ICPG_RECORD_RATE Hz). `goal`: what the
+    session aims at, one line shown on the console and on top of the report (PATCH changes it
+    later). One session at a time (409)."""
+    return service.start_session(body.patient, goal=body.goal, client=client)
+
+
+@router.patch("/sessions/{session_id}", response_model=SessionView)
+def change_session(session_id: Id, body: SessionChange, service: ServiceDep,
+                   client: ClientDep) -> SessionView:
+    """Change the session's `goal` (required; null or "" clears it), while it runs or after it
+    ended: the session's views answer it at once, and its report page shows it the next time
+    it is served (the stored page is not made again). 404: no such session; 422: the goal is
+    not a string or has more than 300 characters once cleaned."""
+    return service.set_session_goal(session_id, body.goal, client=client)
 
 
 @router.post("/sessions/{session_id}/sets", response_model=SetsStarted)

@@ -172,7 +172,8 @@ class TherapySessionRow(Base):
     failed | interrupted; started/ended: unix s; limits: JSON, the patient's limits in force;
     recording: the CSV file's path relative to the therapy data folder; rows/lost: samples
     written / lost to the ring; metrics: JSON (`SessionMetrics.to_dict`), summary: JSON
-    (`SessionSummary.to_dict`), both NULL until reported; error: why no report (NULL when none)."""
+    (`SessionSummary.to_dict`), both NULL until reported; error: why no report (NULL when none);
+    goal: what the session aims at, one line of the therapist's (NULL when none; migration 0006)."""
 
     __tablename__ = "therapy_sessions"
 
@@ -190,6 +191,7 @@ class TherapySessionRow(Base):
     metrics: Mapped[JsonValue] = mapped_column(JsonColumn(none_as_null=True), nullable=True)
     summary: Mapped[JsonValue] = mapped_column(JsonColumn(none_as_null=True), nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    goal: Mapped[str | None] = mapped_column(Text, nullable=True)
 
     __table_args__ = (Index("therapy_sessions_patient", "patient_id", "id"),
                       Index("therapy_sessions_state", "state"))

@@ -80,7 +80,8 @@ class ExerciseRecord:
 
 @dataclass(frozen=True)
 class SessionRecord:
-    """A stored session (see `server.storage.models.TherapySessionRow` for the fields)."""
+    """A stored session (see `server.storage.models.TherapySessionRow` for the fields); goal:
+    what it aims at, one line of text (None when none was given)."""
 
     id: int
     patient_id: int
@@ -95,6 +96,7 @@ class SessionRecord:
     metrics: dict[str, JsonValue] | None
     summary: dict[str, JsonValue] | None
     error: str | None
+    goal: str | None = None
 
 
 class _Store:
@@ -225,22 +227,27 @@ class PatientStore(_Store):
 class SessionStore(_Store):
     """Therapy sessions of this station."""
 
-    def create(self, patient_id: int, *, limits: dict[str, list[float]], started: float) -> int:
-        """A new running session; its recording path is set with `update` once known."""
+    def create(self, patient_id: int, *, limits: dict[str, list[float]], started: float,
+               goal: str | None = None) -> int:
+        """A new running session (`goal`: its goal, cleaned by the caller; None for none); its
+        recording path is set with `update` once known."""
         try:
             with self._engine.begin() as conn:
                 return int(conn.execute(insert(TherapySessionRow).values(
                     patient_id=patient_id, station=self.station, state="running",
                     started=float(started), ended=None, limits=limits, recording="",
-                    rows=0, lost=0)).inserted_primary_key[0])
+                    rows=0, lost=0, goal=goal)).inserted_primary_key[0])
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, "store the session") from None
 
-    def update(self, session_id: int, **values: object) -> None:
+    def update(self, session_id: int, **values: object) -> bool:
+        """Change the columns named (state, ended, rows, lost, metrics, summary, error, goal,
+        recording); False when there is no such session."""
         try:
             with self._engine.begin() as conn:
-                conn.execute(update(TherapySessionRow).where(TherapySessionRow.id == session_id)
-                             .values(**values))
+                result = conn.execute(update(TherapySessionRow).where(
+                    TherapySessionRow.id == session_id).values(**values))
+                return bool(result.rowcount)
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, "update the session") from None
 
@@ -294,4 +301,4 @@ def _session(row: RowMapping) -> SessionRecord:
                          limits=_load(row["limits"], {}), recording=row["recording"],
                          rows=int(row["rows"]), lost=int(row["lost"]),
                          metrics=_load(row["metrics"]), summary=_load(row["summary"]),
-                         error=row["error"])
+                         error=row["error"], goal=row["goal"])

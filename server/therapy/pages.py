@@ -18,6 +18,7 @@ import threading
 from pathlib import Path
 
 from server.therapy.context import FAILED, REPORTING, RUNNING, TherapyContext
+from server.therapy.report.pages import with_goal
 from server.validation import CommandError
 
 #: a figure's file name (what a figure route may serve from a figures folder)
@@ -32,8 +33,10 @@ class Pages:
         self._trend_lock = threading.Lock()     # one trend drawn at a time: same file names
 
     def report_html(self, session_id: int, *, inline: bool = False) -> tuple[int, str]:
-        """(HTTP status, page): 200 and the report; 202 and a page that reloads itself while
-        it is being made. 409 while the session runs or when the report failed."""
+        """(HTTP status, page): 200 and the report, showing the session's goal as it is now
+        (`with_goal`: a goal changed after the report was made too); 202 and a page that
+        reloads itself while it is being made. 409 while the session runs or when the report
+        failed."""
         s = self.ctx.session(session_id)
         if s.state == RUNNING:
             raise CommandError(409, f"session {session_id} is still running: end it first",
@@ -52,6 +55,7 @@ class Pages:
         except OSError as exc:
             raise CommandError(409, f"session {session_id}: the report file is missing "
                                     f"({exc.strerror})", {"state": s.state}) from None
+        page = with_goal(page, s.goal)      # the goal as it is now, also if changed since
         if inline:
             page = inline_figures(page, folder / "figures")
         return 200, page
@@ -89,7 +93,8 @@ class Pages:
             with self._trend_lock:
                 trend = render_patient_trend(summaries, str(folder), patient=p.code,
                                              report_links=links, img_prefix="figures/",
-                                             file_name="trend.png")
+                                             file_name="trend.png",
+                                             goals=[s.goal for s in done])
         except OSError as exc:
             self._still_there(patient_id)     # deleted while drawn: its folder went with it
             raise CommandError(503, f"the patient's page could not be drawn: {exc}",

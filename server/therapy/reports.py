@@ -81,7 +81,8 @@ class Reports:
                 title=f"Session {session_id}", patient=patient.code if patient else "",
                 label=label, csv_href="recording.csv", img_prefix="figures/",
                 robot_limits=robot.limits, events=events, started=s.started,
-                clinic=ctx.controller.settings.clinic, therapist=started_by(events))
+                clinic=ctx.controller.settings.clinic, therapist=started_by(events),
+                goal=s.goal)
             (folder / "report.html").write_text(report.html, encoding="utf-8")
             ctx.sessions.update(session_id, state=REPORTED, metrics=report.metrics.to_dict(),
                                 summary=report.metrics.summary().to_dict())

@@ -174,9 +174,16 @@ class TherapyService:
     def get_session(self, session_id: int) -> SessionView:
         return self._ready().sessions.get(session_id)
 
-    def start_session(self, patient_id: int, *, client: str) -> SessionStarted:
-        """Make the patient's limits the bounds, add their saved exercises, start recording."""
-        return self._ready().sessions.start(patient_id, client=client)
+    def start_session(self, patient_id: int, *, goal: str | None = None,
+                      client: str) -> SessionStarted:
+        """Make the patient's limits the bounds, add their saved exercises, start recording;
+        `goal`: the session's goal (one line, `server.therapy.goal`), None for none."""
+        return self._ready().sessions.start(patient_id, goal=goal, client=client)
+
+    def set_session_goal(self, session_id: int, goal: str | None, *,
+                         client: str) -> SessionView:
+        """Change a session's goal (None: none), running or ended; its report shows it."""
+        return self._ready().sessions.set_goal(session_id, goal, client=client)
 
     def end_session(self, session_id: int, *, client: str) -> SessionView:
         """Restore the robot's limits, stop the recorder, queue the report."""

@@ -5,7 +5,9 @@ saved exercises, and starts a `SessionRecorder` thread that drains the runtime's
 (`controller.recording.rows_since`, at ICPG_RECORD_RATE Hz) into the session's CSV file, with a
 `Checkpointer` writing its recovery points; ending it restores the robot's limits
 (`Controller.reset_limits`), stops the recorder and queues the report (`Reports`). One session
-at a time. Every refusal is a CommandError recorded in the history.
+at a time. A session may have a goal (one line of the therapist's, `server.therapy.goal`), given
+at its start and changeable at any time after. Every refusal is a CommandError recorded in the
+history.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from server.storage.therapy import SessionRecord
 from server.therapy.context import (REPORTING, RUNNING, ActiveSession, RequestBody,
                                     TherapyContext, one_line)
 from server.therapy.exercises import Exercises
+from server.therapy.goal import clean_goal
 from server.therapy.recorder import POLL_S, SessionRecorder, count_rows
 from server.therapy.recovery import Checkpointer
 from server.therapy.reports import Reports
@@ -122,10 +125,14 @@ class Sessions:
         return [session_view(s) for s in self.ctx.sessions.list(patient_id=patient_id)]
 
     # ---------------------------------------------------------------- a session's life
-    def start(self, patient_id: int, *, client: str) -> SessionStarted:
-        """Make the patient's limits the bounds, add their saved exercises, start recording."""
+    def start(self, patient_id: int, *, goal: str | None = None,
+              client: str) -> SessionStarted:
+        """Make the patient's limits the bounds, add their saved exercises, start recording;
+        `goal`: the session's goal (cleaned here, `server.therapy.goal.clean_goal`; 422 when too
+        long), None for none."""
         ctx = self.ctx
-        request: RequestBody = {"patient": patient_id}
+        request: RequestBody = {"patient": patient_id, "goal": goal is not None}
+        goal = self._checked_goal(goal, client, request)
         c = ctx.controller
         with ctx.lock:
             try:
@@ -150,7 +157,8 @@ class Sessions:
             started = time.time()
             try:
                 skipped = self._exercises.readd(patient_id, client)
-                session_id = ctx.sessions.create(patient_id, limits=lim, started=started)
+                session_id = ctx.sessions.create(patient_id, limits=lim, started=started,
+                                                 goal=goal)
                 relative = f"session-{session_id}/recording.csv"
                 ctx.sessions.update(session_id, recording=relative)
                 recorder = SessionRecorder(recording, ctx.data_dir / relative, cursor,
@@ -169,6 +177,26 @@ class Sessions:
         ctx.record("session", client, f"session {session_id} of patient {patient_id} started",
                    request | {"session": session_id})
         return {**self.get(session_id), "exercises_skipped": skipped}
+
+    def set_goal(self, session_id: int, goal: str | None, *, client: str) -> SessionView:
+        """Change the goal of session `session_id` (cleaned as at the start; None: no goal),
+        whatever its state: running, ended or reported (its report page shows the goal as it is
+        when served; 404 when there is no such session, 422 when the goal is too long)."""
+        request: RequestBody = {"session": session_id, "goal": goal is not None}
+        goal = self._checked_goal(goal, client, request)
+        if not self.ctx.sessions.update(session_id, goal=goal):
+            self.ctx.session(session_id)            # 404: no such session
+        self.ctx.record("session", client, f"session {session_id}: goal "
+                        f"{'set' if goal is not None else 'cleared'}", request)
+        return self.get(session_id)
+
+    def _checked_goal(self, goal: str | None, client: str, request: RequestBody) -> str | None:
+        """`goal` cleaned (`clean_goal`), or a 422 naming `goal`, recorded as a refusal."""
+        try:
+            return clean_goal(goal)
+        except ValueError as exc:
+            raise self.ctx.refuse("session", client, CommandError(
+                422, f"goal: {exc}", {"key": "goal"}), request) from None
 
     def end(self, session_id: int, *, client: str) -> SessionView:
         """Restore the robot's limits, stop the recorder, queue the report (409 when the

@@ -87,8 +87,9 @@ class SkippedExercise(TypedDict):
 
 class SessionView(TypedDict):
     """A session: state (running, reporting, reported, failed), times (unix s; `ended` null
-    while it runs), the limits in force, samples recorded (`rows`) and lost, the reason it has
-    no report (`error`), and once reported its summary and per-exercise measures."""
+    while it runs), its `goal` (one line of the therapist's, null when none), the limits in
+    force, samples recorded (`rows`) and lost, the reason it has no report (`error`), and once
+    reported its summary and per-exercise measures."""
 
     id: int
     patient: int
@@ -96,6 +97,7 @@ class SessionView(TypedDict):
     state: str
     started: float
     ended: float | None
+    goal: str | None
     limits: dict[str, list[float]]
     rows: int
     lost: int
@@ -131,8 +133,8 @@ def session_view(s: SessionRecord) -> SessionView:
     base = f"/api/sessions/{s.id}"
     metrics = s.metrics or {}
     return {"id": s.id, "patient": s.patient_id, "station": s.station, "state": s.state,
-            "started": s.started, "ended": s.ended, "limits": s.limits, "rows": s.rows,
-            "lost": s.lost, "error": s.error, "summary": s.summary,
+            "started": s.started, "ended": s.ended, "goal": s.goal, "limits": s.limits,
+            "rows": s.rows, "lost": s.lost, "error": s.error, "summary": s.summary,
             "exercises": metrics.get("exercises", []),
             "report_url": f"{base}/report", "recording_url": f"{base}/recording.csv"}
 

@@ -43,7 +43,7 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
                           csv_href: str = "recording.csv", img_prefix: str = "",
                           robot_limits: JointLimits | None = None, events: Sequence[SessionEvent] = (),
                           started: float | None = None, clinic: str = "",
-                          therapist: str = "") -> SessionReport:
+                          therapist: str = "", goal: str | None = None) -> SessionReport:
     """Measures, figures and the HTML page of one session.
 
     Args:
@@ -52,7 +52,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
             ex<k>_path.png, ex<k>_speed.png for exercise k = 1, 2, ...
         title, patient, label: page heading, the patient's code, the session's label (e.g. its date).
         clinic, therapist: named on top of the page when given (ICPG_CLINIC; who started the
-            session).
+            session). goal: the session's goal, the line under them (None: none; the page
+            served replaces it by the goal then, `server.therapy.report.pages.with_goal`).
         csv_href: the link to the recording CSV on the page. img_prefix: prepended to each PNG file
             name in the <img> tags (e.g. "figures/" or a URL path).
         robot_limits: the robot's cpg.JointLimits, drawn behind the patient's (None: not drawn).
@@ -88,7 +89,8 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
                                   M.cycles(win.phase, np.where(settled, win.period, np.nan)),
                                   os.path.join(out_dir, files["speed"]), joining=moving & ~settled))
     page = session_page(sm, names, events, title=title, patient=patient, label=label, csv_href=csv_href,
-                        img_prefix=img_prefix, started=started, clinic=clinic, therapist=therapist)
+                        img_prefix=img_prefix, started=started, clinic=clinic, therapist=therapist,
+                        goal=goal)
     return SessionReport(sm, tuple(os.path.abspath(f) for f in figures), page)
 
 
@@ -102,15 +104,19 @@ class TrendReport:
 
 def render_patient_trend(summaries: Sequence[SessionSummary], out_dir: str, *, patient: str = "",
                          report_links: Sequence[str] | None = None, img_prefix: str = "",
-                         file_name: str = "trend.png") -> TrendReport:
+                         file_name: str = "trend.png",
+                         goals: Sequence[str | None] | None = None) -> TrendReport:
     """A patient's page: the trend over sessions (one panel per measure) and a table of the sessions.
 
     summaries: oldest first (SessionMetrics.summary() of each session, or SessionSummary.from_dict
-    of stored ones). report_links: one href per session (its report page), or None.
+    of stored ones). report_links: one href per session (its report page), or None. goals: one
+    per session (its goal, None for none), or None: a goal column when any is given.
     """
     os.makedirs(out_dir, exist_ok=True)
     figure = plot_trend(summaries, os.path.join(out_dir, file_name))
-    if report_links is not None and len(report_links) != len(summaries):
-        raise ValueError(f"{len(report_links)} report links for {len(summaries)} sessions")
-    page = trend_page(summaries, img_prefix + file_name, patient=patient, report_links=report_links)
+    for what, values in (("report links", report_links), ("goals", goals)):
+        if values is not None and len(values) != len(summaries):
+            raise ValueError(f"{len(values)} {what} for {len(summaries)} sessions")
+    page = trend_page(summaries, img_prefix + file_name, patient=patient, report_links=report_links,
+                      goals=goals)
     return TrendReport(os.path.abspath(figure), page)
