@@ -223,7 +223,7 @@ class Console:
                 command_error=self._command_error_class(),
                 joint_labels=words.joint_labels(list(robot.joint_names)),
                 robot_limits=getattr(controller, "robot_limits", robot.limits),
-                on_command=self._state_dirty.set))
+                on_command=self._state_dirty.set, scene_labels=self.scene.label_positions))
         self._refresh_state()
 
     def stop(self) -> None:

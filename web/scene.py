@@ -3,6 +3,11 @@
 Everything is drawn on the viser server (not per client), so every open tab sees the same robot,
 except an exercise's preview (`PreviewPath`), drawn in the scene of the tab that designs it.
 Positions are in the robot base frame, in m; joint positions in rad.
+
+Labels ("centre posture", "preview: ...") never print on top of each other: they are text of a
+fixed height in the scene (`LABEL_HEIGHT_M`, so they grow and shrink with the scene as the view
+zooms), and a preview's label is placed by `label_position`, at least `LABEL_GAP_M` in height
+from every other label (`RobotScene.label_positions`).
 """
 
 from __future__ import annotations
@@ -32,6 +37,17 @@ PATH_THICKNESS_PX = 6.0
 
 #: A preview is dashed: this many segments drawn, then this many left out, along the path.
 PREVIEW_DASH_ON, PREVIEW_DASH_OFF = 4, 3
+
+#: Labels: their text is this tall in the scene (m; about 12 px at the console's starting view,
+#: as viser's screen-sized labels), their box with its margin under 1.5 times that.
+LABEL_HEIGHT_M = 0.025
+#: Two labels' anchors are at least this far apart in height (m): more than a label's box, so
+#: one prints above the other however far apart sideways they are, in every view from the side.
+LABEL_GAP_M = 0.06
+#: A preview's label sits this high above its path's top point (m), clear of the path's lines.
+LABEL_LIFT_M = 0.03
+#: The centre posture's label: this high above the centre posture's hand (m).
+CENTRE_LABEL_LIFT_M = 0.13
 
 #: How long the trace lasts when there is no cycle to measure it by (a constant posture), s.
 POSTURE_TRACE_S = 5.0
@@ -76,15 +92,53 @@ def dashed_segments(points: np.ndarray, on: int = PREVIEW_DASH_ON,
     return segments[keep]
 
 
+def label_position(points: np.ndarray, others: Sequence[np.ndarray] | np.ndarray = (), *,
+                   lift: float = LABEL_LIFT_M, gap: float = LABEL_GAP_M) -> np.ndarray:
+    """Where the label of the path `points` (N, 3) m goes, clear of the labels at `others`
+    (K, 3) m: returns its anchor (3,) m.
+
+    The rule: sideways (x, y), at the path's point farthest in the horizontal plane from the
+    other labels (its first point when there are none); in height, `lift` above the path's top
+    point, then, where an other label is closer than `gap` in height, raised to `gap` above it
+    (going through them lowest first, so it ends `gap` or more from each). Height is what keeps
+    labels apart: they are much wider than tall, and the console's camera has +z up.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    others = np.asarray(others, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] == 0:
+        raise ValueError("a path's label needs at least one point")
+    k = 0
+    if others.shape[0]:
+        sideways = np.linalg.norm(points[:, None, :2] - others[None, :, :2], axis=2).min(axis=1)
+        k = int(np.argmax(sideways))
+    z = float(points[:, 2].max()) + lift
+    for other_z in np.sort(others[:, 2]):
+        if abs(z - other_z) < gap:
+            z = float(other_z) + gap
+    return np.array([points[k, 0], points[k, 1], z])
+
+
+def add_scene_label(scene: viser.SceneApi, name: str, text: str,
+                    position: np.ndarray | tuple[float, float, float]) -> viser.LabelHandle:
+    """A label of LABEL_HEIGHT_M text in the scene at `position` (3,) m (in `name`'s parent)."""
+    return scene.add_label(name, text, position=tuple(float(v) for v in position),
+                           font_size_mode="scene", font_scene_height=LABEL_HEIGHT_M)
+
+
 class PreviewPath:
     """A designed exercise's path, dashed purple, in one tab's scene (`client.scene`), with a
-    "preview" label at its first point: what the arm would follow, before it is played."""
+    "preview" label above it (`label_position`: clear of the labels at `others`, (K, 3) m, e.g.
+    the centre posture's): what the arm would follow, before it is played."""
 
-    def __init__(self, scene: viser.SceneApi, name: str = "/therapy/preview") -> None:
+    def __init__(self, scene: viser.SceneApi, name: str = "/therapy/preview",
+                 others: Sequence[np.ndarray] = ()) -> None:
         self._scene = scene
         self._name = name
+        self._others = tuple(np.asarray(p, dtype=np.float64).reshape(3) for p in others)
         self._handles: list[viser.SceneNodeHandle] = []
         self.points: np.ndarray | None = None
+        #: where the label shown is (3,) m, None when none is
+        self.label_at: np.ndarray | None = None
 
     def show(self, points: np.ndarray, label: str = "preview") -> None:
         """Draw the closed path `points` (N, 3) m, replacing the one shown."""
@@ -96,8 +150,9 @@ class PreviewPath:
         self._handles.append(self._scene.add_line_segments(
             self._name, segments, PREVIEW_RGB, thickness=PATH_THICKNESS_PX,
             thickness_units="screen"))
-        self._handles.append(self._scene.add_label(f"{self._name}_label", label,
-                                                   position=tuple(points[0] + (0.0, 0.0, 0.03))))
+        self.label_at = label_position(points, self._others)
+        self._handles.append(add_scene_label(self._scene, f"{self._name}_label", label,
+                                             self.label_at))
         self.points = points
 
     def hide(self) -> None:
@@ -109,6 +164,7 @@ class PreviewPath:
                 pass
         self._handles.clear()
         self.points = None
+        self.label_at = None
 
 
 def fading_colors(ages: np.ndarray, window: float) -> np.ndarray:
@@ -197,6 +253,10 @@ class RobotScene:
         joint_names: the controller's joint order, length n; the URDF may list them in another
             order and may have more joints (held at 0).
         centre: the centre posture's end-effector position (3,) m, or None for no marker.
+
+    Attributes:
+        label_positions: where the scene's own labels are, (3,) m each (the centre posture's
+            when there is a marker): a preview's label keeps clear of them (`PreviewPath`).
     """
 
     def __init__(self, server: viser.ViserServer, urdf_path: str | Path, joint_names: Sequence[str],
@@ -225,11 +285,14 @@ class RobotScene:
         self.trace = EndEffectorTrace(server)
         self._current_path: ShownPath | None = None
         self._previous_path: ShownPath | None = None
+        self.label_positions: tuple[np.ndarray, ...] = ()
         if centre is not None:
+            centre = np.asarray(centre, dtype=np.float64).reshape(3)
             server.scene.add_icosphere("/centre", radius=0.02, color=CENTRE_RGB, cast_shadow=False,
-                                       receive_shadow=False,
-                                       position=tuple(np.asarray(centre, dtype=float)))
-            server.scene.add_label("/centre/label", "centre posture", position=(0.0, 0.0, 0.13))
+                                       receive_shadow=False, position=tuple(centre))
+            lift = (0.0, 0.0, CENTRE_LABEL_LIFT_M)
+            add_scene_label(server.scene, "/centre/label", "centre posture", lift)
+            self.label_positions = (centre + lift,)
 
     def set_joints(self, q: np.ndarray) -> None:
         """Move the robot to joint positions `q` (n,) rad, in the controller's joint order."""

@@ -45,7 +45,7 @@ class DesignFolder:
         self._on_built = on_built
         self.building = False
         self.built: dict | None = None  # the service's answer for the last exercise built here
-        self.preview = PreviewPath(t.client.scene)
+        self.preview = PreviewPath(t.client.scene, others=t.ctx.scene_labels)
         gui = t.client.gui
         f = DEFAULT_FORM
         self.shape = gui.add_dropdown(words.SHAPE_LABEL, words.SHAPES, initial_value=f.shape)

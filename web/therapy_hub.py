@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 from web.control_lock import ControlLock
 
 if TYPE_CHECKING:
+    import numpy as np
     from cpg import JointLimits
     from server.controller import Controller
     from server.therapy.service import TherapyService
@@ -65,7 +66,9 @@ class TherapyContext:
     service: the `TherapyService`. controller: the `Controller`. lock: the console's control
     lock. command_error: the refusal classes (CommandError, StorageError). joint_labels: short joint names (n).
     robot_limits: the robot's own `cpg.JointLimits`. on_command: called after every action
-    (the console re-reads the controller's state and motions soon).
+    (the console re-reads the controller's state and motions soon). scene_labels: where the
+    shared 3D scene's labels are, (3,) m each (`web.scene.RobotScene.label_positions`): a
+    preview's label keeps clear of them.
     """
 
     service: TherapyService
@@ -75,6 +78,7 @@ class TherapyContext:
     joint_labels: list[str]
     robot_limits: JointLimits
     on_command: Callable[[], None]
+    scene_labels: tuple[np.ndarray, ...] = ()
 
 
 class TherapyHub:
