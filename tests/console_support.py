@@ -63,6 +63,26 @@ def chromium_browser() -> Iterator[Any]:
             chromium.close()
 
 
+def signed_in_tab(browser: Any, url: str, name: str, token: str,
+                  viewport: tuple[int, int] = (1150, 850)) -> Any:
+    """A new tab of `browser` signed in to the console at `url` as `name` with `token`, its
+    patient list shown and viser's software-WebGL notice closed."""
+    from playwright import sync_api
+    from web import words
+
+    tab = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
+    tab.goto(url)
+    tab.locator("#name").fill(name)
+    tab.locator("#token").fill(token)
+    tab.get_by_role("button", name="Sign in").click()
+    tab.get_by_label(words.PATIENT_LABEL, exact=True).wait_for(timeout=30000)
+    try:
+        tab.locator(".mantine-Notification-closeButton").first.click(timeout=3000)
+    except sync_api.TimeoutError:
+        pass
+    return tab
+
+
 def wait_for(condition: Callable[[], Any], timeout: float, what: str, interval: float = 0.05) -> Any:
     """Poll `condition()` until it returns something truthy (returned) or `timeout` s pass."""
     deadline = time.monotonic() + timeout

@@ -249,7 +249,7 @@ def test_program_view_of_each_state() -> None:
                            "elapsed": 30.0, "next_t": 48.0})
     assert paused["active"] and "paused" in paused["text"] and "step 2 of 5" in paused["text"]
     assert program_view({"state": "none", "entries": []}) == {
-        "state": "none", "active": False, "fraction": 0.0, "text": ""}
+        "state": "none", "active": False, "fraction": 0.0, "text": "", "sets": False}
     running = program_view({"state": "running", "entries": entries, "next_index": 2,
                             "elapsed": 30.0, "next_t": 48.0})
     assert running["active"] and running["fraction"] == pytest.approx(0.3)

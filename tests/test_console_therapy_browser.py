@@ -25,7 +25,7 @@ import httpx
 import pytest
 from playwright import sync_api as playwright_sync
 
-from tests.console_support import (ARTIFACTS, BROWSER_MARKS, CHROMIUM, CHROMIUM_FLAGS, REPO, ConsoleService,
+from tests.console_support import (ARTIFACTS, BROWSER_MARKS, REPO, ConsoleService, chromium_browser, signed_in_tab,
                                    count_colour, wait_for)
 from web import words
 from web.scene import CURRENT_PATH_RGB, PREVIEW_RGB
@@ -62,23 +62,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService
 
 @pytest.fixture(scope="module")
 def page(service: ConsoleService) -> Iterator[playwright_sync.Page]:
-    with playwright_sync.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS))
-        try:
-            context = browser.new_context(viewport={"width": 1150, "height": 850})
-            tab = context.new_page()
-            tab.goto(service.console_url)
-            tab.locator("#name").fill(NAME)
-            tab.locator("#token").fill(TOKEN)
-            tab.get_by_role("button", name="Sign in").click()
-            tab.get_by_label(words.PATIENT_LABEL, exact=True).wait_for(timeout=30000)
-            try:  # viser's notice that WebGL runs in software
-                tab.locator(".mantine-Notification-closeButton").first.click(timeout=3000)
-            except playwright_sync.TimeoutError:
-                pass
-            yield tab
-        finally:
-            browser.close()
+    with chromium_browser() as browser:
+        yield signed_in_tab(browser, service.console_url, NAME, TOKEN)
 
 
 def scene_box(page: playwright_sync.Page) -> dict:
@@ -277,7 +262,7 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
                for k in range(report.locator("img").count())]
     assert sources and all(s.startswith("data:image/png;base64,") for s in sources), sources[:1]
     assert report.locator("img").first.evaluate("img => img.naturalWidth") > 100
-    expect(report.get_by_text("circle_7_cm", exact=False).first).to_be_visible()
+    expect(report.get_by_text("circle 7 cm", exact=False).first).to_be_visible()
     report.screenshot(path=str(ARTIFACTS / "console-therapy-report.png"), full_page=True)
     csv_href = report.get_by_role("link", name="Download the recording (CSV)").get_attribute("href")
     assert csv_href == f"/icpg/report/session/{session['id']}/recording.csv"

@@ -51,3 +51,21 @@ def test_a_set_of_minutes():
     minutes = [E(t=0, motion="circle", period=6.0, set_index=0),
                E(t=120, motion="rest", period=None, after_s=120.0)]
     assert sets_progress(minutes, now(1, elapsed=65.0, mark=0.0)).text == "Set 1 of 1 · 1:05 of 2:00"
+
+
+def test_the_console_shows_it_beside_stop():
+    """The console's program view and the status's first line (which the page shows beside its
+    floating STOP) carry the same words."""
+    from web.panels import headline
+    from web.state_view import StateView, program_view
+
+    status = {"state": "paused", "entries": [e.model_dump() for e in SETS], "next_index": 3,
+              "elapsed": 50.0, "progress": sets_progress(SETS, now(
+                  3, cycles=3.2, station="stopped", state="paused")).model_dump()}
+    view = program_view(status)
+    assert view["sets"] and view["active"]
+    assert view["fraction"] == (1 + 3 / 5) / 3            # set 2 of 3, 3 of its 5 done
+    state = {"held": True, "motion": "hold", "period": None, "gamma": 10.0, "station": "stopped",
+             "resume_motion": "circle", "resume_period": 6.0}
+    line = headline(StateView.from_state(state, status))
+    assert line == "&#x25A0; STOPPED · Set 2 of 3 · repetition 4 of 5 · press Resume to continue"

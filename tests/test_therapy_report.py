@@ -167,7 +167,13 @@ def test_the_report_lists_what_happened_and_counts_the_faults(session, tmp_path)
     rec, segments, _, _ = session
     t0 = 1_800_000_000.0
     events = [SessionEvent(t0 + 1.0, "command", True, "console Ann from 127.0.0.1:5000",
-                           "horizontal_circle at 6 s"),
+                           "horizontal_circle at 6 s", {"motion": "horizontal_circle",
+                                                        "period": 6.0}),
+              SessionEvent(t0 + 2.0, "hold", True, "console Ann from 127.0.0.1:5000",
+                           "stopped: holding the posture at t = 447.058 s; program paused"),
+              SessionEvent(t0 + 2.5, "program_step", True, "runtime", "vertical_circle at 6 s",
+                           {"index": 2, "motion": "vertical_circle", "period": 6.0,
+                            "set_index": 1}),
               SessionEvent(t0 + 3.5, "command", False, "rest 127.0.0.1:6000",
                            "period 1 s is at or below T_min = 4.2 s"),
               SessionEvent(t0 + 65.2, "fault", False, "runtime", "CPG output is not finite; "
@@ -177,7 +183,11 @@ def test_the_report_lists_what_happened_and_counts_the_faults(session, tmp_path)
     table = page.split("What happened", 1)[1]
     rows = re.findall(r"<tr(?: class=\"warn\")?><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>"
                       r"<td>([^<]*)</td><td>([^<]*)</td></tr>", table)
-    assert rows == [("0:01.0", "command", "horizontal_circle at 6 s", "console Ann", "done"),
+    # in the console feed's words: no sample times, no entry indices
+    assert rows == [("0:01.0", "command", "horizontal circle at 6 s", "console Ann", "done"),
+                    ("0:02.0", "hold", "stopped (the arm holds its posture)", "console Ann",
+                     "done"),
+                    ("0:02.5", "program step", "set 2: vertical circle at 6 s", "runtime", "done"),
                     ("0:03.5", "command", "period 1 s is at or below T_min = 4.2 s",
                      "rest 127.0.0.1:6000", "refused"),
                     ("1:05.2", "fault", "CPG output is not finite; holding the last valid output",

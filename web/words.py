@@ -12,6 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+# the history's words are the service's (the report uses them too); the console shows the same
+from server.event_words import FOLLOW_SHAPE, FOLLOW_TIMING, display_name, mode_text  # noqa: F401
+
 #: Input labels.
 MOTION_LABEL = "Exercise"
 MOTION_HINT = "The motion from the library that the arm plays."
@@ -23,8 +26,6 @@ PERIOD_SLIDER_LABEL = "Period slider (s)"
 PERIOD_SLIDER_HINT = "Drag and let go: the period is sent once, when you release the slider."
 APPLY_SLIDER_LABEL = "Apply the slider"  # hidden; console.js clicks it when a drag ends
 MODE_LABEL = "Follow"
-FOLLOW_SHAPE = "follow the shape"
-FOLLOW_TIMING = "follow the timing"
 MODE_HINT = ("follow the shape: after a push the arm rejoins the path where it is (AOS, orbital "
              "stability). follow the timing: it catches up with the clock (AS, tracking).")
 STOP_LABEL = "STOP"  # hidden; the floating Stop of console.js clicks it
@@ -46,11 +47,6 @@ START_PROGRAM_LABEL = "Start the rehabilitation program"
 END_PROGRAM_LABEL = "End the program"
 CONFIRM_LABEL = "Yes, end the program"
 KEEP_LABEL = "No, keep the program"
-
-
-def display_name(name: str) -> str:
-    """How a library name is shown: `vertical_circle` -> `vertical circle`."""
-    return name.replace("_", " ")
 
 
 def joint_labels(names: Sequence[str]) -> list[str]:
@@ -98,10 +94,6 @@ def fastest_safe_text(t_min: float, path_m: float) -> str:
     return (f"Fastest safe period: **{math.ceil(t_min * 10) / 10:.1f} s**{hand}<br/>"
             f"<small>T<sub>min</sub> = {t_min:.2f} s: faster, a joint would pass its speed "
             "limit</small>")
-
-
-def mode_text(gamma: float) -> str:
-    return FOLLOW_TIMING if gamma == 0 else FOLLOW_SHAPE
 
 
 def settled_text(converged: bool | None) -> str:

@@ -118,7 +118,9 @@ class Reports:
             log.warning("therapy: session %d report without its history: %s", s.id, exc)
             return []
         return [SessionEvent(ts=i["ts"], kind=i["kind"], accepted=i["accepted"],
-                             client=i["client"], message=i["message"]) for i in items]
+                             client=i["client"], message=i["message"],
+                             request=i["request"] if isinstance(i["request"], dict) else {},
+                             new=i["new"]) for i in items]
 
 
 def started_by(events: list[SessionEvent]) -> str:

@@ -18,12 +18,14 @@ import math
 import re
 import zoneinfo
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Mapping, Sequence
 
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup, escape
 
+from server.event_words import accepted_words
 from server.therapy.report.measures import SessionMetrics, SessionSummary
 from server.therapy.csp import PRINT_SCRIPT
 
@@ -41,17 +43,27 @@ _HEADING = re.compile(r'</h1><p class="sub">.*?</p>', re.DOTALL)
 @dataclass(frozen=True)
 class SessionEvent:
     """One line of the service's history during a session: ts (unix s), kind (command, hold,
-    program_step, fault, ...), whether it took effect, who (client) and what (message)."""
+    program_step, fault, ...), whether it took effect, who (client), the service's message, and
+    what was asked (request) and led to (new), JSON-like."""
 
     ts: float
     kind: str
     accepted: bool
     client: str
     message: str
+    request: Mapping[str, object] = dataclass_field(default_factory=dict)
+    new: Mapping[str, object] = dataclass_field(default_factory=dict)
 
     @property
     def is_fault(self) -> bool:
         return self.kind in FAULT_KINDS
+
+    @property
+    def details(self) -> str:
+        """What it did in words (the console's feed says the same), or why it was refused."""
+        if not self.accepted or self.is_fault:
+            return self.message
+        return accepted_words(self.kind, self.request, self.new, self.message)
 
 
 def duration_text(seconds: float) -> str:
