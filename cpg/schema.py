@@ -68,7 +68,7 @@ STATUS = Field("status", "text")             # ok | held | fault | stale | dead
 LYAPUNOV = Field("lyapunov", "scalar")       # the oscillator's Lyapunov value (0 on the cycle)
 STATION = Field("station", "text")           # still | moving | stopped | settling | fault
 SETTLED = Field("settled", "scalar")         # 1 once the output is on the motion's cycle, 0 joining it
-PROGRAM = Field("program", "scalar")         # the program being played (its command id; 0 none)
+PROGRAM = Field("program", "scalar")         # the program being played (its history row; 0 none)
 SET = Field("set", "scalar")                 # its set being played, from 1 (0: none, a rest)
 REPS = Field("reps", "scalar")               # repetitions of that set so far, counted once settled
 

@@ -90,6 +90,8 @@ class CommandExecutor:
             command = make(supervisor.next_id())
             if hasattr(command, "stop_epoch"):
                 command = dataclasses.replace(command, stop_epoch=epoch)
+            if hasattr(command, "history_id"):        # what the recording names it by
+                command = dataclasses.replace(command, history_id=row)
             ack = supervisor.submit(command)
         except RuntimeUnavailable as exc:
             error = CommandError(503, f"not applied: {exc}", {"runtime": "down"})

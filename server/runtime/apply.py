@@ -112,7 +112,7 @@ class CommandApplier:
                 old = self.program
                 if old is not None and old.state in ("running", "paused"):
                     old.state = "cancelled"
-                self.program = Program(entries=command.entries, program_id=command.id)
+                self.program = Program(entries=command.entries, program_id=command.history_id)
                 if previous.held:       # an explicit start ends a hold at the first entry
                     self.resume_to = None
                 self.station = State.MOVING

@@ -101,6 +101,9 @@ class StartProgram:
     #: the stop channel's count when the command was validated (-1: not checked); a command
     #: that would start motion after a later stop is refused: the stop wins
     stop_epoch: int = -1
+    #: its row in the history (0: none): the recording names the program by it, and a report
+    #: finds the program's plan (its sets) there
+    history_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -219,7 +222,7 @@ class Ready:
 class ProgramProgress:
     """A program interrupted by a crash, to continue after Resume: its entries, the next one,
     program time elapsed (s), program time the current entry was applied at (s), and the cycles
-    the current entry has played (once settled), and the program's command id."""
+    the current entry has played (once settled), and the program's history row."""
 
     entries: tuple[ProgramEntry, ...]
     next_index: int

@@ -26,7 +26,7 @@ class Program:
     mark_elapsed: float = 0.0
     cycles: float = 0.0
     last_phase: float | None = None
-    #: the command id that started it (what the recording and the history name it by)
+    #: the history row that started it (what the recording names it by; 0: none)
     program_id: int = 0
 
     def current_set(self) -> int | None:

@@ -92,7 +92,7 @@ class FrameLayout:
     applied, -1 none), LIMITS (id of the bounds in force: 0 the robot's), STATION (index into
     `server.station.STATES`), PROGRAM_MARK (program time the current entry was applied at, s),
     PROGRAM_CYCLES (cycles the current entry has played, counted once settled), PROGRAM_ID (the
-    program's command id, 0 none). Vectors: slices q, dq, ddq, ee, mq, mdq.
+    program's history row, 0 none). Vectors: slices q, dq, ddq, ee, mq, mdq.
     """
 
     SCALARS = ("SEQ", "T", "PHASE", "MOTION", "PERIOD", "GAMMA", "LYAPUNOV", "FLAGS",

@@ -37,7 +37,7 @@ class Recording:
         q, dq, ddq: (N, n) reference (rad, rad/s, rad/s^2). ee: (N, 3) reference end effector (m).
         mq, mdq: (N, n) measured joints (rad, rad/s); NaN where not recorded.
         settled: (N,) 1 where the output was on its motion's cycle, 0 while joining it.
-        program: (N,) the program played (its command id in the history; 0 none).
+        program: (N,) the program played (its row in the history; 0 none).
         set: (N,) the set of that program played, from 1 (0: none or a rest).
         reps: (N,) the set's repetitions so far, as the runtime counts them (once settled).
     """
