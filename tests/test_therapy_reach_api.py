@@ -156,13 +156,22 @@ def test_a_reach_patients_session_keeps_the_hand_in_the_region(api):
     assert api.post("/api/command", json={"motion": "reach_circle"}).status_code == 200
     low = np.array(REACH["start_cm"]) - [REACH["back_cm"], REACH["right_cm"], REACH["down_cm"]]
     high = np.array(REACH["start_cm"]) + [REACH["forward_cm"], REACH["left_cm"], REACH["up_cm"]]
-    samples = []
+    samples, on_path, q = [], [], []
     end = time.monotonic() + 12.0                # the move onto the circle and a lap of it
     while time.monotonic() < end:
-        samples.append(100 * np.array(api.get("/api/state").json()["ee"]))
+        state = api.get("/api/state").json()
+        samples.append(100 * np.array(state["ee"]))
+        on_path.append(bool(state["converged"]))
+        q.append(state["q"])
         time.sleep(0.05)
-    ee = np.array(samples)
-    past = np.maximum(low - ee, ee - high).max()
-    print(f"reach session: {len(ee)} samples, the hand at most {max(past, 0):.2f} cm past the region")
-    assert past < 1.0, past                      # the joint margins: about a centimetre at most
+    ee, on_path, q = np.array(samples), np.array(on_path), np.array(q)
+    past = np.maximum(low - ee, ee - high).max(axis=1)
+    print(f"reach session: {len(ee)} samples, the hand at most {max(past.max(), 0):.2f} cm past "
+          f"the region ({max(past[on_path].max(initial=0), 0):.2f} cm once on the circle)")
+    # every sample inside the joint ranges worked out from the reach; on the circle, the hand
+    # inside the region up to the joint margins (about a centimetre). The move onto the circle
+    # is bounded in joints, not in the box: it may cross the box's edge by a few cm
+    lower, upper = np.array(patient["limits"]["lower"]), np.array(patient["limits"]["upper"])
+    assert np.all((q > lower) & (q < upper))
+    assert on_path.sum() > 20 and past[on_path].max() < 1.0, past[on_path].max()
     assert api.post(f"/api/sessions/{sid}/end").status_code == 200
