@@ -51,7 +51,8 @@ class FitResult:
         harmonics: m.
         position_error: max end-effector distance (m) to the desired path on the fine grid.
         orientation_error: max tool rotation error (rad) on the fine grid.
-        errors: position error (m) for every m tried, index m-1.
+        errors: position error (m) for every m tried, index m-1 (for an m that failed, the error
+            found before its check stopped: above the tolerance, at most the whole grid's).
     """
 
     motion: FourierMotion
@@ -61,21 +62,43 @@ class FitResult:
     errors: list[float]
 
 
-def ee_errors(robot: Robot, motion: FourierMotion, desired: Callable[[np.ndarray], np.ndarray], rotation: np.ndarray, count: int) -> tuple[float, float]:
+#: The fine grid is checked this many points at a time; a fit already beyond the tolerance
+#: stops at the end of the chunk (`ee_errors(stop_above=...)`).
+CHUNK = 128
+
+
+def rotation_angles(rotations: np.ndarray) -> np.ndarray:
+    """Angles (rad) of rotation matrices (M, 3, 3): |log3(R)|, by atan2 (accurate near 0 and pi)."""
+    axial = np.stack([rotations[:, 2, 1] - rotations[:, 1, 2], rotations[:, 0, 2] - rotations[:, 2, 0],
+                      rotations[:, 1, 0] - rotations[:, 0, 1]], axis=1)
+    trace = rotations[:, 0, 0] + rotations[:, 1, 1] + rotations[:, 2, 2]
+    return np.arctan2(0.5 * np.linalg.norm(axial, axis=1), 0.5 * (trace - 1.0))
+
+
+def ee_errors(robot: Robot, motion: FourierMotion, desired: Callable[[np.ndarray], np.ndarray], rotation: np.ndarray,
+              count: int, stop_above: float | None = None) -> tuple[float, float]:
     """Max position error (m) and rotation error (rad) of `motion`'s end-effector path over one period.
 
-    desired(tau (count,)) -> (count, 3) the target positions at the same phases.
+    desired(tau (count,)) -> (count, 3) the target positions at the same phases. `stop_above`
+    (m): stop at the end of the first CHUNK of points whose position error is above it (the
+    maxima are then those found so far, the position error above `stop_above`).
     """
     tau = np.arange(count) * (motion.period / count)
     f = motion.evaluate_many(tau)[0]
     target = desired(tau)
     model, data, fid = robot.model, robot.data, robot.model.getFrameId(robot.ee_frame)
+    positions, rotations = np.empty((count, 3)), np.empty((count, 3, 3))
     pos, rot = 0.0, 0.0
-    for k in range(count):
-        pin.forwardKinematics(model, data, f[k])
-        M = pin.updateFramePlacement(model, data, fid)
-        pos = max(pos, float(np.linalg.norm(M.translation - target[k])))
-        rot = max(rot, float(np.linalg.norm(pin.log3(rotation.T @ M.rotation))))
+    for first in range(0, count, CHUNK):
+        last = min(first + CHUNK, count)
+        for k in range(first, last):
+            pin.forwardKinematics(model, data, f[k])
+            M = pin.updateFramePlacement(model, data, fid)
+            positions[k], rotations[k] = M.translation, M.rotation
+        pos = max(pos, float(np.linalg.norm(positions[first:last] - target[first:last], axis=1).max()))
+        rot = max(rot, float(rotation_angles(rotation.T @ rotations[first:last]).max()))
+        if stop_above is not None and pos > stop_above:
+            break
     return pos, rot
 
 
@@ -107,10 +130,13 @@ def fit_loop(
     errors: list[float] = []
     for m in range(1, top + 1):
         motion = FourierMotion(offset, cos[:, :m], sin[:, :m], period=period, name=name)
-        pos, rot = ee_errors(robot, motion, desired, rotation, count)
+        pos, rot = ee_errors(robot, motion, desired, rotation, count, stop_above=tolerance)
         errors.append(pos)
         if pos <= tolerance:
             return FitResult(motion, m, pos, rot, errors)
+    # none would do: the whole grid of each, for the best one named
+    errors = [ee_errors(robot, FourierMotion(offset, cos[:, :m], sin[:, :m], period=period, name=name),
+                        desired, rotation, count)[0] for m in range(1, top + 1)]
     best = int(np.argmin(errors))
     raise ValueError(
         f"motion {name!r}: no Fourier fit with at most {top} harmonics reaches the end-effector tolerance "

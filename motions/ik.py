@@ -5,15 +5,25 @@ Each target is solved by Newton steps on the 6-D frame error (`pin.log6`), with 
 null space. At convergence the null-space component of (q - rest) is zero, which is the
 first-order condition of "the posture closest to rest that reaches the target": q is then a
 function of the target alone, so a closed task path gives a closed joint loop. `solve_loop`
-still sweeps the path twice and checks that the second lap repeats the first.
+sweeps the path once, each point started from the last solutions extrapolated along the path
+(quadratically from the last three: 2 Newton steps a point, where the previous solution alone
+needs 4), and checks that the loop closes: point 0 solved again after the last point lands on
+its first solution (a second lap started there would repeat the first, each posture being a
+function of its target).
+
+The 6x6 systems are solved by LAPACK's Cholesky (`scipy.linalg.lapack.dposv`: J J^T is
+symmetric positive definite away from a singular posture), a few microseconds each where
+`numpy.linalg.solve` spends most of its time in its Python wrapper.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 from motions.robots import Robot
 
@@ -31,7 +41,7 @@ NULLSPACE_GAIN = 1.0
 DAMPING = 1e-10
 #: Largest joint step per iteration (rad).
 MAX_STEP = 0.3
-#: Second lap must repeat the first within this (rad).
+#: Point 0 solved again after the last point must land on its first solution within this (rad).
 CLOSURE_TOL = 1e-7
 
 
@@ -70,29 +80,36 @@ def solve_pose(robot: Robot, position, rotation: np.ndarray | None = None, q_sta
     """
     model, data, fid = robot.model, robot.data, robot.model.getFrameId(robot.ee_frame)
     rotation = robot.tool_rotation if rotation is None else np.asarray(rotation, dtype=np.float64)
-    target = pin.SE3(rotation, np.asarray(position, dtype=np.float64))
+    position = np.asarray(position, dtype=np.float64)
+    target = pin.SE3(rotation, position)
     q = np.array(robot.rest_posture if q_start is None else q_start, dtype=np.float64)
     rest = robot.rest_posture
     eye = np.eye(model.nv)
-    pos_err = rot_err = np.inf
+    damping = DAMPING * np.eye(6)
+    pos_err = rot_err = math.inf
     for it in range(1, MAX_ITERATIONS + 1):
-        pin.framesForwardKinematics(model, data, q)
-        current_to_target = data.oMf[fid].actInv(target)
-        err = pin.log6(current_to_target).vector          # in the end-effector frame
-        pos_err = float(np.linalg.norm(target.translation - data.oMf[fid].translation))
-        rot_err = float(np.linalg.norm(err[3:]))
-        J = pin.Jlog6(current_to_target) @ pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+        pin.computeJointJacobians(model, data, q)                     # forward kinematics too
+        placement = pin.updateFramePlacement(model, data, fid)
+        current_to_target = placement.actInv(target)
+        err = pin.log6(current_to_target).vector                      # in the end-effector frame
+        gap = position - placement.translation
+        pos_err = math.sqrt(float(gap @ gap))
+        rot_err = math.sqrt(float(err[3:] @ err[3:]))
+        J = pin.Jlog6(current_to_target) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
         JJt = J @ J.T
-        J_damped = np.linalg.solve(JJt + DAMPING * np.eye(6), J).T       # J^T (J J^T + lambda I)^-1
-        try:
-            null = eye - np.linalg.solve(JJt, J).T @ J                   # exact null-space projector
-        except np.linalg.LinAlgError:                                    # singular posture
+        _, exact, info = lapack.dposv(JJt, J)                         # (J J^T)^-1 J
+        if info == 0:
+            null = eye - exact.T @ J                                  # exact null-space projector
+        else:                                                         # singular posture
             null = eye - np.linalg.pinv(J) @ J
         pull = null @ (q - rest)
-        if pos_err < POSITION_TOL and rot_err < ORIENTATION_TOL and np.linalg.norm(pull) < NULLSPACE_TOL:
+        if pos_err < POSITION_TOL and rot_err < ORIENTATION_TOL and math.sqrt(float(pull @ pull)) < NULLSPACE_TOL:
             return PoseSolution(q, it, pos_err, rot_err)
-        step = J_damped @ err - NULLSPACE_GAIN * pull
-        norm = float(np.linalg.norm(step))
+        _, damped, info = lapack.dposv(JJt + damping, J)              # (J J^T + lambda I)^-1 J
+        if info != 0:
+            damped = np.linalg.solve(JJt + damping, J)
+        step = damped.T @ err - NULLSPACE_GAIN * pull
+        norm = math.sqrt(float(step @ step))
         if norm > MAX_STEP:
             step *= MAX_STEP / norm
         q = pin.integrate(model, q, step)
@@ -125,32 +142,37 @@ def check_within_limits(robot: Robot, qs: np.ndarray, times: np.ndarray | None =
 def solve_loop(robot: Robot, points: np.ndarray, rotation: np.ndarray | None = None, times=None) -> np.ndarray:
     """Joint loop qs (N, n) rad for a closed path of points (N, 3) m, tool orientation held.
 
-    Solves point 0 from the rest posture, then each point from the previous solution; sweeps the
-    path twice and requires the second lap to repeat the first (a closed joint loop).
+    Solves point 0 from the rest posture, then each point from the last solutions extrapolated
+    (the previous one for point 1, linearly from two for point 2, quadratically from three after
+    that); then solves point 0 again from the linear extrapolation past the last point and
+    requires it to land on the first solution (a closed joint loop).
 
     Raises:
         IKError: a point is unreachable (names the point), a joint leaves its limits (names the
             point and the joint), or the loop does not close.
     """
     points = np.asarray(points, dtype=np.float64)
-    laps: list[np.ndarray] = []
-    q = solve_pose_at(robot, points, 0, rotation, None, times).q
-    for _ in range(2):
-        lap = np.empty((points.shape[0], robot.n))
-        for k in range(points.shape[0]):
-            q = solve_pose_at(robot, points, k, rotation, q, times).q
-            lap[k] = q
-        laps.append(lap)
-    gap = float(np.max(np.abs(laps[1] - laps[0])))
+    count = points.shape[0]
+    qs = np.empty((count, robot.n))
+    qs[0] = solve_pose_at(robot, points, 0, rotation, None, times).q
+    if count > 1:
+        qs[1] = solve_pose_at(robot, points, 1, rotation, qs[0], times).q
+    if count > 2:
+        qs[2] = solve_pose_at(robot, points, 2, rotation, 2.0 * qs[1] - qs[0], times).q
+    for k in range(3, count):
+        qs[k] = solve_pose_at(robot, points, k, rotation, 3.0 * (qs[k - 1] - qs[k - 2]) + qs[k - 3], times).q
+    start = 2.0 * qs[-1] - qs[-2] if count > 1 else qs[0]
+    again = solve_pose_at(robot, points, 0, rotation, start, times).q
+    gap = float(np.max(np.abs(again - qs[0])))
     if not gap < CLOSURE_TOL:
-        k = int(np.argmax(np.max(np.abs(laps[1] - laps[0]), axis=1)))
         raise IKError(
-            f"robot {robot.name!r}: the joint path does not close on itself: the second lap differs from the "
-            f"first by {np.degrees(gap):.3g} deg at point {k} (the redundancy resolution jumps branches)",
-            point=k, position=points[k],
+            f"robot {robot.name!r}: the joint path does not close on itself: point 0 solved again after the "
+            f"last point differs from the first solution by {np.degrees(gap):.3g} deg (the redundancy "
+            "resolution jumps branches)",
+            point=0, position=points[0],
         )
-    check_within_limits(robot, laps[1], times, points)
-    return laps[1]
+    check_within_limits(robot, qs, times, points)
+    return qs
 
 
 def solve_pose_at(robot: Robot, points: np.ndarray, k: int, rotation, q_start, times=None) -> PoseSolution:

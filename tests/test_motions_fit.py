@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from cpg import FourierMotion
-from motions.fitting import fit_loop, fourier_coefficients
+from motions.fitting import ee_errors, fit_loop, fourier_coefficients, rotation_angles
 from motions.ik import solve_loop
 from motions.paths import CirclePath, WaypointPath
 from motions.robots import load_robot
@@ -57,3 +58,26 @@ def test_no_fit_within_max_harmonics_is_refused():
     with pytest.raises(ValueError, match=r"no Fourier fit with at most 2 harmonics.*best was"):
         fit_loop(ROBOT, qs, 10.0, lambda t: path.points(t, 10.0), rotation=ROBOT.tool_rotation,
                  tolerance=0.05e-3, max_harmonics=2, name="square")
+
+
+def test_the_harmonics_rejected_early_and_the_error_of_the_one_kept_on_the_whole_grid():
+    """A fit beyond the tolerance stops its check early; the one kept is checked everywhere."""
+    path, qs = _circle_loop()
+    desired = lambda t: path.points(t, 10.0)  # noqa: E731
+    fit = fit_loop(ROBOT, qs, 10.0, desired, rotation=ROBOT.tool_rotation, tolerance=0.05e-3,
+                   max_harmonics=40, name="c")
+    whole = ee_errors(ROBOT, fit.motion, desired, ROBOT.tool_rotation, 4 * qs.shape[0])
+    assert (fit.position_error, fit.orientation_error) == whole
+    offset, cos, sin = fourier_coefficients(qs)
+    for m, found in enumerate(fit.errors[:-1], start=1):
+        motion = FourierMotion(offset, cos[:, :m], sin[:, :m], period=10.0)
+        full = ee_errors(ROBOT, motion, desired, ROBOT.tool_rotation, 4 * qs.shape[0])[0]
+        assert 0.05e-3 < found <= full
+
+
+def test_rotation_angles_are_log3s():
+    rng = np.random.default_rng(2)
+    rotations = np.array([pin.exp3(rng.normal(size=3) * scale)
+                          for scale in (1e-9, 1e-5, 0.1, 1.0, 2.5) for _ in range(20)])
+    expected = [np.linalg.norm(pin.log3(r)) for r in rotations]
+    assert np.allclose(rotation_angles(rotations), expected, rtol=1e-9, atol=1e-15)

@@ -57,6 +57,18 @@ def test_circle_loop_closes_and_holds_orientation(centre, radius, normal):
     assert np.max(np.abs(np.diff(np.vstack([qs, qs[:1]]), axis=0))) < 0.1
 
 
+def test_one_lap_is_the_loop_a_second_lap_repeats():
+    """`solve_loop` sweeps once: a second lap, each point from the one before, lands on it."""
+    path = CirclePath(centre=(0.6, 0.0, 0.5), radius=0.1, normal=(1.0, 0.0, 0.0), start_direction=(0.0, 1.0, 0.0))
+    tau = np.arange(128) * (8.0 / 128)
+    points = path.points(tau, 8.0)
+    qs = solve_loop(ROBOT, points)
+    q = qs[-1]
+    for k, point in enumerate(points):
+        q = solve_pose(ROBOT, point, q_start=q).q
+        assert np.allclose(q, qs[k], atol=1e-8), k
+
+
 def test_unreachable_point_is_refused_with_the_point():
     path = LinePath(start=(0.6, 0.0, 0.5), end=(1.6, 0.0, 0.5))  # 1.6 m: beyond the iiwa's reach
     tau = np.arange(64) * (8.0 / 64)

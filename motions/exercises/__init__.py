@@ -10,7 +10,8 @@ limits (the robot's, or a patient's narrower ones). What cannot be done is refus
 `ExerciseRefused` naming, in cm and plain words, the part of the shape ("the circle's top, at
 (60, 0, 57) cm") and the joint and limit; its fields carry the sample index and the xyz (m).
 
-Builds can take a second: `build_in_worker` / `submit_build` run them in a separate process
+A build takes about 0.05 s (more on a loaded machine; `bench/bench_preview.py`), yet always runs
+elsewhere: `build_in_worker` / `submit_build` run it in a separate process
 (a lazily created one-worker `ProcessPoolExecutor`, spawn context), so neither a service's event
 loop nor its real-time loop process ever builds; `start_worker` spawns and warms it up ahead of
 the first request.

@@ -31,8 +31,12 @@ def _exit_with_parent(parent: int) -> None:
 def _worker_init(robots: tuple[str, ...], parent: int) -> None:
     # `parent` comes from the process that made the pool: it may be gone before this runs
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
-    for name in robots:  # import Pinocchio, load the model: the first build pays nothing of it
-        _robot(name)
+    from motions import fitting, ik  # noqa: F401 - the build's modules (SciPy's LAPACK: 0.3 s)
+
+    for name in robots:  # import Pinocchio, load the model, solve once: the first build pays nothing of it
+        robot = _robot(name)
+        rest = robot.ee_pose(robot.rest_posture)
+        ik.solve_pose(robot, rest.translation, rest.rotation)
 
 
 def _worker_ready() -> bool:
