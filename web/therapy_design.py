@@ -138,7 +138,7 @@ class DesignFolder:
         t = self._t
         try:
             answer = t.call(self.design_message, action, t.ctx.service.build_exercise,
-                            patient_id, spec, preview=preview)
+                            patient_id, spec, preview=preview, changes=not preview)
             with t.lock:
                 if answer is None:
                     return
@@ -148,11 +148,13 @@ class DesignFolder:
                 self.built = answer
                 text = words.build_text(float(answer["t_min"]), float(answer["fit_error_mm"]),
                                         float(answer["period"]))
-                if preview:
-                    self.preview.show(answer["path"], label=f"preview: {spec.name}")
-                    t.say(self.design_message,
-                          f"Preview of **{words.escape_markdown(spec.name)}** (dashed purple in the 3D view, "
-                          f"not saved). {text}")
+                if preview:  # the path and its line at once, sent now (not at viser's next window)
+                    with t.client.atomic():
+                        self.preview.show(answer["path"], label=f"preview: {spec.name}")
+                        t.say(self.design_message,
+                              f"Preview of **{words.escape_markdown(spec.name)}** (dashed purple in the 3D "
+                              f"view, not saved). {text}")
+                    t.client.flush()
                 else:
                     self.preview.hide()
                     t.say(self.design_message,

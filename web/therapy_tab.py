@@ -90,8 +90,13 @@ class TherapyTab:
         return False
 
     def call(self, handle: viser.GuiMarkdownHandle, action: str,
-             method: Callable[..., Result], *args: object, **kwargs: object) -> Result | None:
-        """Call a service or controller method for this tab; show a refusal. None if refused."""
+             method: Callable[..., Result], *args: object, changes: bool = True,
+             **kwargs: object) -> Result | None:
+        """Call a service or controller method for this tab; show a refusal. None if refused.
+
+        Then the hub re-reads the records and the console the state, unless `changes` is False
+        (a call that changes nothing, as a preview) and the call was not refused (a refusal is
+        in the history)."""
         result: Result | None
         try:
             result = method(*args, client=self.tab.client, **kwargs)
@@ -102,8 +107,9 @@ class TherapyTab:
             log.exception("console therapy action %r failed", action)
             self.say(handle, not_done(action, f"the service failed: {exc!r}"))
             result = None
-        self.hub.poke()
-        self.ctx.on_command()
+        if changes or result is None:
+            self.hub.poke()
+            self.ctx.on_command()
         return result
 
     def ready(self, handle: viser.GuiMarkdownHandle, action: str) -> bool:
