@@ -9,7 +9,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: serve test test-install test-fast venv bench container-smoke wheelhouse clean
+.PHONY: serve test test-long test-install test-fast venv bench container-smoke wheelhouse clean
 
 WORKERS ?= 2
 
@@ -33,7 +33,15 @@ serve: $(STAMP)
 # once; the files with the longest tests first), browser tests included: everything but the
 # three checks that install the product from nothing (`make test-install`). CI runs both.
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "not install" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "not install and not long" $(PYTEST_ARGS)
+
+# the whole scenarios played in real time, each 40 s to 3 min: a therapist's whole session in
+# Chromium, the console's therapy flow, crashes of either process mid-set, a narrow patient's
+# session, a 20-minute recording's downloads, control handed over between two browsers. CI
+# runs them after `make test`. Exit 5 as for test-install.
+test-long: $(STAMP)
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile -m "long and not install" $(PYTEST_ARGS); \
+	  rc=$$?; test $$rc -eq 0 -o $$rc -eq 5
 
 # the product installed from nothing: the container image built and run with podman, a fresh
 # clone's `make test` + `make serve`, `pip install .` in a fresh venv and the console shown from
@@ -46,7 +54,7 @@ test-install: $(STAMP)
 # those too), with fewer Hypothesis examples
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile --hypothesis-profile=fast \
-	  -m "not slow and not browser and not install" $(PYTEST_ARGS)
+	  -m "not slow and not browser and not install and not long" $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -20,6 +20,7 @@ from web import words
 
 pytestmark = [
     *BROWSER_MARKS,
+    pytest.mark.long,       # whole flows in real time: `make test-long`
     pytest.mark.timeout(180),
 ]
 

@@ -32,6 +32,7 @@ from web.scene import CURRENT_PATH_RGB, PREVIEW_RGB
 
 pytestmark = [
     *BROWSER_MARKS,
+    pytest.mark.long,       # whole flows in real time: `make test-long`
     pytest.mark.timeout(240),
 ]
 

@@ -212,14 +212,16 @@ def test_nothing_needs_yourdfpy_or_a_second_requirements_list() -> None:
     assert not importing, f"modules importing yourdfpy: {importing}"
 
 
-def test_ci_runs_both_tiers_and_the_tiers_split_the_suite() -> None:
-    """No check is dropped between the tiers: `make test` selects every test but the `install`
-    ones, `make test-install` exactly those, and `.ci/run` runs both, the suite first."""
+def test_ci_runs_the_three_tiers_and_they_split_the_suite() -> None:
+    """No check is dropped between the tiers: `make test` selects every test but the `long` and
+    `install` ones, `make test-long` the long ones, `make test-install` the installs, and
+    `.ci/run` runs all three, the suite first."""
     makefile = (REPO / "Makefile").read_text()
     rule = {name: body for name, body in re.findall(r"^([\w-]+): \$\(STAMP\)\n((?:\t.*\n)+)",
                                                     makefile, re.M)}
-    assert '-m "not install"' in rule["test"], rule["test"]
+    assert '-m "not install and not long"' in rule["test"], rule["test"]
+    assert '-m "long and not install"' in rule["test-long"], rule["test-long"]
     assert "-m install" in rule["test-install"], rule["test-install"]
     ci = (REPO / ".ci" / "run").read_text()
     calls = re.findall(r"^run_tier ([\w-]+)$", ci, re.M)
-    assert calls == ["test", "test-install"], calls
+    assert calls == ["test", "test-long", "test-install"], calls

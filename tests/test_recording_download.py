@@ -115,6 +115,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleService
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.timeout(600)
 def test_a_20_minute_recording_downloads_in_constant_memory(service: ConsoleService) -> None:
     api = service.api_url

@@ -46,6 +46,7 @@ def recording(http: httpx.Client, seconds: float) -> tuple[list[str], np.ndarray
 
 
 # ------------------------------------------------------------------- power-up and crashes
+@pytest.mark.long
 def test_power_up_is_still_and_a_crash_of_either_process_mid_set_loses_nothing(tmp_path):
     history = tmp_path / "h.sqlite3"
     server = ServerProcess("--history", str(history), "--record-seconds", "60",

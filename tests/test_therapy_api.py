@@ -279,6 +279,7 @@ def test_every_422_has_the_shape_of_the_services_own_refusals(api, robot):
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exercises(api, server, robot):
     limits = narrow_limits()
     lower, upper = np.array(limits["lower"]), np.array(limits["upper"])
@@ -534,6 +535,7 @@ def test_tilted_7cm_circle_built_previewed_played_and_followed_within_1mm(api, r
 
 # ------------------------------------------------------------------------------- restart
 @pytest.mark.slow
+@pytest.mark.long           # after the narrow patient's session (its saved exercise)
 def test_after_a_restart_a_session_adds_the_patients_saved_exercises_again(server, api, tmp_path):
     """Runs last: stops the module's server and starts a new one on the same database."""
     pid = next(p["id"] for p in api.get("/api/patients").json() if p["code"] == "P-narrow")

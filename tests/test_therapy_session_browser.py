@@ -23,7 +23,7 @@ from tests.console_support import (ARTIFACTS, BROWSER_MARKS, ConsoleService, chr
                                    signed_in_tab, wait_for)
 from web import words
 
-pytestmark = [*BROWSER_MARKS, pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [*BROWSER_MARKS, pytest.mark.slow, pytest.mark.long, pytest.mark.timeout(600)]
 
 expect = playwright_sync.expect
 
