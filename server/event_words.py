@@ -28,6 +28,14 @@ def mode_text(gamma: float) -> str:
     return FOLLOW_TIMING if gamma == 0 else FOLLOW_SHAPE
 
 
+def duration_text(seconds: float) -> str:
+    """A duration as m:ss ("0:12", "3:05"), h:mm:ss from an hour on ("1:02:03")."""
+    whole = int(round(max(0.0, float(seconds))))
+    hours, rest = divmod(whole, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
+
+
 def event_words(kind: str, accepted: bool, request: Event, new: Event, message: str) -> str:
     """One event in words: what was done, or "refused: <what was asked>: <why>"."""
     if accepted:
@@ -112,4 +120,4 @@ def accepted_words(kind: str, request: Event, new: Event, message: str) -> str:
 
 
 __all__ = ["FOLLOW_SHAPE", "FOLLOW_TIMING", "accepted_words", "asked_words", "display_name",
-           "event_words", "mode_text"]
+           "duration_text", "event_words", "mode_text"]

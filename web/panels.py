@@ -15,6 +15,7 @@ import viser
 import viser.uplot as uplot
 
 from cpg import JointLimits
+from server.controller.progress import STOPPED_WORDS
 from web import words
 from web.state_view import StateView
 
@@ -96,7 +97,7 @@ def headline(view: StateView) -> str:
     sets are (the runtime's count) while a program of sets runs."""
     word = STATION_WORDS.get(view.station, view.station)
     progress = view.program["text"] if view.program["active"] and view.program["sets"] else ""
-    progress = progress.replace(" · stopped: press Resume", "")
+    progress = progress.removesuffix(STOPPED_WORDS)     # said here by the state word
     line = word + (f" · {progress}" if progress else "")
     if view.station == "stopped" and view.resumable:
         line += " · press Resume to continue"

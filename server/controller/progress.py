@@ -13,7 +13,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from server.event_words import duration_text
 from server.records import ProgramEntryResolved, SetsProgress
+
+#: what the words of a stopped program end with (the console's line beside STOP words it its way)
+STOPPED_WORDS = " · stopped: press Resume"
 
 
 @dataclass(frozen=True)
@@ -29,11 +33,6 @@ class Published:
     cycles: float
     settled: bool
     station: str
-
-
-def _clock(seconds: float) -> str:
-    whole = int(round(max(0.0, seconds)))
-    return f"{whole // 60}:{whole % 60:02d}"
 
 
 def sets_progress(entries: Sequence[ProgramEntryResolved], now: Published) -> SetsProgress | None:
@@ -68,14 +67,15 @@ def sets_progress(entries: Sequence[ProgramEntryResolved], now: Published) -> Se
             repetition = min(planned, int(math.floor(now.cycles + 1e-9)) + 1)
             text += f" · repetition {repetition} of {planned}"
         elif following is not None and following.after_s is not None:
-            text += f" · {_clock(now.elapsed - now.mark)} of {_clock(following.after_s)}"
+            text += (f" · {duration_text(now.elapsed - now.mark)} of "
+                     f"{duration_text(following.after_s)}")
         phase = "set"
         if not now.settled and not stopped:
             phase, text = "settling", text + " · settling onto the path"
     if stopped:
-        phase, text = "stopped", text + " · stopped: press Resume"
+        phase, text = "stopped", text + STOPPED_WORDS
     return SetsProgress(phase=phase, sets=total, set=number, repetition=repetition,
                         repetitions=planned, rest_left_s=left, text=text)
 
 
-__all__ = ["Published", "sets_progress"]
+__all__ = ["STOPPED_WORDS", "Published", "sets_progress"]

@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from server.records import ExerciseSet
-from server.runtime.reader import HOLD_MOTION, REST_MOTION
 from server.storage.therapy import PatientStore
 
 if TYPE_CHECKING:
@@ -53,7 +52,7 @@ def exercise_segments(rec: Recording, patients: PatientStore, library: Library,
     segments = []
     for run in _runs(rec):
         k, j = run.k, run.j
-        moving = _moving(rec.motion[k:j + 1])
+        moving = rec.moving[k:j + 1]
         if j <= k or not moving.any():
             continue
         motion = str(rec.motion[k:j + 1][moving][0])
@@ -79,11 +78,6 @@ def exercise_segments(rec: Recording, patients: PatientStore, library: Library,
     return segments
 
 
-def _moving(motion: np.ndarray) -> np.ndarray:
-    """(N,) bool: samples of a motion, not a hold, a stop or a rest."""
-    return (motion != HOLD_MOTION) & (motion != REST_MOTION)
-
-
 def _runs(rec: Recording) -> list[_Run]:
     """The recording cut into sets (a change of program or set) and, outside them, into runs of
     one motion played by hand (holds and rests between two parts of one motion stay in it)."""
@@ -91,7 +85,7 @@ def _runs(rec: Recording) -> list[_Run]:
     program = rec.program.astype(np.int64)
     sets = rec.set.astype(np.int64)
     sets[program == 0] = 0
-    moving = _moving(rec.motion)
+    moving = rec.moving
     runs: list[_Run] = []
     k = 0
     while k < N:

@@ -59,10 +59,11 @@ class ExerciseSegment:
     def on_path(self, win: Recording) -> np.ndarray:
         """(N,) bool over the samples of `win` (this segment's window): the exercise's own
         movement with the hand on its path: its motion, settled, after `settle_s`. What the
-        path error, the smoothness and the count measure; the rest is settling or holding."""
-        mine = (win.motion == self.motion) if self.motion else \
-            ((win.motion != "hold") & (win.motion != "rest"))
-        return mine & (win.settled > 0.5) & (win.t >= self.t_start + self.settle_s)
+        path error, the smoothness and the count measure; the rest is settling or holding.
+        All the samples when fewer than 2 are (too little to measure otherwise)."""
+        mine = (win.motion == self.motion) if self.motion else win.moving
+        on = mine & (win.settled > 0.5) & (win.t >= self.t_start + self.settle_s)
+        return on if int(on.sum()) >= 2 else np.ones(len(win), dtype=bool)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.t_start) and math.isfinite(self.t_end) and self.t_end > self.t_start):
@@ -89,7 +90,8 @@ class ExerciseMetrics:
         settling_s: time the arm moved while joining the exercise (left out of the measures).
         stops: how often the exercise was stopped (or the runtime restarted) and resumed.
         path_distances_mm: (K,) the hand's distance to the path at each sample on the path (the
-            figure's; not in `to_dict`).
+            figure's; not in `to_dict`). cycle_count: (N,) cumulative repetitions at each
+            sample of the window, counted on the path (`metrics.cycles`; not in `to_dict`).
         rom: per-joint range used against the patient's limits (metrics.RangeOfMotion, rad).
         path_error_mean_mm, path_error_max_mm: end-effector distance to the desired path (mm).
         peak_speed_cm_s, mean_speed_cm_s: end-effector speed (cm/s).
@@ -119,11 +121,12 @@ class ExerciseMetrics:
     settling_s: float = 0.0
     stops: int = 0
     path_distances_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    cycle_count: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     def to_dict(self) -> dict[str, JSONValue]:
         """JSON-ready: scalars, the range of motion in deg."""
         out = {f.name: getattr(self, f.name) for f in fields(self)
-               if f.name not in ("rom", "path_distances_mm")}
+               if f.name not in ("rom", "path_distances_mm", "cycle_count")}
         out["sparc_repetitions"] = list(self.sparc_repetitions)
         out["rom"] = self.rom.to_dict()
         return _json_floats(out)
@@ -236,11 +239,8 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits: JointLimi
         trace = trace.select(keep)
     fs = win.rate
     settled = segment.on_path(win)
-    if int(settled.sum()) < 2:
-        settled = np.ones(len(win), dtype=bool)
     # the phase travelled with the hand on the path: settling and holding count nothing
     c = M.cycles(win.phase, np.where(settled, win.period, np.nan))
-    moving = (win.motion != "hold") & (win.motion != "rest")
     if segment.desired_path is not None:
         err = M.path_error(trace.points[settled], segment.desired_path, closed=segment.closed)
     else:
@@ -265,8 +265,8 @@ def exercise_metrics(rec: Recording, segment: ExerciseSegment, limits: JointLimi
         path_error_mean_mm=err.mean_mm, path_error_max_mm=err.max_mm,
         peak_speed_cm_s=M.peak_speed_cm_s(trace.speed), mean_speed_cm_s=float(np.mean(trace.speed) * 100.0),
         sparc=smooth, sparc_repetitions=tuple(float(v) for v in reps_sparc), source=trace.source, samples=len(win),
-        description=segment.description, settling_s=float(np.sum(moving & ~settled) / fs),
-        stops=segment.interruptions, path_distances_mm=err.distances_mm,
+        description=segment.description, settling_s=float(np.sum(win.moving & ~settled) / fs),
+        stops=segment.interruptions, path_distances_mm=err.distances_mm, cycle_count=c,
     )
 
 

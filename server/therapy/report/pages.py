@@ -25,7 +25,7 @@ import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup, escape
 
-from server.event_words import accepted_words
+from server.event_words import accepted_words, duration_text
 from server.therapy.report.measures import SessionMetrics, SessionSummary
 from server.therapy.csp import PRINT_SCRIPT
 
@@ -64,14 +64,6 @@ class SessionEvent:
         if not self.accepted or self.is_fault:
             return self.message
         return accepted_words(self.kind, self.request, self.new, self.message)
-
-
-def duration_text(seconds: float) -> str:
-    """A duration as m:ss ("0:12", "3:05"), h:mm:ss from an hour on ("1:02:03")."""
-    whole = int(round(max(0.0, float(seconds))))
-    hours, rest = divmod(whole, 3600)
-    minutes, secs = divmod(rest, 60)
-    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
 
 
 def times_words(count: int) -> str:

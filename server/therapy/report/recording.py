@@ -21,6 +21,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from cpg import schema
+from server.runtime.reader import HOLD_MOTION, REST_MOTION
 
 #: the header's prefix of a joint's reference position column: q_<joint>
 _JOINT_PREFIX = f"{schema.Q.name}_"
@@ -57,6 +58,11 @@ class Recording:
     program: np.ndarray
     set: np.ndarray
     reps: np.ndarray
+
+    @property
+    def moving(self) -> np.ndarray:
+        """(N,) bool: samples of a motion played, not a hold (still or stopped) or a rest."""
+        return (self.motion != HOLD_MOTION) & (self.motion != REST_MOTION)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from server.therapy import metrics as M
 from server.therapy.report.figures import plot_joints, plot_path, plot_speed, plot_trend
 from server.therapy.report.kinematics import arm_trace
 from server.therapy.report.measures import ExerciseSegment, SessionMetrics, SessionSummary, session_metrics
@@ -75,19 +74,16 @@ def render_session_report(rec: Recording, segments: Sequence[ExerciseSegment], l
         names.append(files)
         figures.append(plot_joints(ex, limits, os.path.join(out_dir, files["joints"]), robot_limits=robot_limits))
         desired = None if seg.desired_path is None else np.asarray(seg.desired_path, dtype=np.float64)
-        settled = seg.on_path(win)
-        if int(settled.sum()) < 2:          # as the measures: all of it when too little is
-            settled = np.ones(len(win), dtype=bool)
-        moving = (win.motion != "hold") & (win.motion != "rest")
+        settled = seg.on_path(win)                  # the samples the measures measured
         hand = trace.points[keep][settled]
         target = desired if desired is not None else win.ee[settled]
         closed = seg.closed and desired is not None
         figures.append(plot_path(ex, hand, target, os.path.join(out_dir, files["path"]), closed=closed,
                                  t=win.t[settled], error_mm=ex.path_distances_mm,
                                  t0=float(win.t[0])))
-        figures.append(plot_speed(ex, win.t, trace.speed[keep],
-                                  M.cycles(win.phase, np.where(settled, win.period, np.nan)),
-                                  os.path.join(out_dir, files["speed"]), joining=moving & ~settled))
+        figures.append(plot_speed(ex, win.t, trace.speed[keep], ex.cycle_count,
+                                  os.path.join(out_dir, files["speed"]),
+                                  joining=win.moving & ~settled))
     page = session_page(sm, names, events, title=title, patient=patient, label=label, csv_href=csv_href,
                         img_prefix=img_prefix, started=started, clinic=clinic, therapist=therapist,
                         goal=goal)
