@@ -338,8 +338,9 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     assert api.post("/api/sessions/999999/sets", json={
         "sets": [{"exercise": "reach_up", "repetitions": 2}]}).status_code == 404
 
-    # inside: played, every frame of a 30 s stream inside the patient's limits: 12 s of the
-    # forward line, then (sent from another thread while the stream is read) the sets: 2
+    # inside: played, every frame of the stream inside the patient's limits: the forward line
+    # for two periods and a few seconds (the arm joins it first, a few seconds that count no
+    # repetition), then (sent from another thread while the stream is read) the sets: 2
     # repetitions of the reach and a rest
     motions = {m["name"]: m for m in api.get("/api/motions").json()}
     period = max(8.0, 1.2 * motions["forward_line"]["t_min"])
@@ -348,16 +349,17 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
     assert api.post("/api/command", json={"motion": "forward_line", "period": period}).status_code == 200
     assert state(api)["station"] == "moving"
     answers: list = []
+    line_s = 2.0 * period + 4.0
 
     def play_sets() -> None:
-        time.sleep(12.0)
+        time.sleep(line_s)
         with httpx.Client(base_url=server.base_url, headers=AUTH, timeout=30.0) as other:
             answers.append(other.post(f"/api/sessions/{sid}/sets", json={
                 "sets": [{"exercise": "reach_up", "period": 8, "repetitions": 2}], "rest_s": 1}))
 
     sender = threading.Thread(target=play_sets, daemon=True)
     frames, seen = 0, set()
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + line_s + 18.0
     with connect(f"{server.ws_url}/ws/reference?rate=1000",
                  additional_headers=AUTH) as ws:
         sender.start()
@@ -369,8 +371,9 @@ def test_narrow_patient_session_refuses_outside_plays_inside_and_reports_two_exe
             frames += 1
             seen.add(f["motion"])
     sender.join(30.0)
-    assert frames > 30 * 50 and {"forward_line", "reach_up"} <= seen, (frames, seen)
-    print(f"narrow limits: {frames} stream frames over 30 s ({', '.join(sorted(seen))}), all "
+    assert frames > (line_s + 18.0) * 50 and {"forward_line", "reach_up"} <= seen, (frames, seen)
+    print(f"narrow limits: {frames} stream frames over {line_s + 18.0:.0f} s "
+          f"({', '.join(sorted(seen))}), all "
           "inside the patient's limits")
     [r] = answers
     assert r.status_code == 200, r.text
