@@ -30,7 +30,7 @@ from server.security import (MAX_HEADER_BYTES, STATE_CHANGING, BodyGuard, Connec
                              safe_jsonable, safe_text, served_hosts, stalling_websocket_protocol)
 from server.storage import StorageError
 from server.therapy.service import TherapyService
-from server.ws import FrameEncoder
+from server.ws import StreamHub
 from server.ws import router as ws_router
 
 if TYPE_CHECKING:
@@ -119,7 +119,7 @@ def create_app(controller: Controller, therapy: TherapyService) -> FastAPI:
     )
     app.state.controller = controller
     app.state.therapy = therapy
-    app.state.frame_encoder = FrameEncoder()
+    app.state.stream_hub = StreamHub(controller)   # one sender per stream rate (server.stream)
     app.state.stream_clients = set()
 
     settings = controller.settings

@@ -231,13 +231,18 @@ def _read_ws_text(sock: socket.socket) -> str:
     return exactly(length).decode()
 
 
+def _read_upgrade(sock: socket.socket) -> None:
+    """Read the server's answer to the handshake of `_silent_client`: 101, switched."""
+    response = b""
+    while b"\r\n\r\n" not in response:
+        response += sock.recv(1)
+    assert b" 101 " in response.split(b"\r\n")[0]
+
+
 def test_a_slow_reader_loses_frames_and_seq_shows_the_gap(server):
     sock = _silent_client("127.0.0.1", server.settings.port, 1000)
     try:
-        response = b""
-        while b"\r\n\r\n" not in response:
-            response += sock.recv(1)
-        assert b" 101 " in response.split(b"\r\n")[0]
+        _read_upgrade(sock)
         first = json.loads(_read_ws_text(sock))
         time.sleep(1.0)                       # 1000 frames are produced meanwhile
         frames = [json.loads(_read_ws_text(sock)) for _ in range(400)]
@@ -248,3 +253,41 @@ def test_a_slow_reader_loses_frames_and_seq_shows_the_gap(server):
     # only what the transport buffers held was queued; then a gap, then the newest frames
     assert np.diff(seqs).max() > 300
     assert frames[-1]["seq"] - first["seq"] > 1000 + 300
+
+
+def test_a_stalled_client_does_not_hold_back_another_at_the_same_rate(server):
+    """One sender serves every client at a rate: a client that stopped reading is skipped while
+    its send waits, never waited for, so another client at the same rate keeps getting frames.
+    In frames, not seconds: the reader gets 400 frames while the stalled client, whose buffers
+    hold far fewer, gets almost none of them; when it reads again it gets its backlog, then a
+    gap (`seq`), then the newest frames."""
+    stalled = _silent_client("127.0.0.1", server.settings.port, 100)
+    try:
+        _read_upgrade(stalled)
+        with connect(f"{server.ws_url}/ws/reference?rate=100") as ws:
+            seen = [json.loads(ws.recv(timeout=5.0))["seq"] for _ in range(400)]
+        assert all(b > a for a, b in zip(seen, seen[1:]))
+        got = []
+        while not got or got[-1] <= seen[-1]:       # read on past the reader's last frame
+            got.append(json.loads(_read_ws_text(stalled))["seq"])
+            assert len(got) < 5000, "the stalled client never got a frame newer than the reader's"
+    finally:
+        stalled.close()
+    assert all(b > a for a, b in zip(got, got[1:]))
+    # what its buffers held (a few dozen frames), then the newest: not the 400 the reader got
+    assert len(set(got) & set(seen)) < len(seen) // 2, (len(got), len(set(got) & set(seen)))
+    assert np.diff(got).max() > (seen[-1] - seen[0]) // 2           # skipped, not waited for
+
+
+def test_clients_at_different_rates_each_get_their_own(server):
+    """A sender per rate: a 20 Hz and a 100 Hz client at once, each at its own rate (the gap
+    between frames in loop periods, not wall-clock time)."""
+    with connect(f"{server.ws_url}/ws/reference?rate=20") as slow, \
+            connect(f"{server.ws_url}/ws/reference?rate=100") as fast:
+        fast_seqs, slow_seqs = [], []
+        while len(slow_seqs) < 20:
+            slow_seqs.append(json.loads(slow.recv(timeout=5.0))["seq"])
+            for _ in range(5):
+                fast_seqs.append(json.loads(fast.recv(timeout=5.0))["seq"])
+    assert np.median(np.diff(slow_seqs)) == pytest.approx(50, abs=5)     # 1 kHz loop / 20 Hz
+    assert np.median(np.diff(fast_seqs)) == pytest.approx(10, abs=2)     # 1 kHz loop / 100 Hz
