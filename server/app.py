@@ -257,5 +257,8 @@ def make_server(app: FastAPI, settings: Settings, *,
                             ws_ping_timeout=20.0, timeout_graceful_shutdown=3,
                             timeout_keep_alive=settings.keep_alive_timeout_s,
                             limit_concurrency=cap + 1, h11_max_incomplete_event_size=MAX_HEADER_BYTES,
-                            ws_max_size=settings.max_body_bytes)
+                            ws_max_size=settings.max_body_bytes,
+                            # the stream's frames are sent as they are, not compressed for each
+                            # client: permessage-deflate was half the cost of a send (server.stream)
+                            ws_per_message_deflate=False)
     return uvicorn.Server(config), sock
