@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
-from cpg.kernel.layout import A_V, ACTIVE, P_D_V, P_D_Y, P_Y_AVG, S_KIND, UNBOUNDED
+from cpg.kernel.layout import A_V, ACTIVE, KERNEL_JIT, P_D_V, P_D_Y, P_Y_AVG, S_KIND, UNBOUNDED
 from cpg.kernel.steps import robust_step
 from cpg.status import OK
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def outputs(x, k, aux, params, scal, out):
     """Fill out (3n+1,) = [y (n), dy (n), ddy (n), V] from the state and its derivative."""
     n = params.shape[2]
@@ -33,29 +32,26 @@ def outputs(x, k, aux, params, scal, out):
     out[3 * n] = aux[A_V]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def advance(x, k, aux, dt, steps, params, coef, scal, trig, work, backup, jac, sample_every, first_step,
             samples, row0):
     """Run up to `steps` RK4 steps. After a step whose global index (first_step + i + 1) is a
     multiple of sample_every, write a row [phase, y, dy, ddy, V] into samples[row], row from row0.
     Returns (steps done, rows written, status); stops at the first non-OK status."""
     row = row0
-    out = np.empty(samples.shape[1] - 1) if samples.shape[0] > 0 else np.empty(0)
     n = params.shape[2]
     for i in range(steps):
         st = robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac)
         if st != OK:
             return i, row - row0, st
         if sample_every > 0 and (first_step + i + 1) % sample_every == 0 and row < samples.shape[0]:
-            outputs(x, k, aux, params, scal, out)
             samples[row, 0] = x[2 * n]
-            for c in range(out.shape[0]):
-                samples[row, 1 + c] = out[c]
+            outputs(x, k, aux, params, scal, samples[row, 1:])
             row += 1
     return steps, row - row0, OK
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def step_batch(X, Kd, A, dt, params, coef, scal, trig, work, backup, jac, status):
     """One step for each of N oscillators sharing one motion and gains: X, Kd (N, 2n+1), A (N, AUX_SIZE).
     (No blended switches in a batch: the blend clock would advance once per oscillator.)"""

@@ -6,17 +6,16 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from cpg.kernel.equations import rhs
 from cpg.kernel.layout import (A_FAST, ACTIVE, AUX_SIZE, B_ACTIVE, B_DURATION, B_ELAPSED, B_WEIGHT, BK_AUX,
-                               BK_K, BK_X, BLEND, PREVIOUS, S_HARMONICS, S_OMEGA, STIFF, W_K2, W_K3, W_K4,
-                               W_KN, W_XS)
+                               BK_K, BK_X, BLEND, KERNEL_JIT, PREVIOUS, S_HARMONICS, S_OMEGA, STIFF, W_AUX,
+                               W_K2, W_K3, W_K4, W_KN, W_XS)
 from cpg.status import NONFINITE, OK, PSI_DOMAIN
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def smoothstep(u):
     """0 -> 1 with zero first and second derivatives at both ends (C2): 10u^3 - 15u^4 + 6u^5."""
     if u <= 0.0:
@@ -26,7 +25,7 @@ def smoothstep(u):
     return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def begin_step(scal, dt):
     """Set the blend weight for the coming step of dt (evaluated at its midpoint); returns True
     while a blend is active."""
@@ -36,7 +35,7 @@ def begin_step(scal, dt):
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def end_step(scal, dt):
     """Account a finished step of dt in the blend; ends the blend when it is complete."""
     if scal[BLEND, B_ACTIVE] != 0.0:
@@ -53,7 +52,7 @@ MAX_SUBSTEP_CHANGE = 0.05
 RK4_STABLE = 2.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
     """Evaluate rhs at the candidate xs; if it is OK, make xs the state (and its derivative k)."""
     st = rhs(xs, params, coef, scal, trig, kn, aux_new)
@@ -67,7 +66,7 @@ def _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig):
     return OK
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def rk4_step(x, k, aux, dt, params, coef, scal, trig, work, check_stiff=False):
     """Advance x by one RK4 step of dt, in place. k must hold rhs(x) on entry and holds rhs(x_new)
     on return. work: (WORK_ROWS, 2n+1) scratch. On a non-OK status x, k, aux are left unchanged.
@@ -78,7 +77,7 @@ def rk4_step(x, k, aux, dt, params, coef, scal, trig, work, check_stiff=False):
     k3 = work[W_K3]
     k4 = work[W_K4]
     kn = work[W_KN]
-    aux_new = np.empty(AUX_SIZE)
+    aux_new = work[W_AUX]     # rows of work, not fresh arrays: a step allocates nothing
     for i in range(N):
         if not math.isfinite(k[i]):
             # the cached derivative is bad (the state is stuck): re-evaluate to report why
@@ -132,7 +131,7 @@ MIN_RK4_FRACTION = 1.0 / 64.0
 MAX_SUBSTEPS = 4000
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
     """One linearly implicit (Rosenbrock) Euler step: solve (I - h J) dx = h f(x), J by differences.
 
@@ -143,7 +142,7 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
     xs = work[W_XS]
     fc = work[W_K2]
     kn = work[W_KN]
-    aux_new = np.empty(AUX_SIZE)
+    aux_new = work[W_AUX]
     for c in range(N):
         for i in range(N):
             xs[i] = x[i]
@@ -155,10 +154,14 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
         for i in range(N):
             jac[i, c] = -h * (fc[i] - k[i]) / delta
         jac[c, c] += 1.0
-    for i in range(N * N):
-        if not math.isfinite(jac.ravel()[i]):
-            return NONFINITE
-    dx = np.linalg.solve(jac, h * k)
+    for i in range(N):
+        for c in range(N):
+            if not math.isfinite(jac[i, c]):
+                return NONFINITE
+    dx = work[W_K3]
+    for i in range(N):
+        dx[i] = h * k[i]
+    _solve(jac, dx)
     for i in range(N):
         xs[i] = x[i] + dx[i]
         if not math.isfinite(xs[i]):
@@ -166,7 +169,37 @@ def implicit_euler_step(x, k, aux, h, params, coef, scal, trig, work, jac):
     return _accept(x, k, aux, xs, kn, aux_new, params, coef, scal, trig)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
+def _solve(A, b):
+    """Solve A z = b in place (A (N, N) is overwritten by its LU factors, b (N,) by z): Gaussian
+    elimination with partial pivoting, as LAPACK's dgesv, written out so the kernel needs no LAPACK
+    (numba's linear algebra needs scipy at start-up; see cpg.cli). A singular A gives inf/nan in z
+    (caught as NONFINITE by the caller), never an exception."""
+    N = b.shape[0]
+    for c in range(N):
+        piv = c
+        for i in range(c + 1, N):
+            if abs(A[i, c]) > abs(A[piv, c]):
+                piv = i
+        if piv != c:
+            for q in range(N):
+                A[c, q], A[piv, q] = A[piv, q], A[c, q]
+            b[c], b[piv] = b[piv], b[c]
+        inv = 1.0 / A[c, c]
+        for i in range(c + 1, N):
+            l = A[i, c] * inv
+            if l != 0.0:
+                for q in range(c + 1, N):
+                    A[i, q] -= l * A[c, q]
+                b[i] -= l * b[c]
+    for c in range(N - 1, -1, -1):
+        z = b[c]
+        for q in range(c + 1, N):
+            z -= A[c, q] * b[q]
+        b[c] = z / A[c, c]
+
+
+@njit(**KERNEL_JIT)
 def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     """One step of dt that survives stiff moments.
 
@@ -194,7 +227,7 @@ def robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     return st
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL_JIT)
 def _robust_step(x, k, aux, dt, params, coef, scal, trig, work, backup, jac):
     N = x.shape[0]
     # the highest harmonic's angular rate (rad/s of phase) of the motions in use
