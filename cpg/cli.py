@@ -7,6 +7,29 @@ import sys
 import time
 
 
+_BLAS = "scipy.linalg.cython_blas"
+
+
+def _prepare_numba() -> None:
+    """Start numba's CPU target without its BLAS probe. The first time a process uses the target,
+    numba (numba.np.arraymath) imports scipy.linalg, about 0.2 s of this command's 1 s, only to
+    see whether BLAS is there for np.dot and np.linalg; the kernel uses neither (its one linear
+    solve is written out: cpg.kernel.steps._solve). So, in a fresh process only, scipy's BLAS
+    module is marked missing while the target starts, and unmarked at once: scipy itself stays
+    importable, and numba then compiles no BLAS call in this process (the kernel has none)."""
+    if "numba" in sys.modules or "scipy.linalg" in sys.modules:
+        return   # numba (or scipy) already in use here: leave both as they are
+    sys.modules[_BLAS] = None      # `import scipy.linalg.cython_blas` raises ImportError at once
+    try:
+        from numba.core.registry import cpu_target
+
+        cpu_target.typing_context.refresh()
+        cpu_target.target_context.refresh()
+    finally:
+        if sys.modules.get(_BLAS, 0) is None:
+            del sys.modules[_BLAS]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="icpg simulate", description=__doc__.split(":")[1].strip())
     parser.add_argument("scenario", help="scenario JSON file (see docs/scenarios.md)")
@@ -14,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-q", "--quiet", action="store_true", help="no summary line on standard error")
     args = parser.parse_args(argv)
 
+    _prepare_numba()
     from cpg.errors import CPGError
     from cpg.scenario import load_scenario, simulate
 
