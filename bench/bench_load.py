@@ -15,8 +15,15 @@ after the other, each for --seconds:
 
 For each phase it prints the loop's p99 |period - dt| and largest period over the phase (the
 timing window is set to the phase length), overruns (ticks whose work ended after the next
-deadline) per 10,000 periods, frames delivered per stream client, the CPU use of the API
-process, of the runtime process and of the client process, and the machine's load average.
+deadline) per 10,000 periods, frames delivered to the worst stream client (those of the
+phase's loop time, `seq`, whenever they arrived; and those that arrived within the phase), the CPU use of the API
+process, of the runtime process and of the client processes, and the machine's load average;
+for a phase with stream clients also the API process's CPU per 1,000 frames/s sent (of the whole
+process, and above the phase with the same viewers and no stream client, when it ran: what the
+stream itself costs). The clients run in processes of their own, apart from the service: the
+stream clients shared out over --client-processes processes, the viewers in one more (one
+process reading 10,000 frames a second was itself the bottleneck on a busy host). --noise N
+runs N busy-loop processes beside the service for the whole run: a noisy host, reproducibly.
 The figures of the old design (the loop as a thread beside uvicorn and the console, measured
 on the same kind of machine) are printed for comparison.
 
@@ -26,7 +33,8 @@ of frames to each of 100 clients; 200 clients served with no error; acknowledgem
 visible change within 5 ms p99.
 
     .venv/bin/python bench/bench_load.py                       # 30 s phases, 10/50/100/200
-    .venv/bin/python bench/bench_load.py --seconds 10 --clients 100
+    .venv/bin/python bench/bench_load.py --seconds 10 --clients 0,100 --phases streams
+    .venv/bin/python bench/bench_load.py --seconds 10 --clients 0,100 --phases streams --noise 1
 """
 
 from __future__ import annotations
@@ -34,8 +42,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import multiprocessing as mp
 import os
+import subprocess
 import sys
 import tempfile
 import threading
@@ -51,6 +59,8 @@ sys.path.insert(0, str(REPO))
 
 from tests.server_support import ServerProcess, free_port  # noqa: E402
 
+from load_clients import seq_of, start_clients  # noqa: E402  (beside this file)
+
 #: The old design (loop thread in the API's interpreter), measured on the 2-core machine.
 OLD_DESIGN = [
     ("idle", "0.84 ms", "0.7 % (70 per 10k)"),
@@ -59,79 +69,12 @@ OLD_DESIGN = [
 ]
 
 
-def _client_process(stream_url: str, console_url: str | None, clients: int, viewers: int,
-                    seconds: float, conn) -> None:
-    """Open the clients, report 'connected', read for `seconds`, report what arrived."""
-    import viser
-    from websockets.asyncio.client import connect
+def _current_seq(srv: ServerProcess) -> int:
+    """The loop's newest `seq` now: the first frame of a fresh stream client (sent at once)."""
+    from websockets.sync.client import connect
 
-    async def main() -> None:
-        streams = [await connect(stream_url, max_size=2**20, ping_interval=None)
-                   for _ in range(clients)]
-        page = console_url.replace("ws://", "http://") if console_url else None
-        views = [await connect(console_url, max_size=2**26, ping_interval=None, origin=page,
-                               subprotocols=[f"viser-v{viser.__version__}"])
-                 for _ in range(viewers)] if console_url else []
-        frames = [0] * clients
-        view_bytes = [0] * len(views)
-        errors: list[str] = []
-        window = [float("inf"), float("inf")]
-        stop = asyncio.Event()
-
-        async def read_stream(i: int, ws) -> None:
-            while not stop.is_set():
-                try:
-                    await asyncio.wait_for(ws.recv(), 0.5)
-                except (asyncio.TimeoutError, TimeoutError):
-                    continue
-                except Exception as exc:  # noqa: BLE001
-                    errors.append(repr(exc))
-                    return
-                if window[0] <= time.monotonic() < window[1]:
-                    frames[i] += 1
-
-        async def read_view(i: int, ws) -> None:
-            while not stop.is_set():
-                try:
-                    message = await asyncio.wait_for(ws.recv(), 0.5)
-                except (asyncio.TimeoutError, TimeoutError):
-                    continue
-                except Exception as exc:  # noqa: BLE001
-                    errors.append(f"viewer: {exc!r}")
-                    return
-                view_bytes[i] += len(message)
-
-        tasks = [asyncio.create_task(read_stream(i, ws)) for i, ws in enumerate(streams)]
-        tasks += [asyncio.create_task(read_view(i, ws)) for i, ws in enumerate(views)]
-        conn.send("connected")
-        await asyncio.get_running_loop().run_in_executor(None, conn.recv)   # go
-        window[0] = time.monotonic()
-        window[1] = window[0] + seconds
-        await asyncio.sleep(seconds + 0.05)
-        stop.set()
-        await asyncio.gather(*tasks)
-        conn.send({"frames": frames, "view_bytes": view_bytes, "errors": errors})
-        # all at once, each reading until its close is answered: a client that stopped reading
-        # cannot get the answer behind the frames queued for it (websockets pauses reading past
-        # max_queue) and waits its close_timeout (10 s); one after the other, 100 clients took
-        # over 15 minutes, and the service rightly counted those not closed yet
-        await asyncio.gather(*(_close_reading(ws) for ws in streams + views))
-
-    asyncio.run(main())
-
-
-async def _close_reading(ws) -> None:
-    """Close `ws`, reading (and dropping) what arrives until the closing handshake ends."""
-    async def drain() -> None:
-        try:
-            async for _ in ws:
-                pass
-        except Exception:  # noqa: BLE001 - closed with an error: closed all the same
-            pass
-
-    reader = asyncio.create_task(drain())
-    await ws.close()
-    await reader
+    with connect(f"{srv.ws_url}/ws/reference?rate=1000", open_timeout=10) as ws:
+        return seq_of(ws.recv(timeout=10))
 
 
 def _cpu(proc: psutil.Process | None) -> float:
@@ -149,6 +92,7 @@ class Service:
 
     def __init__(self, tmp: str, seconds: float, loop_rate: float, extra: list[str]) -> None:
         self.console_port = free_port()
+        self.loop_rate = loop_rate
         self.srv = ServerProcess("--rate", f"{loop_rate:g}", "--history", f"{tmp}/history.sqlite3",
                                  "--log-level", "warning", "--console",
                                  "--console-port", str(self.console_port), *extra,
@@ -178,20 +122,14 @@ def _wait_streams_closed(srv: ServerProcess, timeout: float = 30.0) -> int:
 
 
 def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, seconds: float,
-              heavy: bool = False) -> dict:
+              heavy: bool = False, processes: int = 4) -> dict:
     srv = svc.srv
     stream_url = f"{srv.ws_url}/ws/reference?rate={rate:g}"
     console_url = f"ws://127.0.0.1:{svc.console_port}" if viewers and svc.console_ok else None
-    worker = parent = None
-    if clients or console_url:
-        parent, child = mp.Pipe()
-        worker = mp.get_context("spawn").Process(
-            target=_client_process, args=(stream_url, console_url, clients, viewers, seconds, child))
-        worker.start()
-        if not parent.poll(120) or parent.recv() != "connected":
-            raise RuntimeError(f"{name}: clients did not connect")
+    workers = start_clients(name, stream_url, console_url, clients, viewers, seconds, processes)
+    if workers:
         time.sleep(1.0)
-    client_proc = psutil.Process(worker.pid) if worker else None
+    client_procs = [psutil.Process(w.pid) for w, _ in workers]
     downloads = {"count": 0, "bytes": 0, "errors": 0}
     stop = threading.Event()
 
@@ -207,26 +145,29 @@ def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, 
                     downloads["errors"] += 1
 
     before = svc.loop()
-    cpu0 = (_cpu(svc.api), _cpu(svc.runtime), _cpu(client_proc), time.monotonic())
+    cpu0 = (_cpu(svc.api), _cpu(svc.runtime), sum(map(_cpu, client_procs)), time.monotonic())
     downloaders = [threading.Thread(target=download) for _ in range(4 if heavy else 0)]
     for d in downloaders:
         d.start()
-    if parent is not None:
-        parent.send("go")
-        result = parent.recv()
-    else:
+    result: dict[str, list] = {"frames": [], "by_seq": [], "view_bytes": [], "errors": []}
+    first = _current_seq(srv) if clients else 0
+    for _, parent in workers:
+        parent.send(("go", first, first + round(seconds * svc.loop_rate)))
+    for _, parent in workers:
+        for key, values in parent.recv().items():
+            result[key] += values
+    if not workers:
         time.sleep(seconds)
-        result = {"frames": [], "view_bytes": [], "errors": []}
     stop.set()
     for d in downloaders:
         d.join(60)
     wall = time.monotonic() - cpu0[3]
-    cpu1 = (_cpu(svc.api), _cpu(svc.runtime), _cpu(client_proc))
+    cpu1 = (_cpu(svc.api), _cpu(svc.runtime), sum(map(_cpu, client_procs)))
     after = svc.loop()
-    if worker is not None:
+    for worker, _ in workers:
         worker.join(30)
         if worker.is_alive():            # a client stuck in its closing handshake
-            print(f"{'':>10} the client process did not exit within 30 s; terminated")
+            print(f"{'':>10} a client process did not exit within 30 s; terminated")
             worker.terminate()
             worker.join(5)
     left = _wait_streams_closed(srv)
@@ -234,15 +175,18 @@ def run_phase(svc: Service, name: str, clients: int, viewers: int, rate: float, 
     frames = result["frames"]
     expected = rate * seconds
     return {
-        "phase": name, "clients": clients, "viewers": len(result["view_bytes"]),
+        "phase": name, "clients": clients, "heavy": heavy, "viewers": len(result["view_bytes"]),
         "p99_period_error_ms": after["p99_period_error_ms"], "max_period_ms": after["max_period_ms"],
         "overruns": after["overruns"] - before["overruns"], "periods": periods,
         "per_10k": 1e4 * (after["overruns"] - before["overruns"]) / max(periods, 1),
         "frames_min": min(frames) if frames else None,
         "delivered_min": min(frames) / expected if frames else None,
+        "by_seq_min": min(result["by_seq"]) if frames else None,
+        "delivered_by_seq_min": min(result["by_seq"]) / expected if frames else None,
         "view_kib_s": sum(result["view_bytes"]) / 1024 / seconds if result["view_bytes"] else 0,
         "errors": result["errors"][:3], "error_count": len(result["errors"]),
         "downloads": downloads, "streams_left": left,
+        "frames_per_s": sum(result["by_seq"]) / seconds,
         "cpu_api": 100 * (cpu1[0] - cpu0[0]) / wall, "cpu_runtime": 100 * (cpu1[1] - cpu0[1]) / wall,
         "cpu_clients": 100 * (cpu1[2] - cpu0[2]) / wall, "load": os.getloadavg()[0],
     }
@@ -305,6 +249,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="SCHED_FIFO priority of the runtime (0: default scheduling)")
     parser.add_argument("--phases", default="idle,streams,heavy,ack",
                         help="which phases to run (comma-separated)")
+    parser.add_argument("--client-processes", type=int, default=4,
+                        help="processes the stream clients are shared out over (viewers: one more)")
+    parser.add_argument("--noise", type=int, default=0,
+                        help="busy-loop processes run beside the service for the whole run (a noisy host)")
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     extra = ["--loop-priority", str(args.loop_priority)]
@@ -315,6 +263,29 @@ def main(argv: list[str] | None = None) -> int:
     wanted = set(args.phases.split(","))
     counts = [int(c) for c in args.clients.split(",") if c]
     results = []
+    noise = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.noise)]
+    try:
+        return _run(args, wanted, counts, extra, results)
+    finally:
+        for proc in noise:
+            proc.kill()
+            proc.wait()
+
+
+def _per_kfps(r: dict, base: dict | None) -> str:
+    """The API process's CPU per 1,000 stream frames/s sent: of the whole process, and above
+    `base` (the same viewers without stream clients: what the stream itself costs)."""
+    if not r["frames_per_s"]:
+        return ""
+    k = r["frames_per_s"] / 1000
+    text = f"API CPU per 1,000 frames/s: {r['cpu_api'] / k:.2f} % (the whole process)"
+    if base is not None:
+        text += f", {(r['cpu_api'] - base['cpu_api']) / k:.2f} % above {base['phase']}"
+    return f"{text}; {r['frames_per_s']:.0f} frames/s to {r['clients']} clients"
+
+
+def _run(args: argparse.Namespace, wanted: set[str], counts: list[int], extra: list[str],
+         results: list[dict]) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         svc = Service(tmp, args.seconds, args.loop_rate, extra)
         try:
@@ -324,9 +295,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"spin {args.spin_us if args.spin_us is not None else 'default'} us; "
                   f"runtime nice {args.loop_nice if args.loop_nice is not None else 'default'}; "
                   f"console {'on' if svc.console_ok else 'NOT running'}; "
-                  f"{args.seconds:g} s per phase, streams at {args.rate:g} Hz")
+                  f"{args.seconds:g} s per phase, streams at {args.rate:g} Hz; stream clients in "
+                  f"{args.client_processes} processes; {args.noise} busy-loop processes beside")
             print(f"{'phase':>10} {'p99 err ms':>10} {'max ms':>7} {'overruns':>8} {'per 10k':>7} "
-                  f"{'frames/client min (of N)':>24} {'delivered':>9} {'viewer KiB/s':>12} "
+                  f"{'frames/client min (of N)':>24} {'delivered':>9} {'in window':>9} {'viewer KiB/s':>12} "
                   f"{'errors':>6} {'CPU api/runtime/clients':>24} {'load':>5}")
             phases = [("idle", 0, 0, False)] if "idle" in wanted else []
             if "streams" in wanted:
@@ -334,16 +306,24 @@ def main(argv: list[str] | None = None) -> int:
             if "heavy" in wanted:
                 phases.append(("heavy", 100, args.viewers, True))
             for name, clients, viewers, heavy in phases:
-                r = run_phase(svc, name, clients, viewers, args.rate, args.seconds, heavy)
+                r = run_phase(svc, name, clients, viewers, args.rate, args.seconds, heavy,
+                              args.client_processes)
                 results.append(r)
-                frames = (f"{r['frames_min']} (of {args.rate * args.seconds:.0f})"
-                          if r["frames_min"] is not None else "-")
-                delivered = f"{100 * r['delivered_min']:.1f}%" if r["delivered_min"] is not None else "-"
+                # the worst client: frames of the window's loop time that reached it, and those
+                # that arrived within the window's wall-clock time
+                frames = (f"{r['by_seq_min']} (of {args.rate * args.seconds:.0f})"
+                          if r["by_seq_min"] is not None else "-")
+                delivered, arrived = (f"{100 * r[k]:.1f}%" if r[k] is not None else "-"
+                                      for k in ("delivered_by_seq_min", "delivered_min"))
                 cpu = f"{r['cpu_api']:.0f}/{r['cpu_runtime']:.0f}/{r['cpu_clients']:.0f} %"
                 print(f"{name:>10} {r['p99_period_error_ms']:>10.3f} {r['max_period_ms']:>7.2f} "
-                      f"{r['overruns']:>8} {r['per_10k']:>7.2f} {frames:>24} {delivered:>9} "
+                      f"{r['overruns']:>8} {r['per_10k']:>7.2f} {frames:>24} {delivered:>9} {arrived:>9} "
                       f"{r['view_kib_s']:>12.0f} {r['error_count']:>6} {cpu:>24} {r['load']:>5.2f}",
                       flush=True)
+                if r["frames_per_s"]:       # above the phase with the same viewers and no client
+                    base = next((b for b in results if b["clients"] == 0
+                                 and b["viewers"] == r["viewers"] and not b.get("heavy")), None)
+                    print(f"{'':>10} {_per_kfps(r, base)}")
                 if r["errors"]:
                     print(f"{'':>10} errors: {r['errors']}")
                 if r["streams_left"]:
