@@ -2,13 +2,17 @@
 
 Prints, in one run:
   1. median microseconds per RK4 step of a 7-joint bounded oscillator on an 8-harmonic motion,
-     through the Python API (`osc.step()`), and inside the compiled loop (`osc.advance`);
+     through the Python API (`osc.step()`), and inside the compiled loop (`osc.advance`), the
+     latter also in CPU time of the thread (less sensitive to other load on the machine);
   2. the same step for a batch of 1000 oscillators stepped together (per oscillator);
   3. the plain-numpy reference step (the readable version the kernel is tested against);
   4. Ruckig 0.19: 7 joints, a new target every cycle (recalculating `update`);
   5. `icpg simulate` of 120 s of that oscillator at 1 kHz (sampling every 1000 steps) as a whole
      process from the shell, against a Python loop of 120,000 recalculating Ruckig updates, also
-     as a whole process.
+     as a whole process: each the median of 3 runs, in wall time and in CPU time (user + sys);
+  6. the targets with met / MISSED: the step in the compiled loop <= 1.5 us, the simulate process
+     <= 0.5x the Ruckig loop process (wall; the CPU-time ratio beside it), and the load average
+     (other work on the machine slows both sides, not always equally).
 
 Run: .venv/bin/python bench/bench_cpg.py
 """
@@ -17,6 +21,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -44,13 +50,31 @@ def iiwa_like_setup():
     return limits, motion
 
 
-def median_us(fn, inner: int, repeats: int = 30) -> float:
+#: The targets of the speed issue: the step in the compiled loop (us), simulate / Ruckig (processes).
+STEP_TARGET_US, PROCESS_RATIO_TARGET = 1.5, 0.5
+
+
+def median_us(fn, inner: int, repeats: int = 30, clock=time.perf_counter) -> float:
+    """Median over `repeats` of fn(inner)'s time per inner iteration (us), by `clock`."""
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         fn(inner)
-        times.append((time.perf_counter() - start) / inner * 1e6)
+        times.append((clock() - start) / inner * 1e6)
     return statistics.median(times)
+
+
+def process_times(cmd: list[str], runs: int = 3) -> tuple[float, float]:
+    """Median wall and CPU (user + sys) seconds of `runs` runs of the command as a child process."""
+    walls, cpus = [], []
+    for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        start = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        walls.append(time.perf_counter() - start)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def bench_cpg_steps(limits, motion) -> dict[str, float]:
@@ -64,7 +88,8 @@ def bench_cpg_steps(limits, motion) -> dict[str, float]:
             step()
 
     result = {"cpg_step_python_us": median_us(python_steps, 2000),
-              "cpg_step_compiled_loop_us": median_us(osc.advance, 20000)}
+              "cpg_step_compiled_loop_us": median_us(osc.advance, 20000),
+              "cpg_step_compiled_loop_cpu_us": median_us(osc.advance, 20000, clock=time.thread_time)}
 
     batch = 1000
     X = np.tile(osc._x, (batch, 1))
@@ -125,14 +150,13 @@ def bench_ruckig() -> dict[str, float]:
         return {}
     runs = [subprocess.run([sys.executable, "-c", RUCKIG_LOOP, "5000"], capture_output=True,
                            text=True, check=True).stdout.split() for _ in range(5)]
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", RUCKIG_LOOP, "120000"], capture_output=True, check=True)
+    wall, cpu = process_times([sys.executable, "-c", RUCKIG_LOOP, "120000"])
     return {"ruckig_cycle_us": statistics.median(float(r[0]) for r in runs),
             "ruckig_update_us": statistics.median(float(r[1]) for r in runs),
-            "ruckig_120k_updates_process_s": time.perf_counter() - start}
+            "ruckig_120k_updates_process_s": wall, "ruckig_120k_updates_process_cpu_s": cpu}
 
 
-def bench_simulate_process(limits, motion) -> float:
+def bench_simulate_process(limits, motion) -> tuple[float, float]:
     scenario = {
         "oscillator": "bounded", "limits": limits.to_dict(),
         "gains": {"B": 15, "K": 10, "D": 25, "gamma": 10},
@@ -146,36 +170,48 @@ def bench_simulate_process(limits, motion) -> float:
         path.write_text(json.dumps(scenario))
         cmd = [str(Path(sys.executable).parent / "icpg"), "simulate", str(path), "-o", str(Path(tmp) / "o.csv"), "-q"]
         subprocess.run(cmd, check=True)  # warm the numba cache once
-        times = []
-        for _ in range(3):
-            start = time.perf_counter()
-            subprocess.run(cmd, check=True)
-            times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        return process_times(cmd)
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
 
 
 def main() -> int:
+    load_before = os.getloadavg()
     limits, motion = iiwa_like_setup()
     res = bench_cpg_steps(limits, motion)
     res.update(bench_ruckig())
-    res["icpg_simulate_120s_process_s"] = bench_simulate_process(limits, motion)
+    res["icpg_simulate_120s_process_s"], res["icpg_simulate_120s_process_cpu_s"] = bench_simulate_process(limits, motion)
+    load = (load_before[0], os.getloadavg()[0])
+    step = res["cpg_step_compiled_loop_us"]
     print(f"CPG core benchmark ({N_JOINTS} joints, {HARMONICS} harmonics, dt = 1 ms, classic RK4)")
     print(f"  bounded oscillator, osc.step() from Python : {res['cpg_step_python_us']:8.2f} us/step (median)")
-    print(f"  bounded oscillator, compiled loop (advance): {res['cpg_step_compiled_loop_us']:8.2f} us/step")
+    print(f"  bounded oscillator, compiled loop (advance): {step:8.2f} us/step "
+          f"({res['cpg_step_compiled_loop_cpu_us']:.2f} us in thread CPU time)")
     print(f"  batch of 1000 oscillators (step_batch)     : {res['cpg_batch1000_per_oscillator_us']:8.2f} us/oscillator-step")
     print(f"  plain-numpy reference step                 : {res['numpy_reference_step_us']:8.1f} us/step")
+    sim, sim_cpu = res["icpg_simulate_120s_process_s"], res["icpg_simulate_120s_process_cpu_s"]
     if "ruckig_update_us" in res:
-        print(f"  peer: Ruckig 0.19 update(), new target     : {res['ruckig_update_us']:8.2f} us/update (median)")
+        peer, peer_cpu = res["ruckig_120k_updates_process_s"], res["ruckig_120k_updates_process_cpu_s"]
+        res["step_over_ruckig_update"] = step / res["ruckig_update_us"]
+        res["simulate_over_ruckig_process"], res["simulate_over_ruckig_process_cpu"] = sim / peer, sim_cpu / peer_cpu
+        print(f"  peer: Ruckig 0.19 update(), new target     : {res['ruckig_update_us']:8.2f} us/update (median); "
+              f"compiled-loop step / update = {res['step_over_ruckig_update']:.3f}")
         print(f"  peer: Ruckig cycle incl. making the target : {res['ruckig_cycle_us']:8.2f} us/cycle")
-        print(f"  icpg simulate, 120 s at 1 kHz (process)    : {res['icpg_simulate_120s_process_s']:8.3f} s")
-        print(f"  peer: 120,000 Ruckig updates (process)     : {res['ruckig_120k_updates_process_s']:8.3f} s")
-        ok_step = res["cpg_step_python_us"] <= res["ruckig_update_us"]
-        ok_sim = res["icpg_simulate_120s_process_s"] <= res["ruckig_120k_updates_process_s"]
-        print(f"  targets: step <= Ruckig update: {'met' if ok_step else 'MISSED'}; "
-              f"simulate <= Ruckig loop: {'met' if ok_sim else 'MISSED'}")
+        print(f"  icpg simulate, 120 s at 1 kHz (process)    : {sim:8.3f} s wall, {sim_cpu:.3f} s CPU (median of 3)")
+        print(f"  peer: 120,000 Ruckig updates (process)     : {peer:8.3f} s wall, {peer_cpu:.3f} s CPU (median of 3)")
+        print(f"  simulate / Ruckig loop                     : {res['simulate_over_ruckig_process']:8.3f} wall, "
+              f"{res['simulate_over_ruckig_process_cpu']:.3f} CPU")
+        print(f"  targets: compiled-loop step <= {STEP_TARGET_US} us: {verdict(step <= STEP_TARGET_US)}; "
+              f"simulate <= {PROCESS_RATIO_TARGET}x Ruckig loop: "
+              f"{verdict(res['simulate_over_ruckig_process'] <= PROCESS_RATIO_TARGET)}")
     else:
-        print(f"  icpg simulate, 120 s at 1 kHz (process)    : {res['icpg_simulate_120s_process_s']:8.3f} s")
-        print("  (ruckig not installed: `pip install -e .[bench]` for the peer)")
+        print(f"  icpg simulate, 120 s at 1 kHz (process)    : {sim:8.3f} s wall, {sim_cpu:.3f} s CPU (median of 3)")
+        print(f"  targets: compiled-loop step <= {STEP_TARGET_US} us: {verdict(step <= STEP_TARGET_US)}; "
+              "simulate vs Ruckig: ruckig not installed (`pip install -e .[bench]` for the peer)")
+    print(f"  load average (1 min) at start / end: {load[0]:.2f} / {load[1]:.2f} ({os.cpu_count()} CPUs)")
+    res["load_average_start"], res["load_average_end"] = load
     print(json.dumps({k: round(v, 4) for k, v in res.items()}))
     return 0
 
