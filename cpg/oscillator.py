@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from cpg import kernel, reference
+from cpg import backend, kernel, reference
 from cpg.errors import CPGError
 from cpg.motion import FourierMotion
 from cpg.params import DEFAULT_SATURATION_P, Gains, JointLimits, as_vector
@@ -31,7 +31,7 @@ class _Oscillator:
     _kind: int
 
     def __init__(self, gains: Gains, motion: FourierMotion, period: float | None, dt: float,
-                 phase: float, t: float):
+                 phase: float, t: float, kernel_impl: backend.Kernel | None):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise CPGError(f"dt is {dt!r}; it must be a finite number > 0 s")
         if not math.isfinite(phase):
@@ -54,6 +54,8 @@ class _Oscillator:
         self._out_valid = False
         self._x[2 * n] = phase
         self._empty_samples = np.zeros((0, 3 * n + 2))
+        # compiled or interpreted (`cpg.backend`)
+        self._kernel = kernel_impl if kernel_impl is not None else backend.active
 
     # -- model ---------------------------------------------------------------------------------
     def _initial_output(self, motion: FourierMotion, phase: float, position, velocity):
@@ -87,7 +89,7 @@ class _Oscillator:
         self._refresh()
 
     def _refresh(self) -> StepStatus:
-        st = kernel.rhs(self._x, *self._model_k, self._data.trig, self._k, self._aux)
+        st = self._kernel.rhs(self._x, *self._model_k, self._data.trig, self._k, self._aux)
         self._out_valid = False
         self.status = StepStatus(st)
         return self.status
@@ -95,7 +97,7 @@ class _Oscillator:
     # -- stepping ------------------------------------------------------------------------------
     def step(self) -> StepStatus:
         """One RK4 step of dt. Returns the status; the state is unchanged unless it is OK."""
-        st = kernel.robust_step(self._x, self._k, self._aux, self.dt, *self._step_args)
+        st = self._kernel.robust_step(self._x, self._k, self._aux, self.dt, *self._step_args)
         if st == kernel.OK:
             self._steps += 1
             self._out_valid = False
@@ -113,7 +115,7 @@ class _Oscillator:
         """Like `advance`, writing [phase, y, dy, ddy, V] rows into samples (rows, 3n+2) after every
         step whose global index is a multiple of sample_every (0: none). Returns (steps done, rows,
         status)."""
-        done, rows, st = kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), *self._step_args,
+        done, rows, st = self._kernel.advance(self._x, self._k, self._aux, self.dt, int(steps), *self._step_args,
                                         int(sample_every), self._steps, samples, int(row0))
         self._steps += done
         self._out_valid = False
@@ -121,6 +123,16 @@ class _Oscillator:
             self.fault_count += 1
         self.status = StepStatus(st)
         return done, rows, self.status
+
+    def use_kernel(self, chosen: backend.Kernel) -> None:
+        """Step with `chosen` (`cpg.backend`: compiled or interpreted) from now on; exact, since
+        the state and the packed arrays stay this oscillator's. Call between steps."""
+        self._kernel = chosen
+
+    @property
+    def kernel_impl(self) -> backend.Kernel:
+        """The kernel this oscillator steps with (`.name`: "compiled" or "interpreted")."""
+        return self._kernel
 
     # -- online changes ------------------------------------------------------------------------
     def set_motion(self, motion: FourierMotion, period: float | None = None,
@@ -182,7 +194,7 @@ class _Oscillator:
     # -- outputs -------------------------------------------------------------------------------
     def _outputs(self) -> np.ndarray:
         if not self._out_valid:
-            kernel.outputs(self._x, self._k, self._aux, self._model_k.params, self._model_k.scal, self._out)
+            self._kernel.outputs(self._x, self._k, self._aux, self._model_k.params, self._model_k.scal, self._out)
             self._out_valid = True
         return self._out
 
@@ -267,18 +279,20 @@ class BoundedOscillator(_Oscillator):
         dt: RK4 step (s).
         position, velocity: initial output y(0) (n,) rad and dy(0) (n,) rad/s, strictly inside the
             limits; default: on the desired trajectory at `phase`.
-        phase: initial phi (s).
+        phase: initial phi (s); t: initial time (s).
+        kernel_impl: the kernel to step with (`cpg.backend`); default `cpg.backend.active`.
     """
 
     _kind = kernel.BOUNDED
 
     def __init__(self, limits: JointLimits, gains: Gains, motion: FourierMotion, period: float | None = None,
-                 dt: float = 0.001, position=None, velocity=None, phase: float = 0.0, t: float = 0.0):
+                 dt: float = 0.001, position=None, velocity=None, phase: float = 0.0, t: float = 0.0,
+                 kernel_impl: backend.Kernel | None = None):
         if motion.n != limits.n:
             raise CPGError(f"motion '{motion.name}' has {motion.n} joints but the limits have {limits.n}")
         self.limits = limits
         self._gain_arrays = gains.broadcast(limits.n, bounded=True)
-        super().__init__(gains, motion, period, dt, phase, t)
+        super().__init__(gains, motion, period, dt, phase, t, kernel_impl)
         self._validate_motion(motion, self._period)
         n = limits.n
         pos, vel = self._initial_output(motion, phase, position, velocity)
@@ -332,9 +346,10 @@ class UnboundedOscillator(_Oscillator):
     _kind = kernel.UNBOUNDED
 
     def __init__(self, gains: Gains, motion: FourierMotion, period: float | None = None, dt: float = 0.001,
-                 position=None, velocity=None, phase: float = 0.0, t: float = 0.0):
+                 position=None, velocity=None, phase: float = 0.0, t: float = 0.0,
+                 kernel_impl: backend.Kernel | None = None):
         self._gain_arrays = gains.broadcast(motion.n, bounded=False)
-        super().__init__(gains, motion, period, dt, phase, t)
+        super().__init__(gains, motion, period, dt, phase, t, kernel_impl)
         n = motion.n
         self._x[:n], self._x[n: 2 * n] = self._initial_output(motion, phase, position, velocity)
         self._install(motion, self._period, gains.gamma)

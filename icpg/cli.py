@@ -7,6 +7,7 @@ Each subcommand lives with the package it belongs to and is imported only when i
     icpg motions build [--robot iiwa|panda]    -> motions.cli
     icpg scenario rehab|biped|biped-modes|biped-gaits -> experiments.cli
     icpg serve [--host H] [--port P] ...       -> icpg.serve
+    icpg warm-up                               -> cpg.backend
     icpg db status|upgrade|export|import|backup -> server.storage.cli
 """
 
@@ -21,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "motions": ("motions.cli", "build or list the motion library"),
     "scenario": ("experiments.cli", "run one of the paper's experiments and write CSV + figures"),
     "serve": ("icpg.serve", "start the REST/websocket service and the therapist console"),
+    "warm-up": ("cpg.backend", "compile the CPG kernel into numba's cache ahead of a first start"),
     "db": ("server.storage.cli", "the history database: status, upgrade, export, import, backup"),
 }
 
