@@ -37,6 +37,7 @@ from server.runtime.commands import Ack, Ready, RuntimeConfig, Shutdown
 from server.runtime.scheduling import configure_process
 from server.runtime.shared import Header, SharedState
 from server.runtime.tick import Runtime
+from server.runtime.warmup import KernelWarmUp
 
 if TYPE_CHECKING:
     from server.loop import FixedRateLoop
@@ -44,8 +45,10 @@ if TYPE_CHECKING:
 log = logging.getLogger("icpg.runtime")
 
 #: The runtime says it is ready once its loop has run this long (s): the first ticks of a new
-#: process take first-time paths and overlap the service's own start-up.
-READY_AFTER_S = 0.5
+#: process take first-time paths and overlap the service's own start-up. Every kernel entry point
+#: has run once before the first tick (`warmup`, `Runtime.__init__`); 0.5 s before, 0.3 s of a
+#: warm start's 3 s.
+READY_AFTER_S = 0.2
 #: How often the receiver thread checks that the API process still exists (s).
 PARENT_CHECK_S = 0.1
 
@@ -97,6 +100,13 @@ def runtime_main(config: RuntimeConfig, conn: Connection) -> None:
     logging.basicConfig(level=str(config.settings.get("log_level", "info")).upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     shared = SharedState.attach(config.shm_name)
+    # compiled from the first tick when numba's cache has the kernel, else interpreted while a
+    # background process compiles it (`server.runtime.warmup`)
+    try:
+        nice = os.getpriority(os.PRIO_PROCESS, config.parent_pid)
+    except OSError:
+        nice = 0
+    kernel = KernelWarmUp.start(nice)
     runtime = Runtime(config, shared)
     header = shared.header
     header[Header.WRITER_PID] = os.getpid()
@@ -108,6 +118,8 @@ def runtime_main(config: RuntimeConfig, conn: Connection) -> None:
     warm_until = int(READY_AFTER_S * settings.loop_rate)
 
     def tick(steps: int) -> None:
+        if kernel.pending:                 # at a tick boundary: the compiled kernel when loaded
+            kernel.swap_if_ready(runtime)
         runtime.tick(steps)
         if runtime.stop_requested:
             loop.stop()
@@ -144,6 +156,7 @@ def runtime_main(config: RuntimeConfig, conn: Connection) -> None:
     try:
         loop.run()
     finally:
+        kernel.close()
         runtime.outbox.put(None)
         sender.join(1.0)
         shared.close()

@@ -87,12 +87,11 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
         self.osc = cpg.BoundedOscillator(self.limits, gains, motion, period=setpoint.period,
                                          dt=self.dt, position=q0, velocity=dq0,
                                          phase=float(initial.phase), t=float(initial.t))
-        # compile (or load from numba's cache) every kernel the loop may call, before the loop:
-        # a throwaway copy takes the steps
-        import copy
-        warm = copy.deepcopy(self.osc)
-        warm.step()
-        warm.advance(2)
+        # every kernel entry point the loop may call, once before the loop: the compiled kernel
+        # loads from numba's cache (or compiles: in a runtime process, `server.runtime.warmup`
+        # chose the interpreted kernel instead when the cache is cold)
+        from cpg import backend
+        backend.exercise(self.osc.kernel_impl)
         self.setpoint = setpoint
         self.resume_to: Setpoint | None = initial.resume
         self.program: Program | None = None
