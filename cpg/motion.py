@@ -66,10 +66,13 @@ class FourierMotion:
         self.period = float(period)
         for arr in (self.offset, self.cos, self.sin):
             arr.setflags(write=False)
-        # check() and theorem2_holds() depend only on (limits, period): remember them per motion,
-        # so a switch validated outside a real-time loop costs nothing inside it
-        self._passed_checks: set[tuple] = set()
-        self._theorem2_cache: dict[tuple, bool] = {}
+        # the path's extremes and the speed at the nominal period do not depend on the period
+        # played (the speed scales with P / T) nor, for the extremes, on the limits: computed
+        # once per motion (and the Theorem 2 margin once per limits), so check() and
+        # theorem2_holds() at any new period cost a few vector operations, not a grid search
+        self._path_extremes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._nominal_speed: np.ndarray | None = None
+        self._theorem2_nominal: dict[tuple, float] = {}
 
     @staticmethod
     def _matrix(value, n: int, key: str) -> np.ndarray:
@@ -167,8 +170,23 @@ class FourierMotion:
     def max_speed(self, period: float | None = None) -> np.ndarray:
         """max over phi of |f_i'(phi)| at `period`, shape (n,), rad/s."""
         T = self.play_period(period)
+        if T == self.period:
+            return self._speed_at_nominal().copy()
         _, vmax, _, vmin = self._extreme(1, T)
         return np.maximum(np.abs(vmax), np.abs(vmin))
+
+    def _speed_at_nominal(self) -> np.ndarray:
+        """max |f'| per joint at the nominal period (n,), rad/s; computed once."""
+        if self._nominal_speed is None:
+            _, vmax, _, vmin = self._extreme(1, self.period)
+            self._nominal_speed = np.maximum(np.abs(vmax), np.abs(vmin))
+        return self._nominal_speed
+
+    def _extremes_of_path(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(phase of max, max, phase of min, min) of f per joint at the nominal period; once."""
+        if self._path_extremes is None:
+            self._path_extremes = self._extreme(0, self.period)
+        return self._path_extremes
 
     def t_min(self, limits: JointLimits) -> float:
         """Shortest feasible period (s): T_min = P * max_i max_phi |f_n,i'| / v_max,i.
@@ -176,7 +194,7 @@ class FourierMotion:
         Any period strictly above T_min keeps |f'| < v_max (docs/math.md, correction B).
         """
         self._check_size(limits)
-        ratio = self.max_speed(self.period) / limits.max_velocity
+        ratio = self._speed_at_nominal() / limits.max_velocity
         return float(self.period * ratio.max())
 
     def check(self, limits: JointLimits, period: float | None = None) -> None:
@@ -188,12 +206,9 @@ class FourierMotion:
         """
         self._check_size(limits)
         T = self.play_period(period)
-        key = _limits_key(limits, T)
-        if key in self._passed_checks:
-            return
-        # the path does not depend on the period: find its extremes at the nominal one (no
-        # overflow for absurd periods) and state the time at the requested one
-        tmax, fmax, tmin, fmin = self._extreme(0, self.period)
+        # the path does not depend on the period: its extremes at the nominal one (no
+        # overflow for absurd periods), the time stated at the requested one
+        tmax, fmax, tmin, fmin = self._extremes_of_path()
         tmax, tmin = tmax * (T / self.period), tmin * (T / self.period)
         for j in range(self.n):
             if not fmax[j] < limits.upper[j]:
@@ -209,7 +224,7 @@ class FourierMotion:
                     joint=j, time=float(tmin[j]), value=float(fmin[j]), bound=float(limits.lower[j]),
                 )
         # compare periods, not speed ratios: at T = T_min the ratio rounds to 1 - 1e-16
-        nominal_ratio = self.max_speed(self.period) / limits.max_velocity
+        nominal_ratio = self._speed_at_nominal() / limits.max_velocity
         j = int(np.argmax(nominal_ratio))
         t_min = float(self.period * nominal_ratio[j])
         if not T > t_min:
@@ -221,7 +236,6 @@ class FourierMotion:
                 f"the shortest allowed period is {t_min:.4g} s (T must be > T_min)",
                 period=T, t_min=t_min, joint=j,
             )
-        self._passed_checks.add(key)
 
     def is_feasible(self, limits: JointLimits, period: float | None = None) -> bool:
         """True when `check` passes: strictly inside the position limits and faster than T_min."""
@@ -239,19 +253,20 @@ class FourierMotion:
         self._check_size(limits)
         T = self.play_period(period)
         P = self.period
-        phis = np.arange(_GRID) * (P / _GRID)
-        f, f1, _, _ = self.evaluate_many(phis, P)      # at the nominal period; |f'| scales with P / T
-        a = (f - limits.center) / limits.half_range
-        b = f1 / limits.max_velocity
-        with np.errstate(divide="ignore"):
-            return float(np.max(np.abs(b) / (1.0 - a**2))) * (P / T)
+        key = _limits_key(limits)
+        margin = self._theorem2_nominal.get(key)
+        if margin is None:
+            phis = np.arange(_GRID) * (P / _GRID)
+            f, f1, _, _ = self.evaluate_many(phis, P)  # at the nominal period; |f'| scales with P / T
+            a = (f - limits.center) / limits.half_range
+            b = f1 / limits.max_velocity
+            with np.errstate(divide="ignore"):
+                margin = self._theorem2_nominal[key] = float(np.max(np.abs(b) / (1.0 - a**2)))
+        return margin * (P / T)
 
     def theorem2_holds(self, limits: JointLimits, period: float | None = None) -> bool:
         """True when Theorem 2's condition holds with a 1 % margin (sampling safety) at `period`."""
-        key = _limits_key(limits, self.play_period(period))
-        if key not in self._theorem2_cache:
-            self._theorem2_cache[key] = self.theorem2_margin(limits, period) < 0.99
-        return self._theorem2_cache[key]
+        return self.theorem2_margin(limits, period) < 0.99
 
     def _check_size(self, limits: JointLimits) -> None:
         if limits.n != self.n:
@@ -308,8 +323,8 @@ class ConstantMotion(FourierMotion):
 Motion = Union[FourierMotion, ConstantMotion]
 
 
-def _limits_key(limits: JointLimits, period: float) -> tuple:
-    return (limits.lower.tobytes(), limits.upper.tobytes(), limits.max_velocity.tobytes(), float(period))
+def _limits_key(limits: JointLimits) -> tuple[bytes, bytes, bytes]:
+    return (limits.lower.tobytes(), limits.upper.tobytes(), limits.max_velocity.tobytes())
 
 
 def motion_from_dict(name: str, spec: dict) -> Motion:
