@@ -46,6 +46,22 @@ def test_a_command_is_applied_at_the_next_tick_and_acknowledged_with_its_seq(rt)
     assert snap.frame.seq == ack.seq and snap.frame.t == pytest.approx(ack.t)
 
 
+def test_a_burst_of_commands_is_applied_a_few_per_tick_in_the_order_sent(rt):
+    from server.runtime.tick import MAX_COMMANDS_PER_TICK
+    rt.tick(1, 10)
+    name = periodic(rt)[0]
+    commands = [SwitchMotion(id=rt.next_id(), motion=rt.id(name), period=8.0 + 0.1 * k)
+                for k in range(3 * MAX_COMMANDS_PER_TICK + 1)]
+    for command in commands:
+        rt.send(command)
+    rt.tick(1, 4)
+    answered = acks(rt)
+    assert [a.id for a in answered] == [c.id for c in commands]       # in the order sent
+    per_tick = [sum(1 for a in answered if a.seq == seq) for seq in sorted({a.seq for a in answered})]
+    assert per_tick == [MAX_COMMANDS_PER_TICK] * 3 + [1]              # a few per tick
+    assert rt.reader.latest().frame.period == pytest.approx(commands[-1].period)
+
+
 def test_hold_pauses_a_program_and_resume_continues_it_where_it_paused(rt):
     a, b = (rt.id(n) for n in periodic(rt)[:2])
     rt.send(StartProgram(id=rt.next_id(), entries=(ProgramEntry(0.0, a, 10.0),

@@ -215,9 +215,15 @@ class RuntimeSupervisor:
     def submit(self, command: Command, timeout: float = ACK_TIMEOUT_S) -> Ack:
         """Send `command` and wait for its acknowledgement (applied or refused by the runtime).
         Raises RuntimeUnavailable when the runtime is down or does not answer in `timeout` s."""
+        return self.answer(command, self.send(command), timeout)
+
+    def send(self, command: Command) -> Future[Ack]:
+        """Send `command` (returns once it is in the pipe: commands are applied in the order
+        sent); the future gets its acknowledgement. Raises RuntimeUnavailable when the runtime
+        is down or its pipe broken."""
         if not self._alive:
             raise RuntimeUnavailable(self.down_reason())
-        future: Future = Future()
+        future: Future[Ack] = Future()
         with self._pending_lock:
             self._pending[command.id] = future
         try:
@@ -227,6 +233,11 @@ class RuntimeSupervisor:
             with self._pending_lock:
                 self._pending.pop(command.id, None)
             raise RuntimeUnavailable(f"the runtime process is not reachable: {exc}") from None
+        return future
+
+    def answer(self, command: Command, future: Future[Ack], timeout: float = ACK_TIMEOUT_S) -> Ack:
+        """Wait for the acknowledgement of `command` sent with `send` (RuntimeUnavailable when
+        the runtime dies or does not answer in `timeout` s)."""
         try:
             return future.result(timeout)
         except FutureTimeout:

@@ -31,6 +31,9 @@ log = logging.getLogger("icpg.runtime")
 
 #: A fault is reported to the API process at most this often (s); the count is always exact.
 FAULT_REPORT_INTERVAL_S = 1.0
+#: Commands applied in one tick at most (a switch costs 40-70 us of the 1 ms period): a burst
+#: that arrives together is applied over the next ticks, in order, never in one late tick
+MAX_COMMANDS_PER_TICK = 4
 
 
 class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
@@ -169,7 +172,7 @@ class Runtime(CommandApplier, ProgramPlayer, FrameWriter):
             except Exception as exc:  # noqa: BLE001
                 self._fault(f"stop raised {exc!r}")
         inbox = self.inbox
-        while inbox:
+        for _ in range(min(len(inbox), MAX_COMMANDS_PER_TICK)):
             self._apply(inbox.popleft())
         try:
             self._run_program(steps)

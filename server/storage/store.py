@@ -8,9 +8,12 @@ returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and
 - PostgreSQL: connect timeout, statement and lock timeouts and TCP user timeout of the same
   ICPG_STORAGE_TIMEOUT_S; a dead connection is dropped and the next call reconnects.
 
-`mark_applied` / `mark_refused` (best-effort updates of a row already written) return at once:
-a background thread writes them (`server.storage.marks`), so a locked database never delays an
-acknowledgement; `page` waits up to 1 s for the marks queued before it.
+Writes are group-committed (`server.storage.group_commit`): rows recorded together from several
+threads share one transaction and one fsync, each caller still returning only once its row is
+committed. `mark_applied` / `mark_refused` (best-effort updates of a row already written) return
+at once: they ride in the next row's transaction, or a background thread writes them a few ms
+later, so a locked database never delays an acknowledgement; `page` writes and waits up to 1 s
+for the marks queued before it.
 
 `status()` is (writable, reason) from real writes: every `record` and a probe that writes and
 undoes a row (SQLite: and allocates room beside the file, since a full disk can still take
@@ -50,7 +53,7 @@ from server.storage.database import (StorageError, StoreOptions, database_target
 from server.storage.events import (MAX_CLIENT_CHARS, MAX_KIND_CHARS, MAX_MESSAGE_CHARS, Event, HistoryItem,
                                    HistoryPage, clean_text, bounded_json, row_item)
 from server.storage.lock import FileLock, LockedError
-from server.storage.marks import Mark, MarkWriter
+from server.storage.group_commit import GroupCommit, Mark, PendingRow
 from server.storage.models import EventRow, RefusalWindow, RowValues
 
 log = logging.getLogger(__name__)
@@ -91,11 +94,11 @@ class History:
         self._closed = threading.Event()
         self._wake = threading.Event()
         self._last_prune = -math.inf
-        self._marks = MarkWriter(engine, self._closed)
+        self._writes = GroupCommit(engine, EventRow.__table__.insert(), self._closed)
         self._health.start()
         self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
         self._thread.start()
-        self._marks.start()
+        self._writes.start()
 
     # ================================================================ opening
     @classmethod
@@ -179,10 +182,19 @@ class History:
         """Store `event` (cleaned and cut, see server.storage.events) and return its row id once
         the row is committed. Safe from any thread. Raises StorageError naming the database
         when it cannot be written within the storage timeout."""
+        return self.committed(self.queue(event))
+
+    def queue(self, event: Event) -> PendingRow:
+        """Queue `event` for `record` (returns at once, nothing written yet): rows queued
+        together are committed in one transaction, in the order queued (ascending ids); wait
+        for it with `committed`. Lets a caller keep its place in line without waiting."""
+        return self._writes.queue(self._values(event))
+
+    def committed(self, pending: PendingRow) -> int:
+        """The row id of a queued event once committed; StorageError (naming the database) when
+        it cannot be written within the storage timeout."""
         try:
-            values = self._values(event)
-            with self._engine.begin() as conn:
-                row_id = conn.execute(insert(EventRow).values(**values)).inserted_primary_key[0]
+            row_id = self._writes.committed(pending)
         except Exception as exc:  # noqa: BLE001 - whatever failed, the row is not durable
             reason = self._describe(exc)
             self._health.wrote(reason)
@@ -203,14 +215,14 @@ class History:
             values["new"] = bounded_json(new, shape=dict)
         if changed is not None:
             values["changed"] = bounded_json([str(c) for c in changed], shape=list)
-        self._marks.put(Mark(int(row_id), values, "applied"))
+        self._writes.mark(Mark(int(row_id), values, "applied"))
 
     def mark_refused(self, row_id: int, status_code: int, message: str) -> None:
         """Best effort: turn row `row_id` (recorded as accepted before the command was sent)
         into a refusal with `status_code` and `message`, when the command was refused after its
         row was written (the runtime said no, or did not answer). Returns at once, like
         `mark_applied`; never raises."""
-        self._marks.put(Mark(int(row_id), {
+        self._writes.mark(Mark(int(row_id), {
             "accepted": False, "status_code": int(status_code),
             "message": clean_text(message, MAX_MESSAGE_CHARS)}, "refused"))
 
@@ -235,11 +247,8 @@ class History:
                 window.sampled += 1
         if self._ended:
             self._flush_windows(only_ended=True)
-        if sample:
-            try:
-                self.record(event)
-            except StorageError as exc:
-                log.warning("history: refusal not stored: %s", exc)
+        if sample:                       # never waits for the database: a flood is turned away
+            self._writes.post(self._values(event))
 
     def _flush_windows(self, *, only_ended: bool) -> None:
         now = time.time()
@@ -270,7 +279,7 @@ class History:
         client, message, request, changed, previous, new, seq, t}, ...]}; marks queued before
         the call are waited for (at most 1 s). Raises StorageError when the database cannot be
         read."""
-        self._marks.wait(1.0)
+        self._writes.wait(1.0)
         where = []
         if not all_stations:
             where.append(EventRow.station == self.station)
@@ -292,7 +301,7 @@ class History:
         """This station's events with ts_start <= ts <= ts_end (unix s), oldest first, at most
         `limit` (the oldest kept); items as in `page`. Raises StorageError when the database
         cannot be read."""
-        self._marks.wait(1.0)
+        self._writes.wait(1.0)
         where = [EventRow.station == self.station, EventRow.ts >= float(ts_start),
                  EventRow.ts <= float(ts_end)]
         try:
@@ -326,7 +335,7 @@ class History:
             return
         self._closed.set()
         self._wake.set()
-        self._marks.close(2 * self.options.timeout_s + 5.0)   # write the queued marks, then stop
+        self._writes.close(2 * self.options.timeout_s + 5.0)   # write the queued marks, then stop
         self._thread.join(10.0)
         self._health.close(self.options.timeout_s + 5.0)
         self._flush_windows(only_ended=False)
