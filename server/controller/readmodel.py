@@ -35,6 +35,10 @@ if TYPE_CHECKING:
 
 __all__ = ["FaultLog", "ReadModel", "StopTally", "initial_frame"]
 
+#: GET /api/state and /api/health reuse loop timing figures this young (s): they sort the whole
+#: timing window (about 0.6 ms at 1 kHz), which moves by a hundredth of itself in that time
+LOOP_TIMING_MAX_AGE_S = 0.1
+
 
 class FaultLog:
     """The last loop fault or runtime death (health reports it for ICPG_FAULT_HOLD_S s)."""
@@ -95,6 +99,8 @@ class ReadModel:
         self.stops = StopTally()
         #: the service stopped (`Controller.stop`): health says so, a dying runtime stays dead
         self.stopped = False
+        #: (monotonic time, reader, serving mark, figures) of the newest loop timing
+        self._timing: tuple[float, FrameReader, int | None, LoopTiming] | None = None
 
     def attach(self, supervisor: RuntimeSupervisor, reader: FrameReader) -> None:
         self.supervisor = supervisor
@@ -198,8 +204,14 @@ class ReadModel:
                               p99_period_error_ms=0.0, mean_work_ms=0.0, p99_work_ms=0.0,
                               ticks=0, steps=0, overruns=0, skipped=0, errors=0, window=0,
                               window_overruns=0, window_overrun_share=0.0)
-        return LoopTiming(**self.reader.timing(self.settings.loop_rate,
-                                               since=self.serving_mark).as_dict())
+        now, cached = time.monotonic(), self._timing
+        if cached is not None and now - cached[0] < LOOP_TIMING_MAX_AGE_S \
+                and cached[1] is self.reader and cached[2] == self.serving_mark:
+            return cached[3]
+        timing = LoopTiming(**self.reader.timing(self.settings.loop_rate,
+                                                 since=self.serving_mark).as_dict())
+        self._timing = (now, self.reader, self.serving_mark, timing)
+        return timing
 
     def state(self) -> State:
         """Everything GET /api/state returns."""

@@ -1,4 +1,9 @@
-"""FastAPI dependencies: the controller, the caller's identity, and the bearer-token check."""
+"""FastAPI dependencies: the controller, the caller's identity, and the bearer-token check.
+
+The dependencies are `async def`: FastAPI runs a plain `def` dependency in its thread pool, one
+hand-off per dependency per request (about 0.1-0.3 ms each on a busy machine), and these only
+read the request. The one that can block (recording a refused token) hands that to the pool.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
 
 from server.controller import CommandError, Controller
 
@@ -21,7 +27,7 @@ def kind_of_path(path: str) -> str:
     return KIND_OF_PATH.get(path, "request")
 
 
-def get_controller(request: Request) -> Controller:
+async def get_controller(request: Request) -> Controller:
     return request.app.state.controller
 
 
@@ -34,8 +40,13 @@ def client_id(request: Request) -> str:
     return f"http {where}" + (f" ({name})" if name else "")
 
 
+async def client_of_request(request: Request) -> str:
+    """`client_id` as a dependency."""
+    return client_id(request)
+
+
 ControllerDep = Annotated[Controller, Depends(get_controller)]
-ClientDep = Annotated[str, Depends(client_id)]
+ClientDep = Annotated[str, Depends(client_of_request)]
 
 
 def has_token(request: Request, token: str) -> bool:
@@ -71,11 +82,15 @@ bearer_scheme = HTTPBearer(
     description="ICPG_TOKEN, when the service has one: `Authorization: Bearer <token>`")
 
 
-def require_token_of_route(request: Request, controller: ControllerDep, client: ClientDep,
-                           _credentials: Annotated[HTTPAuthorizationCredentials | None,
-                                                   Security(bearer_scheme)]) -> None:
-    """`require_token` as a route dependency that also declares the bearer scheme."""
-    require_token(request, controller, client)
+async def require_token_of_route(request: Request, controller: ControllerDep, client: ClientDep,
+                                 _credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                                         Security(bearer_scheme)]) -> None:
+    """`require_token` as a route dependency that also declares the bearer scheme (a refusal,
+    which writes to the history, in the thread pool)."""
+    token = controller.settings.token
+    if not token or has_token(request, token):
+        return
+    await run_in_threadpool(require_token, request, controller, client)
 
 
 AuthDep = Depends(require_token_of_route)

@@ -42,8 +42,9 @@ def motions(controller: ControllerDep) -> list[schemas.MotionInfo]:
 
 
 @router.get("/state", response_model=schemas.State)
-def state(controller: ControllerDep) -> schemas.State:
+async def state(controller: ControllerDep) -> schemas.State:
     """The newest loop sample plus mode, Lyapunov value, `converged`, program and loop timing."""
+    # on the event loop: a read of shared memory (tens of us), no lock, no database
     return controller.state()
 
 

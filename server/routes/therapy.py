@@ -53,7 +53,7 @@ _CSV = {"content": {"text/csv": {}}}
 _GZIP = {"content": {"application/gzip": {}}}
 
 
-def get_service(request: Request) -> TherapyService:
+async def get_service(request: Request) -> TherapyService:
     """The app's therapy service (`server.app.create_app`), or 503 until it has started."""
     service: TherapyService = request.app.state.therapy
     if not service.started:
