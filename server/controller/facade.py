@@ -190,7 +190,8 @@ class Controller:
             self._read.supervisor.wait_ready()
         except Exception:
             if self._read.supervisor is not None:
-                self._read.supervisor.stop()
+                self._read.supervisor.stop()      # its shared memory is gone: no reads after
+                self._read.supervisor = None
             raise
         # the timing window starts here: the runtime's first ticks overlap the service's own
         # start-up (imports, the console) and are not what clients get
