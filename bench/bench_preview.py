@@ -44,7 +44,9 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from trees import trees as bench_trees  # noqa: E402
 from web import words  # noqa: E402
 
 TOKEN = "bench-preview"
@@ -330,27 +332,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--load", type=int, default=0,
                         help="busy processes (a Python loop each) running throughout: a loaded machine")
     args = parser.parse_args(argv)
-    trees = [("this tree", ROOT)]
-    worktree = None
-    if args.before:
-        worktree = Path(tempfile.mkdtemp(prefix="icpg-bench-before-")) / "tree"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(worktree), args.before],
-                       check=True, capture_output=True)
-        trees.insert(0, (f"before ({args.before})", worktree))
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     try:
-        colds: dict[str, list[tuple[float, float]]] = {label: [] for label, _ in trees}
-        for _ in range(args.cold):       # the trees in turn: the same load for both
-            for label, root in trees:
-                colds[label].append(cold(root))
-        warms = {label: warm(root, args.runs) for label, root in trees}
+        with bench_trees(args.before) as trees:
+            colds: dict[str, list[tuple[float, float]]] = {label: [] for label, _ in trees}
+            for _ in range(args.cold):       # the trees in turn: the same load for both
+                for label, root in trees:
+                    colds[label].append(cold(root))
+            warms = {label: warm(root, args.runs) for label, root in trees}
         load = os.getloadavg()
     finally:
         for burner in burners:
             burner.kill()
-        if worktree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(worktree)],
-                           check=False, capture_output=True)
     print(f"exercise preview, {args.cold} cold server(s) and {args.runs} warm runs a shape a path, "
           f"{args.load} busy processes beside; {os.cpu_count()} CPUs, load average at the end "
           f"{', '.join(f'{v:.2f}' for v in load)}")
