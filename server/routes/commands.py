@@ -10,7 +10,8 @@ from server.routes.deps import AuthDep, ClientDep, ControllerDep
 
 _ERRORS = {401: {"model": schemas.Error, "description": "missing or wrong bearer token"},
            409: {"model": schemas.Error, "description": "conflicts with the current state"},
-           422: {"model": schemas.Error, "description": "invalid value (names the key and what is allowed)"}}
+           422: {"model": schemas.Error, "description": "invalid value (names the key and what is allowed)"},
+           429: {"model": schemas.Error, "description": "busy: too many commands in flight; try again in a moment"}}
 
 router = APIRouter(prefix="/api", tags=["commands"], dependencies=[AuthDep], responses=_ERRORS)
 
