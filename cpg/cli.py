@@ -7,27 +7,24 @@ import sys
 import time
 
 
-_BLAS = "scipy.linalg.cython_blas"
-
-
 def _prepare_numba() -> None:
-    """Start numba's CPU target without its BLAS probe. The first time a process uses the target,
-    numba (numba.np.arraymath) imports scipy.linalg, about 0.2 s of this command's 1 s, only to
-    see whether BLAS is there for np.dot and np.linalg; the kernel uses neither (its one linear
-    solve is written out: cpg.kernel.steps._solve). So, in a fresh process only, scipy's BLAS
-    module is marked missing while the target starts, and unmarked at once: scipy itself stays
-    importable, and numba then compiles no BLAS call in this process (the kernel has none)."""
-    if "numba" in sys.modules or "scipy.linalg" in sys.modules:
+    """Start numba (its import and its CPU target) without scipy. numba imports scipy for a version
+    check when it is imported, and scipy.linalg (about 0.2 s of this command's 1 s) the first
+    time a process uses its CPU target, only to see whether BLAS is there for np.dot and
+    np.linalg; the kernel uses neither (its one linear solve is written out:
+    cpg.kernel.steps._solve), and nothing `icpg simulate` runs uses scipy. So, in a fresh process
+    only, scipy is marked missing while numba starts and unmarked at once: it stays importable,
+    and numba compiles no BLAS call in this process (the kernel has none)."""
+    if "numba" in sys.modules or "scipy" in sys.modules:
         return   # numba (or scipy) already in use here: leave both as they are
-    sys.modules[_BLAS] = None      # `import scipy.linalg.cython_blas` raises ImportError at once
+    sys.modules["scipy"] = None      # `import scipy...` raises ImportError at once
     try:
         from numba.core.registry import cpu_target
 
-        cpu_target.typing_context.refresh()
-        cpu_target.target_context.refresh()
+        cpu_target.target_context.refresh()   # what loading the kernel from the cache needs
     finally:
-        if sys.modules.get(_BLAS, 0) is None:
-            del sys.modules[_BLAS]
+        if "scipy" in sys.modules and sys.modules["scipy"] is None:
+            del sys.modules["scipy"]
 
 
 def main(argv: list[str] | None = None) -> int:
