@@ -9,12 +9,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpg.numba_hooks import NO_REFCOUNT
+
 #: How every kernel function is compiled: cached (see `cpg.kernel`), free of the GIL, a division by
 #: zero giving inf (caught as NONFINITE, never an exception), and without numba's reference counting
-#: (`_nrt=False`): the kernel allocates nothing (its scratch is the Data's), so the count taken on
-#: every row view of the work arrays and every array passed down was pure cost, about 0.35 us of a
-#: 2.3 us step (7 joints). A kernel function that allocated would fail to compile, not misbehave.
-KERNEL_JIT = dict(cache=True, nogil=True, error_model="numpy", _nrt=False)
+#: (`cpg.numba_hooks.NO_REFCOUNT`: the kernel allocates nothing).
+KERNEL_JIT = dict(cache=True, nogil=True, error_model="numpy", **NO_REFCOUNT)
 
 STIFF = 3  # internal: RK4 declined the step (dt beyond its stability region); never returned to callers
 BOUNDED, UNBOUNDED = 0, 1
