@@ -59,15 +59,17 @@ RUN --mount=type=bind,target=/context \
     /opt/icpg/bin/python -c "import cpg, motions.robots, server.app, web.console, web.robot_view"; \
     /opt/icpg/bin/icpg --help >/dev/null
 
-# numba's cache, compiled now so a new container serves at once (otherwise every new container
-# compiles the CPG kernel first, about 20 s): the service itself is started once, on loopback,
-# and stopped as soon as /api/health says its loop runs (the runtime compiles every kernel the
-# loop calls before it starts). NUMBA_CPU_NAME=generic (here and at run time) makes the cache
-# valid on any x86-64 CPU, not only the build machine's; the files go to NUMBA_CACHE_DIR.
+# numba's cache, compiled now so a new container runs the compiled kernel at once (otherwise
+# every new container compiles the CPG kernel in the background first, about 20 s): `icpg
+# warm-up` compiles it; then the service itself is started once, on loopback, and stopped as
+# soon as /api/health says its loop runs. NUMBA_CPU_NAME=generic (here and at run time) makes
+# the cache valid on any x86-64 CPU, not only the build machine's; the files go to
+# NUMBA_CACHE_DIR.
 ENV NUMBA_CACHE_DIR=/home/icpg/.cache/numba \
     NUMBA_CPU_NAME=generic \
     MPLCONFIGDIR=/home/icpg/.cache/matplotlib
 RUN set -eu; \
+    /opt/icpg/bin/icpg warm-up; \
     warm=$(mktemp -d); \
     /opt/icpg/bin/icpg serve --host 127.0.0.1 --port 18765 --no-console \
       --history "$warm/history.sqlite3" > "$warm/serve.log" 2>&1 & pid=$!; \
