@@ -89,9 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     from server.security import exposure_warnings
     for warning in exposure_warnings(settings):
         log.warning("%s", warning)
-    from server.app import create_app, make_server
     from server.controller import Controller
-    from server.therapy.service import TherapyService
 
     try:
         controller = Controller(settings)
@@ -104,6 +102,10 @@ def main(argv: list[str] | None = None) -> int:
         controller.launch()
     except Exception as exc:  # noqa: BLE001
         return _give_up(str(exc), controller)
+    # the web stack (FastAPI, about 1.1 s of imports) loads while the runtime boots
+    from server.app import create_app, make_server
+    from server.therapy.service import TherapyService
+
     therapy = TherapyService(controller)
     try:
         server, sock = make_server(create_app(controller, therapy), settings,
