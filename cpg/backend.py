@@ -213,8 +213,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("-h", "--help"):
         print("usage: icpg warm-up [--quiet]\n\nCompile the CPG kernel into numba's cache "
-              "(NUMBA_CACHE_DIR, or __pycache__ beside cpg/kernel), so that the first "
-              "`icpg serve` runs the compiled kernel from its first tick.")
+              "(NUMBA_CACHE_DIR, or __pycache__\nbeside cpg/kernel), so that the first "
+              "`icpg serve` runs the compiled kernel from its\nfirst tick (without it, the "
+              "loop starts on the interpreted kernel and compiles in\nthe background).")
         return 0
     quiet = "--quiet" in argv
     say = (lambda text, end="\n": None) if quiet else (
