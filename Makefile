@@ -1,5 +1,7 @@
 # Two entry points: `make serve` and `make test`. Each builds .venv from nothing when missing
-# (or when pyproject.toml changed since the last install): a plain `pip install -e '.[test,bench]'`.
+# (or when pyproject.toml changed since the last install): a plain `pip install -e '.[test,bench]'`,
+# then `icpg warm-up` (numba compiles the CPG kernel into its cache, ~15 s, so the tests' services
+# run it from their first tick; without it a service starts on the interpreted kernel instead).
 #   make serve ARGS='--port 9000'                  flags for `icpg serve`
 #   make test-fast                                   the developer's loop (no slow, browser, installs)
 #   make test-install                                the container, fresh clone and fresh venv checks
@@ -22,6 +24,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,bench]'
+	$(VENV)/bin/icpg warm-up
 	touch $(STAMP)
 
 venv: $(STAMP)

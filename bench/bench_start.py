@@ -36,6 +36,9 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from trees import trees  # noqa: E402
 COLD_TARGET_S, WARM_TARGET_S = 10.0, 3.0
 SWAP_LINE = re.compile(r"kernel: compiled in the background in ([\d.]+) s")
 
@@ -147,15 +150,8 @@ def main() -> int:
     parser.add_argument("--observe", type=float, default=10.0,
                         help="seconds a cold start is watched after its first `ok`")
     args = parser.parse_args()
-    trees: list[tuple[str, Path]] = [("this tree", ROOT)]
-    worktree = None
-    if args.before:
-        worktree = Path(tempfile.mkdtemp(prefix="icpg-bench-before-")) / "tree"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(worktree),
-                        args.before], check=True, capture_output=True)
-        trees.insert(0, (f"before ({args.before})", worktree))
-    try:
-        for label, tree in trees:
+    with trees(args.before) as measured:
+        for label, tree in measured:
             for _ in range(args.repeat):
                 cache = Path(tempfile.mkdtemp(prefix="icpg-bench-numba-"))
                 try:
@@ -167,10 +163,6 @@ def main() -> int:
                     print(describe(label, "warm", warm, WARM_TARGET_S), flush=True)
                 finally:
                     shutil.rmtree(cache, ignore_errors=True)
-    finally:
-        if worktree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(worktree)],
-                           check=False, capture_output=True)
     return 0
 
 
