@@ -135,7 +135,8 @@ class BodyGuard:
                 self.refuser)
             return
         try:
-            body, disconnect = await asyncio.wait_for(self._read(receive), self.timeout_s)
+            async with asyncio.timeout(self.timeout_s):   # no task of its own, unlike wait_for
+                body, disconnect = await self._read(receive)
         except BodyTooLarge:
             await answer(scope, send, self._too_large(), self.refuser)
             return

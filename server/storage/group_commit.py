@@ -23,7 +23,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass
 
-from sqlalchemy import Connection, Engine, Insert, update
+from sqlalchemy import Connection, Engine, Insert, Update, bindparam, update
 
 from server.storage.database import short_error
 from server.storage.models import EventRow, RowValues
@@ -80,6 +80,7 @@ class GroupCommit:
         self._marks: deque[Mark] = deque()
         self._retry: list[_Marks] = []
         self._unwaited = 0                        # queued rows nobody waits for
+        self._updates: dict[frozenset[str], Update] = {}
         self._marks_queued = 0
         self._marks_done = 0
         self._stopping = False
@@ -213,10 +214,20 @@ class GroupCommit:
     def _insert(self, conn: Connection, values: RowValues) -> int:
         return int(conn.execute(self._statement, values).inserted_primary_key[0])
 
-    @staticmethod
-    def _update(conn: Connection, marks: list[Mark]) -> None:
+    def _update(self, conn: Connection, marks: list[Mark]) -> None:
         for mark in marks:
-            conn.execute(update(EventRow).where(EventRow.id == mark.row_id).values(**mark.values))
+            conn.execute(self._update_of(frozenset(mark.values)), {"row_id": mark.row_id, **mark.values})
+
+    def _update_of(self, columns: frozenset[str]) -> Update:
+        """One prepared UPDATE per set of columns marked (a handful): compiled once, its values
+        bound per row, instead of a statement built and compiled for every mark."""
+        statement = self._updates.get(columns)
+        if statement is None:
+            table = EventRow.__table__
+            statement = self._updates[columns] = (
+                update(table).where(table.c.id == bindparam("row_id"))
+                .values({name: bindparam(name) for name in sorted(columns)}))
+        return statement
 
     def _finish(self, row: PendingRow, row_id: int | None, error: BaseException | None) -> None:
         row.row_id, row.error, row.done = row_id, error, True
