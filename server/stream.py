@@ -26,7 +26,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Coroutine
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from starlette.websockets import WebSocket
 
@@ -88,7 +88,7 @@ class StreamClient:
             self.end()
 
 
-async def _resume(coro: Coroutine[Any, Any, None], waiting: object) -> None:
+async def _resume(coro: Coroutine[object, None, None], waiting: object) -> None:
     """Drive `coro`, suspended on the future `waiting` (or on a bare yield, None), to its end:
     what a task does with it, for a send that could not finish at once."""
     try:

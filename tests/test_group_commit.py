@@ -98,7 +98,7 @@ def test_a_mark_rides_in_the_next_rows_transaction(history: History, monkeypatch
     assert items[row + 1]["seq"] == 8 and commits[0] == 2
 
 
-def test_every_row_of_a_failed_batch_fails_for_itself(tmp_path: Path):
+def test_a_failed_batch_fails_each_of_its_rows_with_the_databases_error(tmp_path: Path):
     h = History.open_sqlite(tmp_path / "h.sqlite3", StoreOptions(station="test", timeout_s=0.3))
     try:
         other = _hold_database(tmp_path / "h.sqlite3")

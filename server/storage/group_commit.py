@@ -11,17 +11,22 @@ taking the database's write lock just before it.
 
 Marks nobody's transaction took, and rows nobody waits for (`post`: sampled refusals), are
 written by the background thread after MARK_DELAY_S (or at once by `wait`, which readers call to
-see them). A batch that fails is split: each row in a
-transaction of its own, so a row fails only for its own reason; marks that fail are tried
-MARK_ATTEMPTS times, 1 s apart, then given up with a warning (never raised).
+see them). A batch that fails fails each of its rows, at once, with the database's error (the
+rows are cleaned before they are queued, so what fails a batch is the database: locked, full,
+unreachable); trying them again one by one would make each caller wait the storage timeout
+twice. A row still queued when the storage timeout has passed since it was queued (it waited
+behind a transaction that took that long) fails without being tried, with the error that
+transaction met. Marks that fail are tried MARK_ATTEMPTS times, 1 s apart, then given up with a
+warning (never raised).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sqlalchemy import Connection, Engine, Insert, Update, bindparam, update
 
@@ -52,6 +57,8 @@ class PendingRow:
     values: RowValues
     #: a caller waits for it (`committed`); else whoever writes next, or the background thread
     waited: bool = True
+    #: time.monotonic() when it was queued
+    queued_at: float = field(default_factory=time.monotonic)
     row_id: int | None = None
     error: BaseException | None = None
     done: bool = False
@@ -68,10 +75,15 @@ class _Marks:
 class GroupCommit:
     """The write queue of one history on `engine`, until `close()`. `statement` inserts one
     event row (a prepared `insert(table)`, its values bound per row); `closed` is the store's:
-    once set, no mark is taken and failed marks are not tried again."""
+    once set, no mark is taken and failed marks are not tried again; `timeout_s` is the storage
+    timeout (s): a row queued longer than that fails untried."""
 
-    def __init__(self, engine: Engine, statement: Insert, closed: threading.Event) -> None:
+    def __init__(self, engine: Engine, statement: Insert, closed: threading.Event, *,
+                 timeout_s: float) -> None:
         self._engine = engine
+        self._timeout_s = timeout_s
+        #: what the last failed transaction met (given to rows that waited out the timeout)
+        self._last_error: BaseException | None = None
         self._statement = statement
         self._closed = closed
         self._write_lock = threading.Lock()       # one transaction at a time
@@ -165,6 +177,11 @@ class GroupCommit:
     def _write_batch(self) -> None:
         """Commit everything queued in one transaction (write lock held)."""
         rows, marks = self._take()
+        if self._last_error is not None:          # the rows that waited out the timeout
+            stale = time.monotonic() - self._timeout_s
+            for row in [r for r in rows if r.queued_at < stale]:
+                self._finish(row, None, self._last_error)
+            rows = [r for r in rows if not r.done]
         if not rows and marks is None:
             return
         try:
@@ -172,28 +189,18 @@ class GroupCommit:
                 ids = [self._insert(conn, row.values) for row in rows]
                 if marks is not None:
                     self._update(conn, marks.marks)
-        except Exception as exc:  # noqa: BLE001 - split the batch: each row fails for itself
-            if len(rows) == 1 and marks is None:
-                self._finish(rows[0], None, exc)
-                return
-            self._one_by_one(rows, marks)
+        except Exception as exc:  # noqa: BLE001 - the database's: every row of it fails
+            self._last_error = exc
+            for row in rows:
+                self._finish(row, None, exc)
+            if marks is not None:                  # tried again later, not now (lock held)
+                self._marks_failed(marks, exc)
             return
+        self._last_error = None
         for row, row_id in zip(rows, ids):
             self._finish(row, row_id, None)
         if marks is not None:
             self._marks_written(marks.marks)
-
-    def _one_by_one(self, rows: list[PendingRow], marks: _Marks | None) -> None:
-        for row in rows:
-            try:
-                with self._engine.begin() as conn:
-                    row_id = self._insert(conn, row.values)
-            except Exception as exc:  # noqa: BLE001 - this row's reason, raised to its caller
-                self._finish(row, None, exc)
-            else:
-                self._finish(row, row_id, None)
-        if marks is not None:
-            self._write_marks(marks)
 
     def _write_marks(self, marks: _Marks) -> None:
         """Marks in a transaction of their own; tried again later (1 s) when it fails."""
@@ -201,14 +208,19 @@ class GroupCommit:
             with self._engine.begin() as conn:
                 self._update(conn, marks.marks)
         except Exception as exc:  # noqa: BLE001 - best effort, a few tries
-            marks.attempts += 1
-            if marks.attempts < MARK_ATTEMPTS and not self._closed.is_set():
-                with self._queue_lock:
-                    self._retry.append(marks)
-                    self._queue_lock.notify_all()
-                return
-            log.warning("history: %d row(s) not marked %s: %s", len(marks.marks),
-                        "/".join(sorted({m.what for m in marks.marks})), short_error(exc))
+            self._marks_failed(marks, exc)
+            return
+        self._marks_written(marks.marks)
+
+    def _marks_failed(self, marks: _Marks, exc: BaseException) -> None:
+        marks.attempts += 1
+        if marks.attempts < MARK_ATTEMPTS and not self._closed.is_set():
+            with self._queue_lock:
+                self._retry.append(marks)
+                self._queue_lock.notify_all()
+            return
+        log.warning("history: %d row(s) not marked %s: %s", len(marks.marks),
+                    "/".join(sorted({m.what for m in marks.marks})), short_error(exc))
         self._marks_written(marks.marks)
 
     def _insert(self, conn: Connection, values: RowValues) -> int:

@@ -8,12 +8,11 @@ returned id survives kill -9 and power loss; PostgreSQL: synchronous commit) and
 - PostgreSQL: connect timeout, statement and lock timeouts and TCP user timeout of the same
   ICPG_STORAGE_TIMEOUT_S; a dead connection is dropped and the next call reconnects.
 
-Writes are group-committed (`server.storage.group_commit`): rows recorded together from several
-threads share one transaction and one fsync, each caller still returning only once its row is
-committed. `mark_applied` / `mark_refused` (best-effort updates of a row already written) return
-at once: they ride in the next row's transaction, or a background thread writes them a few ms
-later, so a locked database never delays an acknowledgement; `page` writes and waits up to 1 s
-for the marks queued before it.
+Writes are group-committed (`server.storage.group_commit`): rows recorded together share one
+transaction and one fsync, each caller returning once its row is committed. `mark_applied` /
+`mark_refused` (best-effort updates of a written row) return at once: they ride in the next
+row's transaction or a background thread writes them, so a locked database never delays an
+acknowledgement; `page` writes and waits up to 1 s for the marks queued before it.
 
 `status()` is (writable, reason) from real writes: every `record` and a probe that writes and
 undoes a row (SQLite: and allocates room beside the file, since a full disk can still take
@@ -94,7 +93,8 @@ class History:
         self._closed = threading.Event()
         self._wake = threading.Event()
         self._last_prune = -math.inf
-        self._writes = GroupCommit(engine, EventRow.__table__.insert(), self._closed)
+        self._writes = GroupCommit(engine, EventRow.__table__.insert(), self._closed,
+                                   timeout_s=options.timeout_s)
         self._health.start()
         self._thread = threading.Thread(target=self._maintain, name="icpg-storage", daemon=True)
         self._thread.start()
