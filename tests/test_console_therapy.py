@@ -7,6 +7,7 @@ report paths answer behind the login (401 without it, 404 for what does not exis
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -336,6 +337,7 @@ def test_a_patient_deleted_while_its_page_is_drawn_is_404_and_leaves_no_figure(
     ctl, service, _ = running
     pid = service.create_patient("P-gone", "", ctl.limits, client="test")["id"]
     sid = service.start_session(pid, client="test")["id"]
+    time.sleep(0.3)       # a report needs 2 samples (100 Hz of CPG time): end it after a few
     service.end_session(sid, client="test")
     wait_for(lambda: service.get_session(sid)["state"] == "reported", 60.0, "the report")
     assert "P-gone" in service.patient_report(pid)
