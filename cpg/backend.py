@@ -4,7 +4,7 @@ Two implementations of the same kernel, one source:
 
 - `COMPILED`: the numba functions. Each is compiled on its first call (about 12 s for all of them
   on a 2-core host) or loaded from numba's cache (about 0.35 s): `cache=True`, in NUMBA_CACHE_DIR
-  or in the `__pycache__` folders beside `cpg/kernel`. A step takes about 5 us.
+  or in the `__pycache__` folders beside `cpg/kernel`. A 7-joint step takes about 2 us.
 - `interpreted()`: the very same functions run by Python (each numba function's `py_func`,
   re-linked so that its calls go to the interpreted versions too): nothing to compile, the same
   arithmetic in the same order (the results agree with the compiled ones to rounding), and a step
