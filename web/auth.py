@@ -62,6 +62,10 @@ LOGIN_PATH = "/icpg/login"
 ALIVE_PATH = "/icpg/alive"
 STATIC_PREFIX = "/icpg/static/"
 REPORT_PREFIX = "/icpg/report/"
+#: request headers a client sends once: a request with two of one (two Hosts: which one was
+#: checked?) is refused with 400 before anything reads them
+SINGLETON_HEADERS = ("Host", "Origin", "Authorization", "Cookie", "Content-Length",
+                     "Accept-Encoding", "X-Icpg-Name", "Sec-WebSocket-Key")
 #: A report path: what (session, patient, recording) and the id, 1 to 12 digits.
 _REPORT_PATH = re.compile(r"^/icpg/report/(?:(session|patient)/([0-9]{1,12})|"
                           r"session/([0-9]{1,12})/(recording)\.csv)$")
@@ -201,13 +205,14 @@ class ConsoleGate:
             try:
                 self._on_refusal(f"console from {address}", status, message,
                                  {"path": request.path.partition("?")[0],
-                                  "origin": request.headers.get("Origin")})
+                                  "origin": ", ".join(request.headers.get_all("Origin")) or None})
             except Exception:  # noqa: BLE001 - a failing recorder must not open the door
                 log.exception("could not record a console refusal")
         body = (message + "\n").encode()
         return Response(status, http.HTTPStatus(status).phrase,
                         Headers({"Content-Type": "text/plain; charset=utf-8",
-                                 "Content-Length": str(len(body)), "Cache-Control": "no-store"}),
+                                 "Content-Length": str(len(body)), "Cache-Control": "no-store",
+                                 "X-Content-Type-Options": "nosniff"}),
                         body)
 
     def check_websocket(self, request: Request, address: str) -> tuple[Response | None, Visitor]:
@@ -243,6 +248,9 @@ class ConsoleGate:
             remote = connection.remote_address or ("?", 0)
             address = f"{remote[0]}:{remote[1]}"
             path = request.path.partition("?")[0]
+            for name in SINGLETON_HEADERS:
+                if len(request.headers.get_all(name)) > 1:
+                    return self._refuse(address, 400, f"more than one {name} header", request)
             # any request that asks for a websocket at all is checked (not only the exact
             # spelling viser looks for); everything else gets an HTTP answer, never a handshake
             if "websocket" in ",".join(request.headers.get_all("Upgrade")).lower():
@@ -344,7 +352,8 @@ class ConsoleGate:
 
 
 def _response(status: int, body: bytes, content_type: str, *, gzip_ok: bool = False) -> Response:
-    headers = {"Content-Type": content_type, "Cache-Control": "no-store"}
+    headers = {"Content-Type": content_type, "Cache-Control": "no-store",
+               "X-Content-Type-Options": "nosniff"}
     if gzip_ok:
         body = gzip.compress(body, compresslevel=5, mtime=0)
         headers["Content-Encoding"] = "gzip"
