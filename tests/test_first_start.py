@@ -7,7 +7,8 @@ in shared memory) and says in /api/health when more than ICPG_MAX_OVERRUN_SHARE 
 missed; "the first 10 s" are counted on the loop's own clock (the frames' time). A still arm costs
 the interpreted loop about what it costs the compiled one (5 us a step), so the neighbours on a
 shared host move the figures as much as they move a warm start's: when the first 10 s miss the
-limit, a warm start on the same host right after is the control, and the test is skipped when
+limit, a warm start on the same host right after is the control, with a busy process beside it
+in place of the background compile (which takes a core of its own), and the test is skipped when
 that one misses it too (the host, not the code, is then what is measured).
 """
 
@@ -112,10 +113,13 @@ def test_a_fresh_numba_cache_still_gives_a_loop_on_time_from_its_first_tick(
     if not cold.missed:
         return
     control = Start(cache, tmp_path / "warm.sqlite3")          # now warm: compiled at once
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])   # as the compile did
     try:
         with control.start() as client:
             control.first_seconds(client)
     finally:
+        busy.kill()
+        busy.wait()
         control.stop()
     assert "loaded from numba's cache" in control.log(), control.log()
     if control.missed:
