@@ -27,7 +27,10 @@ import pytest
 
 from tests.server_support import REPO, free_port, wait_healthy
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+# with the installs (`make test-install`, one test at a time): a first start after a fresh
+# install, measured without another test worker beside it (on 2 cores the interpreted loop beside
+# the compile and a second worker missed 1.2-1.4 % of its deadlines where a warm one did not)
+pytestmark = [pytest.mark.install, pytest.mark.slow, pytest.mark.timeout(900)]
 
 FIRST_S = 10.0          # the first seconds of the loop's clock that must meet the health limit
 SWAP_WAIT_S = 400.0     # how long the background compile may take on a busy host
