@@ -126,6 +126,7 @@ def test_an_empty_cache_is_read_not_filled_and_the_interpreted_kernel_compiles_n
     assert not any(tmp_path.rglob("*.nbi")), "numba compiled something"
 
 
+@pytest.mark.install          # compiles the whole kernel from nothing, as after an install
 @pytest.mark.slow
 def test_warm_up_fills_the_cache_that_load_compiled_then_reads(tmp_path: Path) -> None:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(REPO)}
