@@ -221,13 +221,14 @@ def test_patient_exercise_session_and_report_from_the_console(page: playwright_s
     if os.environ.get("ICPG_UPDATE_FIGURES"):     # the README's picture: a session running
         shutil.copy(ARTIFACTS / "console-therapy-session.png", REPO / "docs" / "figures" / "console.png")
     stage("playing")
-    # then as sets: one set of one repetition, no rest
+    # then as sets: one set of five repetitions (40 s: still running through the clicks below on
+    # a loaded host; one repetition ended before them there), no rest
     page.get_by_text(words.SETS_FOLDER, exact=True).click()
     page.get_by_label(words.SETS_COUNT_LABEL, exact=True).fill("1")
-    page.get_by_label(words.SETS_REPETITIONS_LABEL, exact=True).fill("1")
+    page.get_by_label(words.SETS_REPETITIONS_LABEL, exact=True).fill("5")
     page.get_by_label(words.SETS_REST_LABEL, exact=True).fill("0")
     page.get_by_role("button", name=words.SETS_LABEL, exact=True).click()
-    expect(page.get_by_text("1 set of 1 repetitions", exact=False)).to_be_visible(
+    expect(page.get_by_text("1 set of 5 repetitions", exact=False)).to_be_visible(
         timeout=PAGE_TIMEOUT_MS)
     program = wait_for(lambda: (p := service.get("/api/program"))["state"] == "running" and p,
                        10.0, "the sets running")
