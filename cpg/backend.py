@@ -182,10 +182,9 @@ def prepare_loading() -> None:
     target registries (imports of extension modules, about 0.3 s, that hold the GIL for tens of
     ms at a time). A later `load_compiled` in another thread then takes about 0.08 s and holds
     the GIL only for a few ms at a time (measured beside a 1 kHz loop: 3 to 6 late periods)."""
-    from numba.core.registry import cpu_target
+    from cpg.numba_hooks import refresh_cpu_target
 
-    cpu_target.typing_context.refresh()
-    cpu_target.target_context.refresh()
+    refresh_cpu_target()
 
 
 def load_compiled() -> bool:

@@ -1,4 +1,4 @@
-"""The two places the kernel relies on numba beyond its documented API, kept here (numba's range
+"""The places the kernel relies on numba beyond its documented API, kept here (numba's range
 is pinned in pyproject.toml and `tests/test_numba_hooks.py` fails when numba changes them):
 
 - `NO_REFCOUNT`: the `_nrt=False` option of `numba.njit` (`numba.core.cpu.CPUTargetOptions`),
@@ -11,6 +11,10 @@ is pinned in pyproject.toml and `tests/test_numba_hooks.py` fails when numba cha
   process takes). The kernel calls neither (its one linear solve is written out), so a fresh
   process may start numba's CPU target (`numba.core.registry.cpu_target.target_context
   .refresh()`) with scipy marked missing, and unmark it at once: scipy stays importable.
+- `refresh_cpu_target`: the one-time part of a first load from numba's cache (its typing and
+  target registries, about 0.3 s of extension-module imports holding the GIL for tens of ms at a
+  time), done up front so that a later load in a thread beside the loop is short
+  (`cpg.backend.prepare_loading`).
 """
 
 from __future__ import annotations
@@ -28,9 +32,17 @@ def start_without_scipy() -> None:
         return
     sys.modules["scipy"] = None      # type: ignore[assignment]  # `import scipy` fails at once
     try:
-        from numba.core.registry import cpu_target
-
-        cpu_target.target_context.refresh()   # what loading the kernel from the cache needs
+        refresh_cpu_target(typing=False)      # what loading the kernel from the cache needs
     finally:
         if "scipy" in sys.modules and sys.modules["scipy"] is None:
             del sys.modules["scipy"]
+
+
+def refresh_cpu_target(*, typing: bool = True) -> None:
+    """Refresh numba's CPU target registries now: its target context, and with `typing` its
+    typing context too (see the module docstring)."""
+    from numba.core.registry import cpu_target
+
+    if typing:
+        cpu_target.typing_context.refresh()
+    cpu_target.target_context.refresh()

@@ -50,7 +50,8 @@ def test_the_cpu_target_starts_without_scipy_and_scipy_stays_importable():
     code = ("import sys; from cpg.numba_hooks import start_without_scipy; start_without_scipy(); "
             "loaded = 'scipy' in sys.modules; from numba.core.registry import cpu_target; "
             "from numba.np import arraymath; import scipy.linalg; "
-            "print(loaded, arraymath._HAVE_BLAS, hasattr(cpu_target.target_context, 'refresh'))")
+            "print(loaded, arraymath._HAVE_BLAS, hasattr(cpu_target.target_context, 'refresh') "
+            "and hasattr(cpu_target.typing_context, 'refresh'))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             timeout=120, cwd=REPO)
     assert result.returncode == 0, result.stderr

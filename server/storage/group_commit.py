@@ -1,7 +1,7 @@
 """Group commit: every write of the history in as few transactions (and fsyncs) as it can.
 
 Two kinds of writes are queued here: event rows to insert, whose callers wait until the row is
-committed (`insert`: the command path's durable row), and best-effort marks of rows already
+committed (`queue`, then `committed`: the command path's durable row), and best-effort marks of rows already
 written (`mark`: applied or refused), which return at once. Whoever needs a write first takes
 the write lock and commits everything queued by then in one transaction: the rows in the order
 they were queued (so their ids ascend in that order), then the marks. A caller that finds its
@@ -102,11 +102,6 @@ class GroupCommit:
         self._thread.start()
 
     # ---------------------------------------------------------------- the callers
-    def insert(self, values: RowValues) -> int:
-        """Insert one event row and return its id once committed (raises what the database
-        raised when it could not be)."""
-        return self.committed(self.queue(values))
-
     def queue(self, values: RowValues) -> PendingRow:
         """Queue one event row (returns at once): rows are committed in the order queued;
         `committed(row)` waits for it."""
